@@ -1,0 +1,8 @@
+# The two commands of the README: `make demo` and `make test`. Both set up what is missing first.
+.PHONY: setup demo test bench
+setup:
+	bash scripts/setup.sh
+demo: setup
+	.venv/bin/structvpr demo --out out/demo
+test: setup
+	.venv/bin/python -m pytest -n 2 tests

@@ -1,0 +1,45 @@
+"""`structvpr <command>`: one thin layer over each stage's `main`.
+
+Each stage registers its own subcommands (`<stage>/cli.py: register(subparsers)`), so that
+the command line of a stage sits beside its code and this file only dispatches.
+"""
+import argparse
+import importlib
+import sys
+
+from .errors import NotBuiltYet, StructVPRError
+
+# In pipeline order; each module has register(subparsers).
+STAGE_CLIS = ["simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo"]
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="structvpr",
+        description="Appearance-change datasets on demand and place-recognition descriptors "
+                    "with structural cues. Pipeline: generate -> reconstruct -> voxelize -> "
+                    "train -> evaluate; `demo` runs all of them on the embedded tiny world.")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    for name in STAGE_CLIS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except NotBuiltYet as e:
+        print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
+        return 3
+    except StructVPRError as e:
+        print(f"structvpr {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"structvpr {args.command}: interrupted; run it again to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
