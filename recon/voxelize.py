@@ -1,0 +1,98 @@
+"""Voxel grids of a point cloud in a box at a camera: binary occupancy, soft occupancy, point count.
+
+The box is centred at the camera centre in the gravity-aligned frame of `simworld.frames.yaw_frame`
+(x along the camera's heading, y to its right, z down along gravity). Grid index (i, j, k) covers
+box-frame coordinates [-X/2 + i*dx, -X/2 + (i+1)*dx) and likewise for y and z: i grows forward,
+j to the right, k downward (k = 0 is the top of the box).
+"""
+import numpy as np
+
+from simworld.frames import yaw_frame
+
+KINDS = ("bo", "so", "ptc")
+DEFAULT_BOX = (40.0, 40.0, 20.0)
+DEFAULT_SHAPE = (96, 96, 48)
+
+
+def _check(kind, box, shape):
+    if kind not in KINDS:
+        raise ValueError(f"grid kind {kind!r} is not one of {', '.join(KINDS)}")
+    box = np.asarray(box, dtype=np.float64)
+    shape = tuple(int(s) for s in shape)
+    if box.shape != (3,) or np.any(box <= 0):
+        raise ValueError(f"box must be three positive sizes in metres, got {box.tolist()}")
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"shape must be three positive voxel counts, got {shape}")
+    return box, shape
+
+
+def to_box_frame(points, camera_pose):
+    """Points (N, 3) in the world frame -> the gravity-aligned box frame of `camera_pose`."""
+    T = yaw_frame(camera_pose)
+    return (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
+
+
+def _contributions(points, camera_pose, kind, box, shape):
+    """Flat C-order voxel indices that the points fall into, with a weight each (None: 1.0)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    # Continuous grid coordinates: voxel i spans [i, i+1), its centre is at i + 0.5.
+    g = (to_box_frame(pts, camera_pose) + box / 2) * (np.asarray(shape) / box)
+    g = g[_inside(g, shape)]
+    if kind in ("bo", "ptc"):
+        return _flat(g.astype(np.int64), shape), None
+    # Soft occupancy: weight 1.0 per point, split trilinearly over the 8 surrounding voxel centres;
+    # the share of a centre outside the grid (points in the outer half-voxel) is dropped.
+    c = g - 0.5
+    base = np.floor(c).astype(np.int64)
+    frac = (c - base).T                                             # (3, N)
+    cells = base.T[:, None, :] + np.arange(2)[None, :, None]        # (3, 2, N): lower, upper
+    weights = np.stack([1.0 - frac, frac], axis=1)                  # (3, 2, N)
+    weights *= (cells >= 0) & (cells < np.asarray(shape)[:, None, None])
+    np.clip(cells, 0, np.asarray(shape)[:, None, None] - 1, out=cells)  # zero weight there now
+    (ix, iy, iz), (wx, wy, wz) = cells, weights
+    flat = (ix[:, None, None] * shape[1] + iy[None, :, None]) * shape[2] + iz[None, None, :]
+    w = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
+    return flat.ravel(), w.ravel()  # zero weights included: harmless to a sum
+
+
+def _inside(g, shape):
+    return ((g[:, 0] >= 0) & (g[:, 0] < shape[0]) & (g[:, 1] >= 0) & (g[:, 1] < shape[1])
+            & (g[:, 2] >= 0) & (g[:, 2] < shape[2]))
+
+
+def _flat(cell, shape):
+    return (cell[:, 0] * shape[1] + cell[:, 1]) * shape[2] + cell[:, 2]
+
+
+def voxelize_sparse(points, camera_pose, kind="bo", box=DEFAULT_BOX, shape=DEFAULT_SHAPE):
+    """The non-zero voxels of `voxelize` as (flat C-order indices int32, ascending; values float32)."""
+    box, shape = _check(kind, box, shape)
+    flat, w = _contributions(points, camera_pose, kind, box, shape)
+    if kind == "so":
+        idx, inverse = np.unique(flat, return_inverse=True)
+        values = np.bincount(inverse, weights=w, minlength=len(idx))
+        idx, values = idx[values > 0], values[values > 0]
+    else:
+        idx, values = np.unique(flat, return_counts=True)
+        if kind == "bo":
+            values = np.ones(len(idx))
+    return idx.astype(np.int32), values.astype(np.float32)
+
+
+def densify(index, values, shape):
+    """Dense float32 grid of `shape` from flat indices and values."""
+    grid = np.zeros(int(np.prod(shape)), np.float32)
+    grid[index] = values
+    return grid.reshape(shape)
+
+
+def voxelize(points, camera_pose, kind="bo", box=DEFAULT_BOX, shape=DEFAULT_SHAPE):
+    """Dense float32 voxel grid `shape` of the world points (N, 3) that fall into the box of size
+    `box` (metres, forward x right x down) centred at the camera of `camera_pose` (4x4 camera-to-
+    world), aligned with gravity and the camera's heading.
+
+    kind: "bo" 1 where a voxel holds a point; "ptc" the number of points in a voxel; "so" each
+    point's weight 1.0 spread trilinearly over its 8 nearest voxel centres.
+    """
+    index, values = voxelize_sparse(points, camera_pose, kind, box, shape)
+    return densify(index, values, tuple(int(s) for s in shape))
