@@ -10,7 +10,7 @@ import sys
 from .errors import NotBuiltYet, StructVPRError
 
 # In pipeline order; each module has register(subparsers).
-STAGE_CLIS = ["simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo"]
+STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo"]
 
 
 def build_parser():

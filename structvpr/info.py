@@ -1,0 +1,38 @@
+"""`structvpr info TRAVERSAL`: read a traversal (synthetic or real RobotCar) and summarise it;
+a quick check that a download or a generated drive is complete and readable."""
+import numpy as np
+
+from simworld import frames
+from simworld.traversal import Traversal
+
+
+def register(sub):
+    p = sub.add_parser("info", help="check and summarise a traversal folder",
+                       description="Reads a traversal through the same reader every stage uses "
+                                   "and prints frames, duration, route length, cameras and tags.")
+    p.add_argument("traversal", help="traversal folder (RobotCar layout)")
+    p.add_argument("--models", help="the RobotCar SDK's models/ folder (real RobotCar data)")
+    p.add_argument("--extrinsics", help="the RobotCar SDK's extrinsics/ folder")
+    p.add_argument("--poses", default="ins", choices=["ins", "rtk", "vo"], help="pose source")
+    p.add_argument("--check-images", action="store_true", help="decode every image as well")
+    p.set_defaults(func=main_cli)
+
+
+def main(path, models=None, extrinsics=None, pose_source="ins", check_images=False):
+    t = Traversal.open(path, models, extrinsics=extrinsics, pose_source=pose_source)
+    if check_images:
+        for i in range(len(t)):
+            for camera in ("left", "right"):
+                t.image(i, camera)
+    steps = np.linalg.norm(np.diff(t.poses[:, :3, 3], axis=0), axis=1)
+    return {"name": t.name, "frames": len(t),
+            "duration_s": float(t.timestamps[-1] - t.timestamps[0]) / frames.US_PER_S,
+            "length_m": float(steps.sum()), "image_size": t.image_size,
+            "fx": float(t.intrinsics()[0, 0]), "baseline_m": t.baseline, "tags": t.tags,
+            "simulated": t.has_sim, "origin_utm": t.origin.tolist()}
+
+
+def main_cli(args):
+    summary = main(args.traversal, args.models, args.extrinsics, args.poses, args.check_images)
+    for key, value in summary.items():
+        print(f"{key:>12}: {value}")
