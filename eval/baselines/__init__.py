@@ -1,0 +1,31 @@
+"""The paper's baselines behind one public face, so that users can run them on their own images:
+
+    b = eval.baselines.get("seqslam", ds=40)
+    b.fit(train_images)                 # no-op where nothing is learned; a list of sequences allowed
+    D = b.distances(query_images, database_images)   # (queries x database), smaller is closer
+
+Images are sequences of HxWx3 uint8 RGB arrays in drive order (the sequence methods use it).
+"""
+import importlib
+
+from structvpr.errors import ConfigError
+
+# name -> (module, class); imported lazily so that e.g. SeqSLAM does not load torch.
+_REGISTRY = {
+    "netvlad": ("netvlad", "NetVLAD"),
+    "densevlad": ("densevlad", "DenseVLAD"),
+    "seqslam": ("seqslam", "SeqSLAM"),
+    "mpf": ("mpf", "MultiProcessFusion"),
+}
+
+
+def names():
+    return list(_REGISTRY)
+
+
+def get(name, **params):
+    """A baseline by name with its parameters (each class documents them)."""
+    if name not in _REGISTRY:
+        raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(_REGISTRY)}")
+    module, cls = _REGISTRY[name]
+    return getattr(importlib.import_module(f"{__name__}.{module}"), cls)(**params)
