@@ -194,7 +194,8 @@ def _zone(utm_zone):
 
 
 def utm_to_latlon(northing, easting, utm_zone="30U"):
-    """Latitude and longitude (degrees) of a UTM position (Krueger series, sub-millimetre)."""
+    """Latitude and longitude (degrees) of a UTM position (Krueger series to third order,
+    about a millimetre within a zone)."""
     number, north = _zone(utm_zone)
     xi = (northing - (0.0 if north else 10_000_000.0)) / (_K0 * _AA)
     eta = (easting - _E0) / (_K0 * _AA)
