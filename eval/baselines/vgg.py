@@ -1,0 +1,44 @@
+"""VGG16 convolutional layers (Simonyan & Zisserman 2015), written out because torchvision is
+unavailable here. Module indices equal torchvision's `vgg16().features`, so that state dicts of
+pytorch-NetVlad (`encoder.<i>.weight`, its `features[:-2]`) load unchanged."""
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+# Channels per conv, "M" a 2x2 max-pool (configuration D).
+_CFG = [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"]
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def vgg16_features(conv5_relu=False):
+    """VGG16 up to conv5_3: without its ReLU (NetVLAD's `features[:-2]`, 29 modules) or with
+    it (30 modules, the activations Multi-Process Fusion reads). Kaiming-initialised."""
+    layers, c = [], 3
+    for v in _CFG:
+        if v == "M":
+            layers.append(nn.MaxPool2d(2, 2))
+        else:
+            conv = nn.Conv2d(c, v, 3, padding=1)
+            nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
+            nn.init.zeros_(conv.bias)
+            layers += [conv, nn.ReLU(inplace=True)]
+            c = v
+    return nn.Sequential(*layers[:30 if conv5_relu else 29])
+
+
+def conv5_parameters(features):
+    """Parameters of conv5_1..conv5_3 (modules 24, 26, 28), the ones NetVLAD fine-tunes."""
+    return [p for i in (24, 26, 28) for p in features[i].parameters()]
+
+
+def to_tensor(images, size):
+    """Batch (N x 3 x h x w) float tensor of RGB uint8 images resized to `size` (h, w),
+    ImageNet-normalised."""
+    h, w = size
+    arr = np.stack([cv2.resize(np.asarray(im), (w, h), interpolation=cv2.INTER_AREA) for im in images])
+    x = torch.from_numpy(arr).permute(0, 3, 1, 2).float() / 255.0
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (x - mean) / std
