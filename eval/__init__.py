@@ -1,1 +1,18 @@
-"""eval"""
+"""eval: the paper's evaluation protocol, metrics, baselines and report.
+
+    eval.evaluate_main(config) -> metrics dict; writes REPORT/report.md, metrics.json, figures/
+        config: eval.EvalConfig, a TOML path, or a dict (keys as EvalConfig: runs, data, out, ...)
+    eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest
+    eval.baselines.get(name, **params): netvlad | densevlad | seqslam | mpf, each with
+        fit(train_images, poses=None) and distances(query_images, database_images)
+"""
+import importlib
+
+_WHERE = {"evaluate_main": "protocol", "EvalConfig": "protocol", "load_config": "protocol"}
+__all__ = list(_WHERE)
+
+
+def __getattr__(name):      # lazy: `structvpr --help` must not load torch or faiss
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,14 +1,35 @@
 """Command line of the eval stage (registered by structvpr.cli)."""
-from structvpr.errors import NotBuiltYet
 
 
 def register(sub):
-    p = sub.add_parser("evaluate", help="the paper's protocol, baselines and report", description="the paper's protocol, baselines and report")
-    p.add_argument("--run", required=True, help='run folder')
-    p.add_argument("--data", required=True, help='dataset folder')
-    p.add_argument("--out", required=True, help='report folder')
-    p.set_defaults(func=_not_built)
+    p = sub.add_parser(
+        "evaluate", help="the paper's protocol, baselines and report",
+        description="Evaluate descriptors as in the paper (Sec. IV-V): every unique pair of test "
+                    "traversals (query x database), exhaustive-matching mAP and Recall@N for every "
+                    "run (and the appearance / structure stages of staged runs) and the baselines "
+                    "NetVLAD, DenseVLAD, SeqSLAM and Multi-Process Fusion; grid-kind and dimension "
+                    "studies, timings. Writes REPORT/report.md, metrics.json and figures/.")
+    p.add_argument("--run", action="append", default=[], metavar="RUN",
+                   help="run folder (from `structvpr train`), or a folder of runs; repeat to "
+                        "compare several (e.g. the four fusions); none: baselines only")
+    p.add_argument("--data", required=True, help="dataset folder (traversals of one world)")
+    p.add_argument("--out", required=True, metavar="REPORT", help="report folder")
+    p.add_argument("--config", help="TOML file with EvalConfig keys (baseline parameters in "
+                                    "[netvlad], [densevlad], [seqslam], [mpf] tables)")
+    p.add_argument("--baselines", help="comma-separated subset of netvlad,densevlad,seqslam,mpf, "
+                                       "or 'none' (default: all)")
+    p.add_argument("--part", help="split part to evaluate (default test)")
+    p.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs (0 = all)")
+    p.set_defaults(func=main_cli)
 
 
-def _not_built(args):
-    raise NotBuiltYet("the eval stage is not implemented yet")
+def main_cli(args):
+    from .protocol import evaluate_main, load_config
+    baselines = None
+    if args.baselines is not None:
+        baselines = [] if args.baselines == "none" else [b for b in args.baselines.split(",") if b]
+    config = load_config(args.config, {"runs": args.run or None, "data": args.data, "out": args.out,
+                                       "baselines": baselines, "part": args.part,
+                                       "max_pairs": args.max_pairs})
+    evaluate_main(config)
+    print(f"report: {args.out}/report.md")

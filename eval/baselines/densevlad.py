@@ -26,6 +26,7 @@ from .images import check_images, gray, sequences
 @dataclass
 class DenseVLADConfig:
     max_side: int = 640                  # resize to at most this, then halve (vl_imdown)
+    halve: bool = True
     bin_sizes: tuple[int, ...] = (4, 6, 8, 10)
     step: int = 2                        # grid spacing in px (after halving)
     vocabulary: int = 128
@@ -75,12 +76,13 @@ class DenseVLAD:
         s = c.max_side / max(g.shape)
         if s < 1:
             g = cv2.resize(g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA)
-        g = cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        if c.halve:
+            g = cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2), interpolation=cv2.INTER_AREA)
         kps = []
         for b in c.bin_sizes:
             m = 2 * b     # half the 4 x 4-bin window: keep descriptors inside the image
-            ys, xs = np.mgrid[m:g.shape[0] - m:c.step, m:g.shape[1] - m:c.step]
-            kps += [cv2.KeyPoint(float(x), float(y), b / 1.5, 0) for x, y in zip(xs.ravel(), ys.ravel())]
+            for y in range(m, g.shape[0] - m, c.step):
+                kps += [cv2.KeyPoint(float(x), float(y), b / 1.5, 0) for x in range(m, g.shape[1] - m, c.step)]
         if not kps:
             raise EvalError(f"densevlad: image {image.shape} too small for bin size {max(c.bin_sizes)}")
         _, desc = self.sift.compute(g, kps)

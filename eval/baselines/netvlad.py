@@ -164,10 +164,11 @@ class NetVLAD:
             self._init_centroids(images, rng)
         if c.iterations > 0 and all(P is not None for _, P in seqs):
             self._train(seqs, rng)
+        self.train_raw = self.raw_descriptors(images)     # kept for PCA at other dimensions
         if self._wpca is not None and self._wpca.dim == c.pca_dim:
             self.pca = self._wpca                 # the checkpoint's own whitening
         elif c.pca_dim is not None:
-            self.pca = PCA(c.pca_dim, whiten=True).fit(self.raw_descriptors(images))
+            self.pca = PCA(c.pca_dim, whiten=True).fit(self.train_raw)
         return self
 
     def _init_centroids(self, images, rng):

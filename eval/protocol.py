@@ -1,0 +1,442 @@
+"""The paper's evaluation protocol (Sec. IV-B, V): every unique pair of test traversals, the
+first as queries and the second as database; exhaustive pairwise matching (AP) and Recall@N
+for our descriptors (every run and stage found) and the baselines; the grid-kind study, the
+dimension study and the timings; then the report.
+
+    eval.evaluate_main(config)     config: an EvalConfig, a TOML path, or a dict of overrides
+
+The test frames are the run's own split (RUN/split.json, learning.split), so evaluation never
+sees a frame that training used. The sequence baselines see the test frames subsampled every
+`spacing_m` of travelled distance (paper: 0.5 m).
+"""
+import itertools
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from structvpr.config import from_dict, load
+from structvpr.errors import ConfigError, DataError
+
+from . import baselines as baseline_registry
+from .metrics import NoTrueMatches, average_precision, ground_truth, pairwise_distances, pr_curve, recall_at_n
+from .pca import PCA
+
+
+@dataclass
+class EvalConfig:
+    runs: list[str] = field(default_factory=list)      # run folders, or folders holding runs
+    data: str = ""                                     # dataset folder
+    out: str = ""                                      # report folder
+    part: str = "test"                                 # split part evaluated
+    baselines: list[str] = field(default_factory=lambda: ["netvlad", "densevlad", "seqslam", "mpf"])
+    netvlad: dict = field(default_factory=dict)        # parameters of each baseline (its Config)
+    densevlad: dict = field(default_factory=dict)
+    seqslam: dict = field(default_factory=dict)
+    mpf: dict = field(default_factory=dict)
+    seqslam_lengths: list[int] = field(default_factory=lambda: [40, 80])   # frames at spacing_m
+    spacing_m: float = 0.5
+    train_frames: int = 300            # training frames per traversal for fitting baselines
+    dims: list[int] = field(default_factory=lambda: [64, 128, 256, 512])
+    recall_ns: list[int] = field(default_factory=lambda: [1, 5, 10])
+    max_pairs: int = 0                 # 0: all unique pairs
+    figure_queries: int = 6
+    timing_batch: int = 8
+    timing_repeats: int = 3
+    describe_batch: int = 16
+
+
+def load_config(path=None, overrides=None):
+    return load(EvalConfig, path, overrides)
+
+
+# -- inputs -------------------------------------------------------------------------------------
+
+def find_runs(paths):
+    """Run folders (holding model.pt or config.toml + split.json) among `paths` and their
+    immediate subfolders, in order."""
+    runs = []
+    for p in map(Path, paths):
+        if (p / "split.json").is_file():
+            runs.append(p)
+        elif p.is_dir():
+            runs += sorted(q for q in p.iterdir() if (q / "split.json").is_file())
+        else:
+            raise DataError(p, "run folder not found")
+    if paths and not runs:
+        raise DataError(paths[0], "no run folder (with split.json) here")
+    return runs
+
+
+def read_split(run):
+    import json
+    path = Path(run) / "split.json"
+    try:
+        table = json.loads(path.read_text())["traversals"]
+    except (OSError, ValueError, KeyError) as e:
+        raise DataError(path, f"not a split table: {e}") from None
+    return {name: (np.asarray(v["timestamps"], np.int64), np.asarray(v["part"])) for name, v in table.items()}
+
+
+def part_frames(traversal, split, part, path="split.json"):
+    """Indices of the frames of `traversal` in `part` according to a split table."""
+    if traversal.name not in split:
+        return np.zeros(0, np.int64)
+    ts, labels = split[traversal.name]
+    chosen = set(ts[labels == part].tolist())
+    idx = np.flatnonzero(np.isin(traversal.timestamps, list(chosen)))
+    if len(idx) != len(chosen):
+        raise DataError(path, f"{traversal.name}: {len(chosen) - len(idx)} {part} frame(s) of the split "
+                              "are not in the traversal (was the dataset regenerated?)")
+    return idx
+
+
+def spaced(poses, frames, spacing_m):
+    """Subset of `frames` spaced by >= spacing_m of travelled distance (paper: 0.5 m)."""
+    if len(frames) == 0:
+        return frames
+    keep, travelled = [frames[0]], 0.0
+    pos = poses[frames, :3, 3]
+    for k in range(1, len(frames)):
+        travelled += float(np.linalg.norm(pos[k] - pos[k - 1]))
+        if travelled >= spacing_m:
+            keep.append(frames[k])
+            travelled = 0.0
+    return np.asarray(keep)
+
+
+def unique_pairs(names):
+    """Every unique pair (query, database) of traversals, query before database in `names`."""
+    return list(itertools.combinations(names, 2))
+
+
+# -- descriptor sources ---------------------------------------------------------------------------
+
+@dataclass
+class Source:
+    """One descriptor (or baseline) evaluated on every pair."""
+    name: str
+    kind: str                      # "ours" | "baseline" | "sequence"
+    metric: str                    # l1 | l2 | the sequence baseline's own
+    meta: dict = field(default_factory=dict)
+    descriptors: dict = field(default_factory=dict)   # traversal name -> (N_frames x D), all frames
+    frames: dict = field(default_factory=dict)        # traversal name -> frames it has, for sequence ones
+
+
+def _run_label(cfg, stage):
+    modality = stage or cfg.modality
+    if modality == "appearance":
+        return "appearance"
+    if modality == "structure":
+        return f"structure ({cfg.data.grid}, d_S {cfg.depth_s})"
+    names = {"concat": "concat", "weighted": "weighted concat", "linear": "linear", "mlp": "MLP"}
+    label = names.get(cfg.fusion, cfg.fusion)
+    return f"{label} {cfg.dim_f}" if cfg.dim_f else label
+
+
+def run_sources(run, traversals, log=print):
+    """Descriptor sources of one run: its final model, plus the appearance- and structure-only
+    branches of a staged composite run. Descriptors from RUN/descriptors/ (learning.describe
+    writes them), computed where missing."""
+    from learning import read_descriptors
+    from learning.config import load_config as load_train_config
+    run = Path(run)
+    cfg = load_train_config(run / "config.toml")
+    stages = [None]
+    if cfg.modality == "composite" and cfg.staged:
+        stages += [s for s in ("appearance", "structure") if (run / s / "best.pt").is_file()]
+    out = []
+    for stage in stages:
+        modality = stage or cfg.modality
+        meta = {"run": str(run), "stage": stage, "modality": modality, "fusion": cfg.fusion if modality == "composite" else None,
+                "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
+                "depth_s": cfg.depth_s if modality != "appearance" else None}
+        src = Source(_run_label(cfg, stage), "ours", "l1", meta)
+        for t in traversals:
+            path = run / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
+            if path.is_file():
+                ts, desc = read_descriptors(path)
+            else:
+                from learning import describe
+                ts, desc = describe(run, t, stage=stage, out=path, log=log)
+            src.descriptors[t.name] = _align(path, ts, desc, t)
+        out.append(src)
+    return out
+
+
+def _align(path, ts, desc, traversal):
+    """Descriptors in the traversal's frame order; every frame must have one."""
+    ts, desc = np.asarray(ts, np.int64), np.asarray(desc)
+    if desc.ndim != 2 or len(desc) != len(ts):
+        raise DataError(path, f"{len(ts)} timestamps but descriptors of shape {desc.shape}")
+    where = {int(t): i for i, t in enumerate(ts)}
+    missing = [int(t) for t in traversal.timestamps if int(t) not in where]
+    if missing:
+        raise DataError(path, f"no descriptor for {len(missing)} of {len(traversal)} frames of "
+                              f"{traversal.name} (first missing timestamp {missing[0]}); delete the "
+                              "file to recompute it")
+    d = desc[[where[int(t)] for t in traversal.timestamps]].astype(np.float32)
+    if not np.isfinite(d).all():
+        raise DataError(path, "descriptors contain NaN or inf")
+    return d
+
+
+def _images(traversal, frames):
+    return [traversal.image(int(i)) for i in frames]
+
+
+def baseline_sources(config, traversals, train_frames, test_frames, log=print):
+    """Fit the configured baselines on the training frames and describe the test frames (for
+    the sequence baselines: keep the 0.5 m-spaced test images; they score per pair)."""
+    out = []
+    train = [(t, f) for t, f in zip(traversals, train_frames) if len(f)]
+    rng = np.random.default_rng(0)
+
+    def train_set():
+        ims, poses = [], []
+        for t, f in train:
+            if len(f) > config.train_frames:
+                f = np.sort(rng.choice(f, config.train_frames, replace=False))
+            ims.append(_images(t, f))
+            poses.append(t.poses[f])
+        return ims, poses
+
+    for name in config.baselines:
+        params = dict(getattr(config, name, {}) or {})
+        if name in ("netvlad", "densevlad"):
+            if not train:
+                raise DataError(config.data, f"{name}: no training frames to fit it on")
+            t0 = time.perf_counter()
+            b = baseline_registry.get(name, **params)
+            ims, poses = train_set()
+            b.fit(ims, poses)
+            log(f"{name}: fitted on {sum(map(len, ims))} training images in {time.perf_counter() - t0:.0f} s")
+            src = Source({"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric,
+                         {"params": params, "pretrained": getattr(b, "pretrained", False), "baseline": b,
+                          "raw": {}, "train_raw": getattr(b, "train_raw", None)})
+            for t, f in zip(traversals, test_frames):
+                if not len(f):
+                    continue
+                raw = b.raw_descriptors(_images(t, f))
+                final = raw if b.pca is None else b.pca.transform(raw)
+                src.descriptors[t.name] = np.full((len(t), final.shape[1]), np.nan, np.float32)
+                src.descriptors[t.name][f] = final     # only test frames are ever read
+                if name == "netvlad":
+                    src.meta["raw"][t.name] = raw
+            out.append(src)
+        elif name in ("seqslam", "mpf"):
+            lengths = config.seqslam_lengths if name == "seqslam" else [None]
+            for ds in lengths:
+                p = {**params, **({"ds": ds} if ds else {})}
+                label = (f"SeqSLAM {ds * config.spacing_m:g} m" if ds else "Multi-Process Fusion")
+                src = Source(label, "sequence", name, {"params": p})
+                src.meta["baseline"] = baseline_registry.get(name, **p)
+                out.append(src)
+        else:
+            raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(baseline_registry.names())}")
+    for src in out:
+        if src.kind == "sequence":
+            for t, f in zip(traversals, test_frames):
+                src.frames[t.name] = spaced(t.poses, f, config.spacing_m)
+    return out
+
+
+# -- evaluation ---------------------------------------------------------------------------------
+
+def pair_metrics(distances, gt, ns):
+    """{ap, recall: {N: r}, queries, queries_with_match, status} of one traversal pair; status
+    'no true matches' (and no numbers) when no query has a true match."""
+    row = {"queries": int(distances.shape[0]), "database_frames": int(distances.shape[1]),
+           "queries_with_match": int(gt.positives.any(1).sum()), "status": "ok", "ap": None, "recall": None}
+    try:
+        row["recall"] = {str(n): r for n, r in recall_at_n(distances, gt.positives, ns).items()}
+    except NoTrueMatches:
+        row["status"] = "no true matches"
+        return row
+    try:
+        row["ap"] = average_precision(distances, gt.should_match, gt.should_not_match)
+    except NoTrueMatches:
+        row["status"] = "no should-match pair"
+    return row
+
+
+def _source_distances(src, tq, tdb, fq, fdb, image_cache):
+    if src.kind == "sequence":
+        fq, fdb = src.frames[tq.name], src.frames[tdb.name]
+        qi = image_cache(tq, fq)
+        di = image_cache(tdb, fdb)
+        return src.meta["baseline"].distances(qi, di), fq, fdb
+    return pairwise_distances(src.descriptors[tq.name][fq], src.descriptors[tdb.name][fdb], src.metric), fq, fdb
+
+
+def average(rows):
+    ok = [r for r in rows if r["status"] == "ok"]
+    out = {"pairs": len(ok), "pairs_without_matches": len(rows) - len(ok)}
+    if ok:
+        out["ap"] = float(np.mean([r["ap"] for r in ok]))
+        out["recall"] = {n: float(np.mean([r["recall"][n] for r in ok])) for n in ok[0]["recall"]}
+    return out
+
+
+def evaluate_main(config, log=print):
+    """Runs the protocol and writes REPORT/report.md, metrics.json and figures; returns the
+    metrics dict."""
+    from simworld.traversal import open_dataset
+
+    from . import report, timing
+    if isinstance(config, dict):
+        config = from_dict(EvalConfig, config, "evaluate")
+    elif not isinstance(config, EvalConfig):
+        config = load_config(config)
+    if not config.data or not config.out:
+        raise ConfigError("evaluate: data and out are required")
+    t_start = time.perf_counter()
+    runs = find_runs(config.runs)
+    traversals = open_dataset(config.data)
+    if not traversals:
+        raise DataError(config.data, "no traversals in the dataset")
+    if runs:
+        split, split_path = read_split(runs[0]), runs[0] / "split.json"
+        for r in runs[1:]:
+            other = read_split(r)
+            if any(t.name in split and t.name in other and
+                   not np.array_equal(split[t.name][1] == config.part, other[t.name][1] == config.part)
+                   for t in traversals):
+                raise DataError(r / "split.json", f"its {config.part} frames differ from {split_path}; "
+                                                  "runs compared side by side must share one split")
+    else:
+        from learning.config import SplitConfig
+        from learning.split import assign, dataset_split_config, split_table
+        split_cfg, source = dataset_split_config(config.data, SplitConfig())
+        labels = assign([t.poses[:, :3, 3] for t in traversals], split_cfg)
+        split = {t.name: (t.timestamps, l) for t, l in zip(traversals, labels)}
+        split_path = source
+    test = [part_frames(t, split, config.part, split_path) for t in traversals]
+    train = [part_frames(t, split, "train", split_path) for t in traversals]
+    names = [t.name for t, f in zip(traversals, test) if len(f)]
+    if len(names) < 2:
+        raise DataError(config.data, f"{len(names)} traversal(s) with {config.part} frames; a pair needs two")
+    pairs = unique_pairs(names)
+    if config.max_pairs:
+        pairs = pairs[:config.max_pairs]
+    by_name = {t.name: t for t in traversals}
+    frames_of = {t.name: f for t, f in zip(traversals, test)}
+    log(f"{len(names)} {config.part} traversals, {len(pairs)} pairs")
+
+    sources = [s for r in runs for s in run_sources(r, traversals, log)]
+    sources += baseline_sources(config, traversals, train, test, log)
+    _dedupe_names(sources)
+
+    cache = {}
+
+    def image_cache(t, f):
+        key = (t.name, tuple(int(i) for i in f))
+        if key not in cache:
+            cache[key] = _images(t, f)
+        return cache[key]
+
+    results, curves = {}, {}
+    for src in sources:
+        rows = []
+        t0 = time.perf_counter()
+        for q, db in pairs:
+            tq, tdb = by_name[q], by_name[db]
+            d, fq, fdb = _source_distances(src, tq, tdb, frames_of[q], frames_of[db], image_cache)
+            gt = ground_truth(tq.poses[fq], tdb.poses[fdb])
+            row = {"query": q, "database": db, **pair_metrics(d, gt, config.recall_ns)}
+            rows.append(row)
+            if row["status"] == "ok":
+                p, r, _ = pr_curve(d, gt.should_match, gt.should_not_match)
+                curves[(src.name, q, db)] = (p, r)
+                if src.kind != "sequence" and (q, db) == pairs[0]:     # for the retrieval figure
+                    curves[("top1", src.name, q, db)] = (fq, fdb, d.argmin(1), gt.positives)
+        results[src.name] = {"kind": src.kind, "metric": src.metric,
+                             "meta": _jsonable_meta(src.meta), "pairs": rows, "mean": average(rows)}
+        log(f"{src.name}: {_fmt_mean(results[src.name]['mean'])} ({time.perf_counter() - t0:.1f} s)")
+
+    metrics = {"config": asdict(config), "traversals": names, "pairs": [list(p) for p in pairs],
+               "frames": {n: int(len(frames_of[n])) for n in names}, "methods": results}
+    metrics["grid_study"] = grid_study(results)
+    metrics["dim_study"] = dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log)
+    metrics["timings"] = timing.timings(config, runs, sources, traversals, frames_of, log)
+    metrics["seconds"] = time.perf_counter() - t_start
+    report.write(config, metrics, curves, by_name, log)
+    return metrics
+
+
+def _dedupe_names(sources):
+    seen = {}
+    for s in sources:
+        seen[s.name] = seen.get(s.name, 0) + 1
+    for s in sources:
+        if seen[s.name] > 1 and "run" in s.meta:
+            s.name = f"{s.name} [{Path(s.meta['run']).name}]"
+
+
+def _jsonable_meta(meta):
+    return {k: v for k, v in meta.items() if k not in ("baseline", "raw", "train_raw")}
+
+
+def _fmt_mean(m):
+    if not m["pairs"]:
+        return "no pair with true matches"
+    return f"mAP {m['ap']:.3f}, Recall@1 {100 * m['recall']['1']:.1f} % over {m['pairs']} pairs"
+
+
+# -- studies ------------------------------------------------------------------------------------
+
+def grid_study(results):
+    """Table II: structure-only descriptors by depth d_S and grid kind (mAP, Recall@1)."""
+    table = {}
+    for name, r in results.items():
+        m = r["meta"]
+        if r["kind"] == "ours" and m.get("modality") == "structure" and r["mean"]["pairs"]:
+            key = f"{m['depth_s']}"
+            table.setdefault(key, {}).setdefault(m["grid"], {"ap": r["mean"]["ap"],
+                                                             "recall@1": r["mean"]["recall"]["1"],
+                                                             "source": name})
+    return table
+
+
+def dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log=print):
+    """Fig. 4: mAP and Recall@1 against dim_f for our linear projections (runs with dim_f), our
+    concatenated descriptor reduced by PCA, and NetVLAD reduced by PCA. PCA is fitted on the
+    training frames; a dimension the training set cannot support is reported as such."""
+    study = {"ours linear": {}, "ours PCA": {}, "NetVLAD PCA": {}}
+
+    def evaluate(desc_of, metric):
+        rows = []
+        for q, db in pairs:
+            fq, fdb = frames_of[q], frames_of[db]
+            gt = ground_truth(by_name[q].poses[fq], by_name[db].poses[fdb])
+            rows.append(pair_metrics(pairwise_distances(desc_of(q, fq), desc_of(db, fdb), metric), gt, [1]))
+        m = average(rows)
+        return {"ap": m.get("ap"), "recall@1": m.get("recall", {}).get("1"), "pairs": m["pairs"]}
+
+    for s in sources:
+        if s.kind == "ours" and s.meta.get("modality") == "composite" and s.meta.get("fusion") == "linear" \
+                and s.meta.get("dim_f"):
+            study["ours linear"][str(s.meta["dim_f"])] = evaluate(lambda n, f, s=s: s.descriptors[n][f], "l1")
+    concat = next((s for s in sources if s.kind == "ours" and s.meta.get("fusion") == "concat"
+                   and s.meta.get("stage") is None), None)
+    if concat is not None:
+        tr = np.concatenate([concat.descriptors[t.name][f] for t, f in zip(traversals, train) if len(f)])
+        for dim in config.dims:
+            study["ours PCA"][str(dim)] = _pca_point(dim, tr, lambda n, f: concat.descriptors[n][f], "l1", evaluate)
+    netvlad = next((s for s in sources if s.name == "NetVLAD"), None)
+    if netvlad is not None:
+        raw = netvlad.meta["raw"]      # of the test frames, which are all that `evaluate` asks for
+        for dim in config.dims:
+            study["NetVLAD PCA"][str(dim)] = _pca_point(dim, netvlad.meta["train_raw"],
+                                                        lambda n, f: raw[n], "l2", evaluate)
+    return study
+
+
+def _pca_point(dim, train_desc, desc_of, metric, evaluate):
+    if dim >= train_desc.shape[1]:
+        return {"skipped": f"descriptor has only {train_desc.shape[1]} dimensions"}
+    if dim + 1 > len(train_desc):
+        return {"skipped": f"PCA to {dim} needs more than {len(train_desc)} training descriptors"}
+    pca = PCA(dim, whiten=True).fit(train_desc)
+    return evaluate(lambda n, f: pca.transform(desc_of(n, f)), metric)

@@ -1,0 +1,218 @@
+"""REPORT/report.md, metrics.json and the PNG figures of an evaluation (see eval.protocol)."""
+import json
+from pathlib import Path
+
+import numpy as np
+
+from structvpr.files import atomic_path, write_text
+
+NOTES = """\
+Definitions. mAP: exhaustive pairwise matching of every query frame against every database
+frame; pairs < 5 m apart and < 30 deg of heading should match, pairs > 20 m apart should not,
+pairs in between are ignored; AP is sklearn's `average_precision_score` (sum of precision
+times recall increments, not interpolated, tied distances one threshold) on the kept pairs,
+averaged over the traversal pairs. Recall@N: a query is correct when one of its N nearest
+database frames is < 20 m away; queries without any database frame < 20 m are left out.
+Distances: L1 for our descriptors, L2 for NetVLAD and DenseVLAD, each sequence method its own
+score. The sequence methods (SeqSLAM, Multi-Process Fusion) run on the test frames subsampled
+every {spacing} m of travelled distance; SeqSLAM cannot score the first and last ds/2 frames
+of a traversal, which count as failures. A pair where no query has a true match is shown as
+'no true matches' and left out of the averages.
+"""
+
+
+def _pct(x):
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _num(x):
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _cell(row, what):
+    if row["status"] != "ok":
+        return row["status"]
+    return _num(row["ap"]) if what == "ap" else _pct(row["recall"]["1"])
+
+
+def _table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def write(config, metrics, curves, traversals, log=print):
+    out = Path(config.out)
+    figs = out / "figures"
+    (figs / "pr").mkdir(parents=True, exist_ok=True)
+    methods = metrics["methods"]
+    names = list(methods)
+    md = [f"# Place recognition evaluation\n",
+          f"Dataset `{config.data}`: {len(metrics['traversals'])} {config.part} traversals "
+          "(" + ", ".join(f"{n} ({metrics['frames'][n]} frames)" for n in metrics["traversals"]) + "), "
+          f"{len(metrics['pairs'])} unique pairs (query x database). "
+          f"Evaluation took {metrics['seconds']:.0f} s.\n",
+          NOTES.format(spacing=config.spacing_m)]
+    nv = methods.get("NetVLAD")
+    if nv is not None:
+        md.append("NetVLAD: " + ("weights from the user-supplied checkpoint, conv5 fine-tuned."
+                                 if nv["meta"].get("pretrained") else
+                                 "no pretrained weights can be downloaded here, so its VGG16 starts from "
+                                 "a random (Kaiming) initialisation and is trained on our training "
+                                 "traversals only; pass `netvlad.weights` (a pytorch-NetVlad Pitts30k "
+                                 "checkpoint.pth.tar) for the paper's off-the-shelf variant.") + "\n")
+
+    md.append("## Averages over all pairs\n")
+    ns = [str(n) for n in config.recall_ns]
+    rows = []
+    for n in names:
+        m = methods[n]["mean"]
+        rows.append([n, methods[n]["metric"], _num(m.get("ap")),
+                     *[_pct(m.get("recall", {}).get(k)) for k in ns],
+                     f"{m['pairs']}" + (f" (+{m['pairs_without_matches']} without true matches)"
+                                        if m["pairs_without_matches"] else "")])
+    md.append(_table(["descriptor", "distance", "mAP", *[f"R@{k} %" for k in ns], "pairs"], rows))
+
+    for what, title in (("recall", "Recall@1 [%] per pair"), ("ap", "AP per pair")):
+        md.append(f"## {title}\n")
+        rows = []
+        for k, (q, db) in enumerate(metrics["pairs"]):
+            rows.append([f"{q} x {db}"] + [_cell(methods[n]["pairs"][k], what) for n in names])
+        md.append(_table(["query x database", *names], rows))
+
+    md.append("## Grid kind and depth (structure-only descriptors, Table II)\n")
+    gs = metrics["grid_study"]
+    if gs:
+        kinds = ["bo", "so", "ptc"]
+        rows = [[d] + [_num(gs[d].get(g, {}).get("ap")) for g in kinds]
+                + [_pct(gs[d].get(g, {}).get("recall@1")) for g in kinds]
+                for d in sorted(gs, key=int)]
+        md.append(_table(["d_S", *[f"mAP {g}" for g in kinds], *[f"R@1 % {g}" for g in kinds]], rows))
+    else:
+        md.append("No structure-only run or stage was given.\n")
+
+    md.append("## Descriptor dimension (Fig. 4)\n")
+    ds = metrics["dim_study"]
+    dims = [str(d) for d in config.dims]
+    rows = []
+    for variant, pts in ds.items():
+        for d in sorted(pts, key=int):
+            p = pts[d]
+            rows.append([variant, d, p.get("skipped") or _num(p.get("ap")), "" if "skipped" in p else _pct(p.get("recall@1"))])
+    md.append(_table(["variant", "dim_f", "mAP", "R@1 %"], rows) if rows else "No variant to compare.\n")
+    if _plot_dims(ds, figs / "dim_study.png"):
+        md.append("![mAP and Recall@1 against dim_f](figures/dim_study.png)\n")
+
+    md.append("## Timings (Table IV)\n")
+    tm = metrics["timings"]
+    rows = [[r["descriptor"], f"{r['batch1_ms']:.1f}" if "batch1_ms" in r else r.get("note", "-"),
+             f"{r['batched_ms']:.1f} (batch {r['batch']})" if "batched_ms" in r else "-"] for r in tm["rows"]]
+    md.append(f"Milliseconds per descriptor on this machine ({tm['device']}).\n\n"
+              + _table(["descriptor", "batch 1", "batched"], rows))
+
+    md.append("## Precision-recall curves per pair\n")
+    pr_files = []
+    for q, db in metrics["pairs"]:
+        path = figs / "pr" / f"{q}__{db}.png"
+        if _plot_pr(curves, names, q, db, path):
+            pr_files.append(path)
+    for p in pr_files:
+        md.append(f"![PR {p.stem}](figures/pr/{p.name})\n")
+
+    if _plot_retrieval(config, curves, names, metrics["pairs"], traversals, figs / "retrieval.png"):
+        md.append("## Retrieved places\n")
+        md.append("Queries of the first pair (left column) and the top-1 database frame of each "
+                  "descriptor: green = within 20 m, red = wrong.\n\n![retrieval](figures/retrieval.png)\n")
+
+    write_text(out / "report.md", "\n".join(md))
+    with atomic_path(out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(metrics, indent=1, default=_json_default) + "\n")
+    log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and {len(pr_files) + 2} figures")
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path):
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+
+
+def _plot_pr(curves, names, q, db, path):
+    plt = _plt()
+    have = [n for n in names if (n, q, db) in curves]
+    if not have:
+        return False
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for n in have:
+        p, r = curves[(n, q, db)]
+        ax.step(np.r_[0, r], np.r_[p[0], p], where="post", label=n)
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=f"{q} x {db}")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def _plot_dims(study, path):
+    pts = {v: {int(d): p for d, p in s.items() if "skipped" not in p and p.get("ap") is not None}
+           for v, s in study.items()}
+    pts = {v: s for v, s in pts.items() if s}
+    if not pts:
+        return False
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    for v, s in pts.items():
+        d = sorted(s)
+        axes[0].plot(d, [s[k]["ap"] for k in d], "o-", label=v)
+        axes[1].plot(d, [100 * s[k]["recall@1"] for k in d], "o-", label=v)
+    axes[0].set(xlabel="dim_f", ylabel="mAP", xscale="log")
+    axes[1].set(xlabel="dim_f", ylabel="Recall@1 [%]", xscale="log")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def _plot_retrieval(config, curves, names, pairs, traversals, path):
+    q, db = pairs[0]
+    have = [n for n in names if ("top1", n, q, db) in curves]
+    if not have or config.figure_queries <= 0:
+        return False
+    plt = _plt()
+    fq = curves[("top1", have[0], q, db)][0]
+    rows = np.unique(np.linspace(0, len(fq) - 1, config.figure_queries).astype(int))
+    fig, axes = plt.subplots(len(rows), 1 + len(have), figsize=(2.2 * (1 + len(have)), 1.8 * len(rows)),
+                             squeeze=False)
+    for i, k in enumerate(rows):
+        axes[i, 0].imshow(traversals[q].image(int(fq[k])))
+        axes[i, 0].set_title(f"query {q}[{fq[k]}]", fontsize=6)
+        for j, n in enumerate(have, 1):
+            _, fdb, top1, pos = curves[("top1", n, q, db)]
+            ok = bool(pos[k, top1[k]])
+            ax = axes[i, j]
+            ax.imshow(traversals[db].image(int(fdb[top1[k]])))
+            for side in ax.spines.values():
+                side.set(color="green" if ok else "red", linewidth=4)
+            ax.set_title(f"{n}: {'right' if ok else 'wrong'}", fontsize=6, color="green" if ok else "red")
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True

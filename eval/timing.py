@@ -1,0 +1,56 @@
+"""Table IV: milliseconds per descriptor, one at a time and in batches, for our networks (each
+run and stage, on inputs of the run's shapes) and the descriptor baselines (on test images)."""
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _ms_per_item(fn, items, repeats):
+    fn()                                       # warm-up (allocations, oneDNN kernels)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return 1000.0 * (time.perf_counter() - t0) / repeats / items
+
+
+def timings(config, runs, sources, traversals, frames_of, log=print):
+    import torch
+    rows = []
+    b = config.timing_batch
+    for src in sources:
+        if src.kind == "ours":
+            run, stage = Path(src.meta["run"]), src.meta["stage"]
+            if not (run / "model.pt").is_file():
+                rows.append({"descriptor": src.name, "note": "no model.pt in the run"})
+                continue
+            from learning import load_model
+            model, ck = load_model(run, stage)
+            w, h = ck["data"]["image_size"]
+            grid = ck.get("grid_shape")
+
+            def inputs(n):
+                return (torch.rand(n, 3, h, w) - 0.5 if model.uses_images else None,
+                        torch.rand(n, *grid) if model.uses_grids else None)
+            one, many = inputs(1), inputs(b)
+            with torch.inference_mode():
+                rows.append({"descriptor": src.name,
+                             "batch1_ms": _ms_per_item(lambda: model(*one), 1, config.timing_repeats),
+                             "batched_ms": _ms_per_item(lambda: model(*many), b, config.timing_repeats),
+                             "batch": b})
+        elif src.kind == "baseline":
+            base = src.meta["baseline"]
+            name = next(n for n in frames_of if len(frames_of[n]))
+            t = next(t for t in traversals if t.name == name)
+            ims = [t.image(int(i)) for i in frames_of[name][:b]]
+            row = {"descriptor": src.name,
+                   "batch1_ms": _ms_per_item(lambda: base.descriptors(ims[:1]), 1, config.timing_repeats)}
+            if src.name == "NetVLAD":     # a batch is one forward pass; DenseVLAD has no batching
+                base.config.batch = len(ims)
+                row.update(batched_ms=_ms_per_item(lambda: base.descriptors(ims), len(ims),
+                                                   config.timing_repeats), batch=len(ims))
+            rows.append(row)
+    for r in rows:
+        log(f"timing {r['descriptor']}: " + ", ".join(f"{k} {v:.1f}" for k, v in r.items()
+                                                       if k.endswith("_ms")))
+    return {"device": f"{torch.get_num_threads()} CPU threads", "rows": rows}

@@ -1,0 +1,133 @@
+"""The protocol end to end on small traversals written with the real traversal writer (images:
+windows onto a textured strip along the road, changed per traversal), with run folders holding
+descriptors as learning.describe writes them."""
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from eval.protocol import evaluate_main, spaced, unique_pairs
+from learning.config import TrainConfig
+from simworld.frames import T_VEHICLE_CAMERA, build_se3
+from simworld.traversal import Traversal, open_dataset
+from structvpr.config import dumps_toml
+from structvpr.errors import DataError
+
+W, H = 64, 48
+
+
+def _strip(seed, length_px):
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 255, (6, length_px // 8 + 8, 3), dtype=np.uint8)
+    return cv2.resize(small, (small.shape[1] * 8, H), interpolation=cv2.INTER_CUBIC)
+
+
+def _write(path, east_offset, gain, seed, strip, n=60, spacing=1.0, t0=1_400_000_000_000_000):
+    rng = np.random.default_rng(seed)
+    w = Traversal.create(path, K=np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]]),
+                         image_size=(W, H), origin=(0.0, 0.0, 0.0))
+    for i in range(n):
+        x = i * spacing + rng.uniform(-0.2, 0.2)
+        pose = build_se3([x, east_offset, 0, 0, 0, 0]) @ T_VEHICLE_CAMERA
+        o = int(round(x * 8)) + 8
+        img = np.clip(strip[:, o:o + W].astype(float) * gain + rng.normal(0, 8, (H, W, 3)), 0, 255)
+        img = img.astype(np.uint8)
+        w.append(t0 + i * 100_000, pose, img, img)
+    return w.close()
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evalds")
+    strip = _strip(0, 60 * 8 + W + 16)
+    far = _strip(1, 60 * 8 + W + 16)
+    _write(root / "2015-01-01-10-00-00", 0.0, 1.0, 1, strip)
+    _write(root / "2015-02-01-10-00-00", 0.5, 0.7, 2, strip)
+    _write(root / "2015-03-01-10-00-00", 0.0, 1.2, 3, strip)
+    return root, far
+
+
+def _descriptor(img):
+    return cv2.resize(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), (16, 12), interpolation=cv2.INTER_AREA
+                      ).astype(np.float32).ravel() / 255
+
+
+def _make_run(run, travs, modality="appearance", drop=0):
+    cfg = dataclasses.asdict(TrainConfig(modality=modality, staged=False))
+    run.mkdir(parents=True)
+    (run / "config.toml").write_text(dumps_toml(cfg))
+    table = {}
+    for t in travs:
+        part = np.where(np.arange(len(t)) < len(t) // 2, "train", "test")
+        table[t.name] = {"timestamps": t.timestamps.tolist(), "part": part.tolist()}
+        desc = np.stack([_descriptor(t.image(i)) for i in range(len(t))])
+        (run / "descriptors").mkdir(exist_ok=True)
+        np.savez(run / "descriptors" / f"{t.name}.npz", timestamps=t.timestamps[drop:], descriptors=desc[drop:])
+    (run / "split.json").write_text(json.dumps({"source": "test", "traversals": table}))
+    return run
+
+
+def test_unique_pairs_and_spacing():
+    names = [f"t{i}" for i in range(10)]
+    pairs = unique_pairs(names)
+    assert len(pairs) == 45 == len(set(pairs))
+    assert all(names.index(q) < names.index(d) for q, d in pairs)
+    poses = np.tile(np.eye(4), (11, 1, 1))
+    poses[:, 0, 3] = np.arange(11) * 0.2                     # 0.2 m apart
+    np.testing.assert_array_equal(spaced(poses, np.arange(11), 0.5), [0, 3, 6, 9])
+
+
+def test_evaluate_end_to_end(dataset, tmp_path):
+    root, _ = dataset
+    run = _make_run(tmp_path / "run", open_dataset(root))
+    run2 = _make_run(tmp_path / "run2", open_dataset(root), modality="composite")
+    out = tmp_path / "report"
+    m = evaluate_main({"runs": [str(run), str(run2)], "data": str(root), "out": str(out),
+                       "baselines": ["seqslam", "densevlad"], "seqslam_lengths": [6],
+                       "densevlad": {"vocabulary": 16, "pca_dim": 8, "step": 3, "halve": False},
+                       "train_frames": 15, "dims": [4, 8], "timing_repeats": 1}, log=lambda *a: None)
+    assert len(m["pairs"]) == 3
+    names = set(m["methods"])
+    assert {"appearance", "concat", "SeqSLAM 3 m", "DenseVLAD"} <= names
+    assert set(m["dim_study"]["ours PCA"]) == {"4", "8"}
+    assert all(p["recall@1"] > 0.3 for p in m["dim_study"]["ours PCA"].values())
+    for name, r in m["methods"].items():
+        assert [(p["query"], p["database"]) for p in r["pairs"]] == [tuple(p) for p in m["pairs"]]
+        assert r["mean"]["pairs"] == 3
+        # 30 test queries of 60 frames each, on the same road: far above chance (1 / 30 per place)
+        assert r["mean"]["recall"]["1"] > 0.5, name
+        assert 0 < r["mean"]["ap"] <= 1
+    assert m["methods"]["appearance"]["pairs"][0]["queries"] == 30
+    text = (out / "report.md").read_text()
+    assert "Recall@1 [%] per pair" in text and "nan" not in text.lower()
+    assert (out / "figures" / "retrieval.png").is_file() and (out / "figures" / "dim_study.png").is_file()
+    assert len(list((out / "figures" / "pr").glob("*.png"))) == 3
+    assert json.loads((out / "metrics.json").read_text())["traversals"] == m["traversals"]
+
+
+def test_no_overlap_gives_explicit_row(dataset, tmp_path):
+    root, far = dataset
+    data = tmp_path / "ds"
+    data.mkdir()
+    for t in sorted(root.iterdir()):
+        (data / t.name).symlink_to(t)
+    _write(data / "2015-04-01-10-00-00", 500.0, 1.0, 4, far)      # a road 500 m away
+    run = _make_run(tmp_path / "run", open_dataset(data))
+    m = evaluate_main({"runs": [str(run)], "data": str(data), "out": str(tmp_path / "rep"),
+                       "baselines": [], "timing_repeats": 1}, log=lambda *a: None)
+    rows = m["methods"]["appearance"]["pairs"]
+    far_rows = [r for r in rows if "2015-04-01-10-00-00" in (r["query"], r["database"])]
+    assert len(far_rows) == 3 and all(r["status"] == "no true matches" and r["ap"] is None for r in far_rows)
+    assert m["methods"]["appearance"]["mean"]["pairs"] == 3
+    assert m["methods"]["appearance"]["mean"]["pairs_without_matches"] == 3
+    assert "no true matches" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_missing_descriptors_is_a_clear_error(dataset, tmp_path):
+    root, _ = dataset
+    run = _make_run(tmp_path / "run", open_dataset(root), drop=5)
+    with pytest.raises(DataError, match="no descriptor for 5 of 60 frames"):
+        evaluate_main({"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": []},
+                      log=lambda *a: None)
