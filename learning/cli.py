@@ -1,13 +1,48 @@
 """Command line of the learning stage (registered by structvpr.cli)."""
-from structvpr.errors import NotBuiltYet
 
 
 def register(sub):
-    p = sub.add_parser("train", help="train a descriptor", description="train a descriptor")
-    p.add_argument("--data", required=True, help='dataset folder')
-    p.add_argument("--out", required=True, help='run folder')
-    p.set_defaults(func=_not_built)
+    p = sub.add_parser(
+        "train", help="train a descriptor",
+        description="Train the compound descriptor (margin loss, randomized hard mining, staged: "
+                    "each branch alone, then the compound network) on the traversals of a "
+                    "dataset, split geographically into train / val / test. Writes RUN/model.pt, "
+                    "checkpoints, RUN/split.json, TensorBoard logs and PNG curves.")
+    p.add_argument("--data", required=True, help="dataset folder (traversals with voxel grids)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--config", default="cpu-small",
+                   help="TOML config or a preset name in learning/presets (cpu-small, paper); "
+                        "default cpu-small")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --out (same sampler, optimizer and RNG state)")
+    p.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: the config's, auto = cuda if present)")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.set_defaults(func=_train)
+
+    d = sub.add_parser(
+        "describe", help="descriptors of every frame of a traversal",
+        description="Write RUN/descriptors/<traversal>[.<stage>].npz (timestamps int64, "
+                    "descriptors float32 N x D) with the model of a trained run.")
+    d.add_argument("--run", required=True, help="run folder written by `structvpr train`")
+    d.add_argument("traversal", nargs="+", help="traversal folder(s)")
+    d.add_argument("--stage", choices=["appearance", "structure", "composite"],
+                   help="a staged run's branch trained alone (default: the final model)")
+    d.add_argument("--batch", type=int, default=16, help="frames per forward pass (default 16)")
+    d.add_argument("--device", help="cpu, cuda ... (default cuda when available)")
+    d.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                   help="bf16 runs the convolutions in bfloat16 (fast on CPUs with AMX)")
+    d.set_defaults(func=_describe)
 
 
-def _not_built(args):
-    raise NotBuiltYet("the learning stage is not implemented yet")
+def _train(args):
+    from .config import load_config
+    from .train import train_main
+    config = load_config(args.config, {"device": args.device, "seed": args.seed})
+    train_main(config, args.data, args.out, resume=args.resume)
+
+
+def _describe(args):
+    from .describe import describe
+    for t in args.traversal:
+        describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
+                 precision=args.precision)

@@ -1,0 +1,114 @@
+"""Samples (image, voxel grid, pose) of one split, in memory or read from traversals on disk.
+
+A sample set has `poses` (N, 4, 4), `groups` (N,) (which traversal) and
+`load(indices) -> (images (n, 3, H, W) float32 | None, grids (n, X, Y, Z) float32 | None)`.
+"""
+import glob
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from structvpr.errors import DataError
+
+
+def prepare_image(rgb, crop_bottom, size):
+    """H x W x 3 uint8 -> 3 x h x w float32 in [-0.5, 0.5]: hood rows cut, resized to size=(w, h)."""
+    if crop_bottom:
+        rgb = rgb[:-crop_bottom]
+    w, h = size
+    if rgb.shape[1] != w or rgb.shape[0] != h:
+        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0 - 0.5
+
+
+class MemorySamples:
+    """Samples held as arrays: images (N, 3, H, W) float32 or None, grids (N, X, Y, Z) or None."""
+
+    def __init__(self, poses, groups, images=None, grids=None):
+        self.poses = np.asarray(poses, dtype=np.float64)
+        self.groups = np.asarray(groups)
+        self.images = None if images is None else torch.as_tensor(images, dtype=torch.float32)
+        self.grids = None if grids is None else torch.as_tensor(grids, dtype=torch.float32)
+
+    def __len__(self):
+        return len(self.poses)
+
+    def load(self, indices):
+        idx = torch.as_tensor(np.asarray(indices), dtype=torch.long)
+        return (None if self.images is None else self.images[idx],
+                None if self.grids is None else self.grids[idx])
+
+
+def find_grid_spec(traversal_dir, grid):
+    """The grid spec name in <traversal>/grids/ that is `grid` or starts with it (one match)."""
+    names = sorted(Path(p).stem for p in glob.glob(str(Path(traversal_dir) / "grids" / "*.npz")))
+    if grid in names:
+        return grid
+    hits = [n for n in names if n.startswith(grid)]
+    if len(hits) != 1:
+        raise DataError(Path(traversal_dir) / "grids",
+                        f"grid {grid!r}: {'no' if not hits else 'several'} matching grid file(s) "
+                        f"(have: {', '.join(names) or 'none'}); run `structvpr voxelize` or name "
+                        f"the spec in data.grid")
+    return hits[0]
+
+
+class TraversalSamples:
+    """Frames `frames[t]` of each traversal t: images through Traversal.image, grids through
+    recon.load_grids. Frames without a grid are an error naming the grid file."""
+
+    def __init__(self, traversals, frames, config, images=True, grids=True, grid_shape=None):
+        from recon.grids import load_grids
+        self.config = config
+        self.traversals = list(traversals)
+        self.frames = [np.asarray(f, dtype=np.int64) for f in frames]
+        self.poses = np.concatenate([t.poses[f] for t, f in zip(self.traversals, self.frames)])
+        self.groups = np.concatenate([np.full(len(f), g) for g, f in enumerate(self.frames)])
+        # (traversal, position in its frame list) of every sample
+        self._where = np.concatenate([np.stack([np.full(len(f), g), np.arange(len(f))], 1)
+                                      for g, f in enumerate(self.frames)]).astype(np.int64)
+        self.use_images, self.grid_sets, self._grid_rows = images, [], []
+        if grids:
+            for t, f in zip(self.traversals, self.frames):
+                gs = load_grids(t.path, find_grid_spec(t.path, config.grid))
+                if grid_shape is not None and tuple(gs.spec.shape) != tuple(grid_shape):
+                    raise DataError(gs.path, f"grids are {gs.spec.shape}, the model was trained on "
+                                             f"{tuple(grid_shape)}")
+                row = {int(ts): r for r, ts in enumerate(gs.timestamps)}
+                missing = [int(ts) for ts in t.timestamps[f] if int(ts) not in row]
+                if missing:
+                    raise DataError(gs.path, f"{len(missing)} frame(s) of {t.name} have no grid, "
+                                             f"e.g. timestamp {missing[0]}; voxelize it again")
+                self.grid_sets.append(gs)
+                self._grid_rows.append(np.array([row[int(ts)] for ts in t.timestamps[f]]))
+        self.grid_shape = tuple(self.grid_sets[0].spec.shape) if self.grid_sets else None
+        self._cache = None
+        if config.preload:
+            self._cache = self._read(np.arange(len(self)))
+
+    def __len__(self):
+        return len(self.poses)
+
+    def load(self, indices):
+        indices = np.asarray(indices, dtype=np.int64)
+        if self._cache is not None:
+            return tuple(None if c is None else c[torch.as_tensor(indices)] for c in self._cache)
+        return self._read(indices)
+
+    def _read(self, indices):
+        images = grids = None
+        where = self._where[indices]
+        if self.use_images:
+            images = torch.from_numpy(np.stack([
+                prepare_image(self.traversals[g].image(int(self.frames[g][f])),
+                              self.config.crop_bottom, self.config.image_size)
+                for g, f in where])) if len(where) else None
+        if self.grid_sets:
+            grids = np.zeros((len(where), *self.grid_shape), np.float32)
+            for g in np.unique(where[:, 0]):
+                sel = where[:, 0] == g
+                grids[sel] = self.grid_sets[g].dense(self._grid_rows[g][where[sel, 1]])
+            grids = torch.from_numpy(grids)
+        return images, grids

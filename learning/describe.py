@@ -1,0 +1,77 @@
+"""Descriptors of every frame of a traversal from a trained run (what evaluation consumes)."""
+import contextlib
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from structvpr.config import from_dict
+from structvpr.errors import DataError
+from structvpr.files import atomic_path
+
+from . import checkpoint
+from .config import DataConfig
+from .networks import build_model
+
+STAGES = ("appearance", "structure", "composite")
+
+
+def load_model(run, stage=None, device="cpu"):
+    """(model in eval mode, its checkpoint dict): RUN/model.pt, or RUN/<stage>/best.pt to get
+    the branch networks a staged run trained alone (the appearance- / structure-only rows)."""
+    run = Path(run)
+    if stage is not None and stage not in STAGES:
+        raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+    final = checkpoint.load(run / "model.pt")
+    ck = final if stage is None else checkpoint.load(run / stage / "best.pt")
+    model = build_model(**ck["model_kwargs"])
+    model.load_state_dict(ck["model"])
+    return model.to(device).eval(), {**final, **ck}
+
+
+def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32", log=print):
+    """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
+    of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
+    arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
+    (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 (AMX/oneDNN on
+    a CPU that has it, much faster; descriptors still float32)."""
+    from simworld.traversal import Traversal
+
+    from .data import TraversalSamples
+    t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal)
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    model, ck = load_model(run, stage, device)
+    data = from_dict(DataConfig, {**ck["data"], "preload": False}, f"{run}/model.pt data")
+    if model.uses_grids and ck.get("grid_spec"):
+        data.grid = ck["grid_spec"]
+    samples = TraversalSamples([t], [np.arange(len(t))], data, images=model.uses_images,
+                               grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
+    amp = (torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16"
+           else contextlib.nullcontext())
+    out_list = []
+    with torch.inference_mode(), amp:
+        for s in range(0, len(t), batch):
+            images, grids = samples.load(np.arange(s, min(s + batch, len(t))))
+            d = model(None if images is None else images.to(device),
+                      None if grids is None else grids.to(device))
+            out_list.append(d.float().cpu().numpy())
+    desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
+    if not np.isfinite(desc).all():
+        raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
+    ts = np.asarray(t.timestamps, dtype=np.int64)
+    out = Path(out) if out else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
+    with atomic_path(out) as tmp:
+        np.savez(tmp, timestamps=ts, descriptors=desc.astype(np.float32))
+    log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
+    return ts, desc.astype(np.float32)
+
+
+def read_descriptors(path):
+    """(timestamps, descriptors) of a file that describe() wrote."""
+    try:
+        with np.load(path) as f:
+            return f["timestamps"], f["descriptors"]
+    except (OSError, KeyError, ValueError) as e:
+        raise DataError(path, f"not a descriptor file: {e}") from None

@@ -1,0 +1,332 @@
+"""Training (Section III-B): margin loss on L1 distances, randomized hard mining, balanced
+batches, staged (each branch alone, then the compound network initialised from them).
+
+Run folder:
+  config.toml               the resolved configuration
+  split.json                which frames are train / val / test / gap (eval reuses it)
+  <stage>/last.pt           every checkpoint_every iterations and at the end (atomic)
+  <stage>/best.pt           the best on validation so far (recall@1, then val loss)
+  <stage>/curves.png        loss, validation, k, n, zero-loss fraction
+  tb/                       TensorBoard scalars
+  model.pt                  the final descriptor: the best of the last stage
+Stages: appearance, structure, composite for a staged composite model; otherwise the one modality.
+"""
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from simworld import frames
+from structvpr.config import dumps_toml
+from structvpr.errors import ConfigError, DataError, StructVPRError
+from structvpr.files import write_json, write_text
+
+from . import checkpoint, curves
+from .config import TrainConfig, load_config
+from .losses import LOSSES, item_losses, pair_loss
+from .mining import HardMiner, compose_batch
+from .networks import build_model
+from .pairs import PairIndex
+
+
+class TrainingDiverged(StructVPRError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def device_of(config):
+    if config.device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(config.device)
+
+
+def stages_of(config):
+    if config.modality == "composite" and config.staged:
+        return ["appearance", "structure", "composite"]
+    return [config.modality]
+
+
+def model_kwargs(config, stage):
+    return {"modality": stage, "fusion": config.fusion,
+            "dim_f": (config.dim_f or None) if stage == "composite" else None,
+            "c_f": config.c_f, "depth_s": config.depth_s}
+
+
+def autocast(config, device):
+    """bfloat16 autocast when config.bf16 (AMX / tensor cores: 2-3x faster on this CPU)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16)
+
+
+def describe_samples(model, samples, indices, device, batch=32, amp=None):
+    """Descriptors (len(indices), D) float32 on the CPU, without gradients."""
+    out = []
+    with torch.no_grad(), (amp or torch.autocast(device.type, enabled=False)):
+        for s in range(0, len(indices), batch):
+            images, grids = samples.load(indices[s:s + batch])
+            out.append(model(_to(images, device, model.uses_images),
+                             _to(grids, device, model.uses_grids)).float().cpu())
+    return torch.cat(out) if out else torch.zeros(0, model.dim)
+
+
+def _to(x, device, used):
+    return x.to(device, non_blocking=True) if (used and x is not None) else None
+
+
+def _check_config(config):
+    if config.loss not in LOSSES:
+        raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {config.loss!r}")
+    if config.optimizer not in ("sgd", "adam"):
+        raise ConfigError(f"optimizer must be sgd or adam, got {config.optimizer!r}")
+    for stage in stages_of(config):
+        b = getattr(config, stage).batch_size
+        if b < 3 or b % 3:
+            raise ConfigError(f"{stage}.batch_size must be a positive multiple of 3, got {b}")
+
+
+class Validator:
+    """Recall@1 across traversals (a query's nearest neighbour among the other traversals'
+    samples is correct within positive_m) and the mean loss of fixed random pairs."""
+
+    def __init__(self, samples, config):
+        n = len(samples)
+        self.samples, self.config = samples, config
+        self.idx = np.unique(np.linspace(0, n - 1, min(n, config.val_max_samples)).astype(np.int64))
+        self.pairs = PairIndex(samples.poses[self.idx], samples.groups[self.idx], config.pairs)
+        rng = np.random.default_rng(12345)
+        self.items = None
+        if len(self.pairs.anchors):
+            m = min(256, 4 * len(self.idx))
+            pos, neg = self.pairs.random_positives(rng, m), self.pairs.random_negatives(rng, m)
+            self.items = np.concatenate([np.c_[pos, np.ones(m, np.int64)],
+                                         np.c_[neg, -np.ones(m, np.int64)]])
+        P = samples.poses[self.idx]
+        G = samples.groups[self.idx]
+        self.geo = frames.position_distances(P, P)
+        self.other = G[:, None] != G[None, :]
+        self.has_match = (self.other & (self.geo < config.pairs.positive_m)).any(1)
+
+    def __call__(self, model, device):
+        desc = describe_samples(model, self.samples, self.idx, device,
+                                amp=autocast(self.config, device))
+        out = {"val_recall1": None, "val_loss": None}
+        if self.has_match.any():
+            d = torch.cdist(desc, desc, p=1).numpy()
+            d[~self.other] = np.inf
+            nn = d.argmin(1)
+            hit = self.geo[np.arange(len(nn)), nn] < self.config.pairs.positive_m
+            out["val_recall1"] = float(hit[self.has_match].mean())
+        if self.items is not None and self.config.loss != "triplet":
+            dd = (desc[self.items[:, 0]] - desc[self.items[:, 1]]).abs().sum(1)
+            out["val_loss"] = float(pair_loss(self.config.loss, dd,
+                                              torch.from_numpy(self.items[:, 2]).float(),
+                                              self.config.alpha, self.config.m).mean())
+        return out
+
+    @staticmethod
+    def score(v):
+        """Larger is better: recall first, then low loss."""
+        return (v["val_recall1"] if v["val_recall1"] is not None else -1.0,
+                -v["val_loss"] if v["val_loss"] is not None else 0.0)
+
+
+def _optimizer(config, stage_cfg, params):
+    if config.optimizer == "adam":
+        return torch.optim.Adam(params, lr=stage_cfg.lr, weight_decay=config.weight_decay)
+    return torch.optim.SGD(params, lr=stage_cfg.lr, momentum=0.9, weight_decay=config.weight_decay)
+
+
+def train_stage(stage, config, train, val, run_dir, device, resume=False, init=None, log=print):
+    """Trains one stage to its iteration count (resuming from <stage>/last.pt when asked) and
+    returns the path of its best checkpoint. `init` (stage -> state dict) seeds the branches."""
+    scfg = getattr(config, stage)
+    sdir = Path(run_dir) / stage
+    last_path, best_path = sdir / "last.pt", sdir / "best.pt"
+    pairs = PairIndex(train.poses, train.groups, config.pairs)
+    if pairs.num_positive_pairs == 0:
+        raise DataError(run_dir, f"the training split has no positive pairs (< {config.pairs.positive_m} m "
+                                 f"and < {config.pairs.positive_deg} deg apart, from different "
+                                 f"traversals): need two or more traversals of the same route")
+    validator = Validator(val, config) if val is not None and len(val) else None
+    torch.manual_seed(config.seed)
+    model = build_model(**model_kwargs(config, stage))
+    for name, state in (init or {}).items():
+        getattr(model, name).load_state_dict(state)
+    model.to(device)
+    opt = _optimizer(config, scfg, model.parameters())
+    rng = np.random.default_rng([config.seed, ["appearance", "structure", "composite"].index(stage)])
+    miner = HardMiner(config.mining) if config.mining.enabled else None
+    st = {"it": 0, "best": None, "best_it": None, "history": [], "mining_s": 0.0, "train_s": 0.0,
+          "window": [], "saved_it": None}
+    if resume and last_path.is_file():
+        ck = checkpoint.load(last_path)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        if miner is not None:
+            miner.load_state_dict(ck["miner"])
+        st = ck["state"]
+        log(f"[{stage}] resumed at iteration {st['it']} from {last_path}")
+        if st["it"] >= scfg.iterations:
+            return best_path if best_path.is_file() else last_path
+    from torch.utils.tensorboard import SummaryWriter
+    tb = SummaryWriter(str(Path(run_dir) / "tb" / stage), purge_step=st["it"])
+
+    def save_last():
+        st["saved_it"] = st["it"]
+        checkpoint.save(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                                    "miner": miner.state_dict() if miner else None, "state": st,
+                                    "model_kwargs": model_kwargs(config, stage)})
+        curves.plot(sdir / "curves.png", st["history"], f"{stage} ({run_dir})")
+
+    def embed(indices):
+        return describe_samples(model, train, indices, device, amp=autocast(config, device))
+
+    ncols = 3 if config.loss == "triplet" else 2
+    window = st["window"]  # losses since the last log line (kept across a resume)
+    try:
+        while st["it"] < scfg.iterations:
+            t0 = time.perf_counter()
+            if miner is not None and miner.due():
+                stats = miner.mine(rng, pairs, embed, config.loss, config.alpha, config.m)
+                for key, v in stats.items():
+                    tb.add_scalar(f"mining/{key}", v, st["it"])
+                st["mining_s"] += time.perf_counter() - t0
+            if miner is not None:
+                miner.tick()
+            items = compose_batch(rng, pairs, miner, scfg.batch_size, config.loss)
+            unique, inv = np.unique(items[:, :ncols], return_inverse=True)
+            local = items.copy()
+            local[:, :ncols] = inv.reshape(len(items), ncols)
+            images, grids = train.load(unique)
+            with autocast(config, device):
+                desc = model(_to(images, device, model.uses_images),
+                             _to(grids, device, model.uses_grids))
+            loss = item_losses(config.loss, desc.float(), torch.from_numpy(local).to(device),
+                               config.alpha, config.m).mean()
+            if not torch.isfinite(loss):
+                good = (f"{last_path} (iteration {st['saved_it']})" if st["saved_it"] is not None
+                        else "none written yet")
+                raise TrainingDiverged(f"[{stage}] the loss became {loss.item()} at iteration "
+                                       f"{st['it'] + 1}; training stopped, last good checkpoint: {good}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            st["it"] += 1
+            st["train_s"] += time.perf_counter() - t0
+            window.append(loss.item())
+            it = st["it"]
+            tb.add_scalar("train/loss", window[-1], it)
+            entry = None
+            if it % config.log_every == 0 or it == scfg.iterations:
+                m = miner.last if miner else {}
+                entry = {"it": it, "loss": float(np.mean(window)), "k": m.get("k"), "n": m.get("n"),
+                         "zero_fraction": m.get("zero_fraction"),
+                         "mining_share": st["mining_s"] / max(st["train_s"], 1e-9)}
+                window.clear()
+                log(f"[{stage}] it {it}/{scfg.iterations} loss {entry['loss']:.4f} k {entry['k']} "
+                    f"n {entry['n']} zero-loss {_fmt(entry['zero_fraction'])} "
+                    f"mining {100 * entry['mining_share']:.0f}% "
+                    f"{st['train_s'] / it:.2f} s/it")
+            if validator is not None and (it % config.val_every == 0 or it == scfg.iterations):
+                v = validator(model, device)
+                entry = {**(entry or {"it": it}), **v}
+                for key, x in v.items():
+                    if x is not None:
+                        tb.add_scalar(f"val/{key.removeprefix('val_')}", x, it)
+                log(f"[{stage}] it {it} validation recall@1 {v['val_recall1']} loss {v['val_loss']}")
+                if st["best"] is None or Validator.score(v) > tuple(st["best"]):
+                    st["best"], st["best_it"] = list(Validator.score(v)), it
+                    checkpoint.save(best_path, {"model": model.state_dict(), "val": v, "it": it,
+                                                "model_kwargs": model_kwargs(config, stage)})
+            if entry is not None:
+                st["history"].append(entry)
+            if it % config.checkpoint_every == 0 or it == scfg.iterations:
+                save_last()
+    finally:
+        tb.close()
+    if not best_path.is_file():  # no validation split: the last model is the one
+        checkpoint.save(best_path, {"model": model.state_dict(), "val": None, "it": st["it"],
+                                    "model_kwargs": model_kwargs(config, stage)})
+    log(f"[{stage}] done: {st['it']} iterations in {st['train_s']:.0f} s "
+        f"(mining {100 * st['mining_s'] / max(st['train_s'], 1e-9):.0f}%), best at iteration "
+        f"{st['best_it']}: {best_path}")
+    return best_path
+
+
+def train_samples(config, train, val, run_dir, resume=False, log=print, extra=None):
+    """All stages on sample sets already built (in memory or from disk); writes RUN/model.pt and
+    returns its path. `extra` goes into model.pt (how describe prepares inputs)."""
+    config = config if isinstance(config, TrainConfig) else load_config(config)
+    _check_config(config)
+    run_dir = Path(run_dir)
+    if not resume and any((run_dir / s / "last.pt").exists() for s in stages_of(config)):
+        raise StructVPRError(f"{run_dir} already holds a training run; pass --resume (resume=True) "
+                             f"to continue it or choose another --out")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
+    device = device_of(config)
+    log(f"training on {device}: {len(train)} train samples, {0 if val is None else len(val)} val")
+    best = {}
+    for stage in stages_of(config):
+        init = None
+        if stage == "composite" and best:
+            init = {b: _branch_state(checkpoint.load(best[b])["model"], b) for b in best}
+        best[stage] = train_stage(stage, config, train, val, run_dir, device, resume, init, log)
+    final = checkpoint.load(best[stages_of(config)[-1]])
+    out = run_dir / "model.pt"
+    checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
+    log(f"wrote {out}")
+    return out
+
+
+def _branch_state(state, branch):
+    return {k.removeprefix(branch + "."): v for k, v in state.items() if k.startswith(branch + ".")}
+
+
+def train_main(config, data_dir, run_dir, resume=False, log=print):
+    """`structvpr train`: the dataset's traversals, split geographically, then train_samples."""
+    from simworld.traversal import open_dataset
+
+    from .data import TraversalSamples
+    from .split import assign, dataset_split_config, split_table
+    config = config if isinstance(config, TrainConfig) else load_config(config)
+    _check_config(config)
+    travs = open_dataset(data_dir)
+    if config.data.traversals:
+        names = {t.name for t in travs}
+        unknown = sorted(set(config.data.traversals) - names)
+        if unknown:
+            raise DataError(data_dir, f"no traversal(s) {', '.join(unknown)} in the dataset")
+        travs = [t for t in travs if t.name in config.data.traversals]
+    if not travs:
+        raise DataError(data_dir, "no traversals in the dataset")
+    split_cfg, source = dataset_split_config(data_dir, config.split)
+    labels = assign([t.poses[:, :3, 3] for t in travs], split_cfg)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json(run_dir / "split.json", split_table([t.name for t in travs],
+                                                   [t.timestamps for t in travs], labels, source,
+                                                   split_cfg))
+    uses = stages_of(config)
+    need_images = any(s in ("appearance", "composite") for s in uses)
+    need_grids = any(s in ("structure", "composite") for s in uses)
+    sets = {}
+    for part in ("train", "val"):
+        frames_ = [np.flatnonzero(l == part) for l in labels]
+        keep = [i for i, f in enumerate(frames_) if len(f)]
+        sets[part] = TraversalSamples([travs[i] for i in keep], [frames_[i] for i in keep],
+                                      config.data, need_images, need_grids) if keep else None
+        log(f"{part}: {sum(len(f) for f in frames_)} samples from {len(keep)} traversal(s)")
+    if sets["train"] is None:
+        raise DataError(data_dir, f"the split ({source}) leaves no training samples")
+    return train_samples(config, sets["train"], sets["val"], run_dir, resume, log,
+                         extra={"grid_shape": sets["train"].grid_shape,
+                                "grid_spec": sets["train"].grid_sets[0].spec.name
+                                if sets["train"].grid_sets else None})
+
+
+def _fmt(x):
+    return "-" if x is None else f"{x:.2f}"

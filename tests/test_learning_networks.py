@@ -1,0 +1,108 @@
+"""The networks against Section III-A of the paper: layer counts, channels, pooling, parameter
+counts, fusions, arbitrary input sizes, gradients into both branches."""
+import pytest
+import torch
+
+from learning import build_model
+from learning.networks import FUSIONS, STRUCTURE_DEPTHS
+
+# The paper's channel lists, written out here independently of the code.
+APPEARANCE = [64] * 6 + [128] * 6
+STRUCTURE = [32, 32, 64, 64, 64, 64, 128, 128, 128]
+
+
+def conv_params(channels, in_ch, kernel_volume):
+    total = 0
+    for out in channels:
+        total += in_ch * out * kernel_volume + out
+        in_ch = out
+    return total
+
+
+def count(module):
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_parameter_counts_match_the_paper():
+    m = build_model("composite", "concat")
+    assert count(m.appearance) == conv_params(APPEARANCE, 3, 9) == 998_208
+    assert count(m.structure) == conv_params(STRUCTURE, 1, 27)
+    assert [c.out_channels for c in m.appearance.convs] == APPEARANCE
+    assert [c.out_channels for c in m.structure.convs] == STRUCTURE
+    assert all(c.kernel_size == (3, 3) and c.stride == (1, 1) for c in m.appearance.convs)
+    assert all(c.kernel_size == (3, 3, 3) for c in m.structure.convs)
+    assert count(m) == count(m.appearance) + count(m.structure)  # concat has no parameters
+
+
+@pytest.mark.parametrize("depth", STRUCTURE_DEPTHS)
+def test_structure_depths(depth):
+    s = build_model("structure", depth_s=depth).structure
+    ch = [c.out_channels for c in s.convs]
+    assert len(ch) == depth and ch[:2] == [32, 32] and ch[-1] == 128
+    assert ch == sorted(ch)
+
+
+def test_pooling_after_every_other_layer_from_the_second():
+    m = build_model("composite")
+    sizes = {}
+
+    def record(key):
+        def hook(module, inputs, output):
+            sizes[key] = inputs[0].shape[2:]
+        return hook
+    for branch, net in (("a", m.appearance), ("s", m.structure)):
+        for i, conv in enumerate(net.convs):
+            conv.register_forward_hook(record((branch, i)))
+    m(torch.rand(1, 3, 128, 128), torch.rand(1, 64, 64, 32))
+    for i in range(12):  # layers 1, 2 at full size; pooled after 2, 4, 6, ...
+        assert tuple(sizes[("a", i)]) == (128 >> (i // 2),) * 2
+    for i in range(9):
+        assert tuple(sizes[("s", i)]) == (64 >> (i // 2), 64 >> (i // 2), 32 >> (i // 2))
+
+
+def test_max_pool_in_appearance_and_average_pool_in_structure():
+    m = build_model("composite")
+    assert m.appearance.pool.__name__ == "max_pool2d"
+    assert m.structure.pool.__name__ == "avg_pool3d"
+
+
+@pytest.mark.parametrize("fusion,dim_f,dim", [("concat", None, 256), ("weighted", None, 256),
+                                              ("linear", 64, 64), ("linear", None, 256),
+                                              ("mlp", None, 256), ("mlp", 32, 32)])
+def test_fusion_output_sizes(fusion, dim_f, dim):
+    m = build_model("composite", fusion, dim_f=dim_f)
+    out = m(torch.rand(2, 3, 48, 64), torch.rand(2, 32, 32, 16))
+    assert out.shape == (2, dim) and m.dim == dim
+
+
+def test_c_f_256_and_single_modalities():
+    m = build_model("composite", c_f=256)
+    assert m(torch.rand(1, 3, 32, 32), torch.rand(1, 16, 16, 8)).shape == (1, 512)
+    a = build_model("appearance")
+    assert a.structure is None and a(torch.rand(3, 3, 40, 30), None).shape == (3, 128)
+    s = build_model("structure")
+    assert s.appearance is None and s(None, torch.rand(3, 20, 20, 10)).shape == (3, 128)
+    with pytest.raises(ValueError):
+        build_model("composite", "concat", dim_f=64)  # concat cannot change the size
+
+
+@pytest.mark.parametrize("img,grid", [((37, 53), (10, 12, 5)), ((1, 1), (1, 1, 1)), ((240, 320), (96, 96, 48))])
+def test_arbitrary_input_sizes(img, grid):
+    m = build_model("composite")
+    with torch.no_grad():
+        out = m(torch.rand(1, 3, *img), torch.rand(1, *grid))
+    assert out.shape == (1, 256) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_gradients_reach_both_branches(fusion):
+    torch.manual_seed(0)
+    m = build_model("composite", fusion, dim_f=32 if fusion in ("linear", "mlp") else None)
+    a, b = m(torch.rand(2, 3, 32, 32), torch.rand(2, 16, 16, 8)).split(1)
+    (a - b).abs().sum().backward()
+    for name, p in m.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+    for branch in (m.appearance, m.structure):
+        assert branch.convs[0].weight.grad.abs().sum() > 0
+    if fusion == "weighted":
+        assert (m.w.grad != 0).all()

@@ -1,0 +1,114 @@
+"""Training on in-memory toy places: a tiny model overfits, resume continues identically, a NaN
+loss stops training and keeps the last good checkpoint, bad splits are refused."""
+import numpy as np
+import pytest
+import torch
+
+from learning import build_model, checkpoint, load_model
+from learning.config import StageConfig, TrainConfig
+from learning.data import MemorySamples
+from learning.losses import pair_loss
+from learning.mining import MiningConfig
+from learning.toy import toy_samples
+from learning.train import TrainingDiverged, describe_samples, train_samples
+from learning.pairs import PairIndex
+from structvpr.errors import DataError, StructVPRError
+
+
+def small_config(**kw):
+    base = dict(optimizer="adam", bf16=True, log_every=5, val_every=10, checkpoint_every=10,
+                mining=MiningConfig(k_start=16, k_max=32, n_start=16),
+                appearance=StageConfig(20, 12, 2e-3), structure=StageConfig(20, 12, 2e-3),
+                composite=StageConfig(20, 12, 1e-3))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def quiet(*a):
+    pass
+
+
+def all_pairs_loss(model, samples):
+    """Mean margin loss over every labelled pair, and mean positive / negative distances."""
+    desc = describe_samples(model, samples, np.arange(len(samples)), torch.device("cpu"))
+    pairs = PairIndex(samples.poses, samples.groups)
+    n = np.arange(len(samples))
+    i, j = np.nonzero(np.triu(pairs.labels(n[:, None], n[None]) != 0))
+    y = pairs.labels(i, j)
+    d = (desc[i] - desc[j]).abs().sum(1)
+    loss = pair_loss("margin", d, torch.from_numpy(y).float(), 0.3, 1.0).mean().item()
+    return loss, d[y == 1].mean().item(), d[y == -1].mean().item()
+
+
+def test_tiny_model_overfits_tiny_set(tmp_path):
+    train = toy_samples(traversals=2, length_m=40, seed=0)
+    cfg = small_config(staged=False, composite=StageConfig(40, 12, 1e-3))
+    torch.manual_seed(cfg.seed)  # the initial weights train_samples starts from
+    before, _, _ = all_pairs_loss(build_model("composite"), train)
+    path = train_samples(cfg, train, None, tmp_path / "run", log=quiet)
+    model, _ = load_model(tmp_path / "run")
+    after, d_pos, d_neg = all_pairs_loss(model, train)
+    assert after < 0.5 * before
+    assert d_pos < 0.5 * d_neg
+    assert path.name == "model.pt" and (tmp_path / "run" / "composite" / "curves.png").stat().st_size > 0
+    assert any((tmp_path / "run" / "tb").rglob("events.*"))
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resume_continues_identically(tmp_path):
+    train = toy_samples(traversals=2, length_m=40, seed=0)
+    val = toy_samples(traversals=2, length_m=25, seed=1)
+    cfg = small_config(modality="structure", structure=StageConfig(30, 12, 2e-3), val_every=10,
+                       mining=MiningConfig(k_start=12, k_max=40, n_start=7, k_growth=1.3))
+    train_samples(cfg, train, val, tmp_path / "a", log=quiet)
+
+    def stop_at_25(msg):
+        if "it 25/" in msg:
+            raise Interrupt()
+    with pytest.raises(Interrupt):
+        train_samples(cfg, train, val, tmp_path / "b", log=stop_at_25)
+    assert checkpoint.load(tmp_path / "b" / "structure" / "last.pt")["state"]["it"] == 20
+    with pytest.raises(StructVPRError, match="resume"):  # nothing overwritten without --resume
+        train_samples(cfg, train, val, tmp_path / "b", log=quiet)
+    train_samples(cfg, train, val, tmp_path / "b", resume=True, log=quiet)
+    a = checkpoint.load(tmp_path / "a" / "structure" / "last.pt")
+    b = checkpoint.load(tmp_path / "b" / "structure" / "last.pt")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert a["miner"]["k"] == b["miner"]["k"] and a["miner"]["n"] == b["miner"]["n"]
+    assert np.array_equal(a["miner"]["pool"], b["miner"]["pool"])
+    strip = lambda h: [{k: v for k, v in e.items() if k != "mining_share"} for e in h]  # noqa: E731
+    assert strip(a["state"]["history"]) == strip(b["state"]["history"])
+
+
+class NaNAfter(MemorySamples):
+    """Samples whose images turn NaN after `calls` loads: the loss becomes NaN mid-training."""
+
+    def __init__(self, base, calls):
+        super().__init__(base.poses, base.groups, base.images, base.grids)
+        self.calls = calls
+
+    def load(self, indices):
+        self.calls -= 1
+        images, grids = super().load(indices)
+        return (images * float("nan") if self.calls < 0 else images), grids
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    base = toy_samples(traversals=2, length_m=40, seed=0)
+    cfg = small_config(modality="appearance", mining=MiningConfig(enabled=False),
+                       appearance=StageConfig(50, 12, 1e-3))
+    with pytest.raises(TrainingDiverged, match=r"iteration 15;.*last.pt \(iteration 10\)"):
+        train_samples(cfg, NaNAfter(base, 14), None, tmp_path / "run", log=quiet)
+    ck = checkpoint.load(tmp_path / "run" / "appearance" / "last.pt")
+    assert ck["state"]["it"] == 10
+    assert all(torch.isfinite(v).all() for v in ck["model"].values())
+
+
+def test_a_split_without_positive_pairs_is_refused(tmp_path):
+    far = toy_samples(traversals=1, length_m=60, spacing_m=6.0, seed=0)  # frames 6 m apart
+    with pytest.raises(DataError, match="no positive pairs"):
+        train_samples(small_config(modality="appearance"), far, None, tmp_path / "run", log=quiet)
