@@ -1,14 +1,50 @@
 """Command line of the simworld stage (registered by structvpr.cli)."""
-from structvpr.errors import NotBuiltYet
+import argparse
+
+from structvpr.errors import ConfigError
+
+
+def _resolution(text):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}") from None
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(f"resolution {text}: width and height must be even and >= 16 (Bayer)")
+    return (w, h)
 
 
 def register(sub):
-    p = sub.add_parser("generate", help="render traversals of one world under a list of conditions", description="render traversals of one world under a list of conditions")
-    p.add_argument("--world", required=True, help='world recipe, e.g. scenes/worlds/tiny.toml')
-    p.add_argument("--conditions", required=True, help='comma-separated condition presets from scenes/conditions.toml')
-    p.add_argument("--out", required=True, help='dataset folder')
-    p.set_defaults(func=_not_built)
+    p = sub.add_parser(
+        "generate", help="render traversals of one world under a list of conditions",
+        description="Drive the route of a procedural world once per condition and write each drive as a "
+                    "RobotCar-layout traversal (stereo images, INS/VO poses, tags; GT depth, transient "
+                    "masks and meta under sim/). Resumable: run the same command again after a kill. "
+                    "Writes <out>/world.toml and <out>/contact_sheet.png.",
+        epilog="Condition presets live in scenes/conditions.toml; compose them with '+', e.g. "
+               "winter-snow+night. Repeat a preset to get another traversal of it a week later.")
+    p.add_argument("--world", required=True, help="world recipe, e.g. scenes/worlds/tiny.toml (or a name: tiny, default)")
+    p.add_argument("--conditions", required=True,
+                   help="comma-separated condition presets from scenes/conditions.toml, e.g. summer-sun,night,winter-snow")
+    p.add_argument("--out", required=True, help="dataset folder (one world per folder)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--frames", type=int, help="frames per traversal, evenly spaced over the distance driven")
+    g.add_argument("--spacing", type=float, help="metres between frames (default 1.0)")
+    p.add_argument("--distance", type=float, help="metres to drive (default: one lap of the route)")
+    p.add_argument("--resolution", type=_resolution, default=(640, 480), help="WIDTHxHEIGHT (default 640x480; RobotCar is 1280x960)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the drives (lane offset, speed, stops, noise); "
+                                                       "the world's own seed is in its recipe (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes, one renderer each (default 1)")
+    p.add_argument("--no-depth", action="store_true", help="skip ground-truth depth and masks")
+    p.add_argument("--no-contact-sheet", action="store_true", help="skip the contact sheet")
+    p.set_defaults(func=_generate)
 
 
-def _not_built(args):
-    raise NotBuiltYet("the simworld stage is not implemented yet")
+def _generate(args):
+    from .generate import GenerateConfig, main
+    conds = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    if not conds:
+        raise ConfigError("--conditions: give at least one condition preset")
+    main(GenerateConfig(world=args.world, conditions=conds, out=args.out, frames=args.frames, spacing=args.spacing,
+                        distance=args.distance, resolution=args.resolution, seed=args.seed, workers=args.workers,
+                        depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))

@@ -1,0 +1,132 @@
+"""Conditions: named presets in `scenes/conditions.toml`, composable with "+" ("winter+snow+night").
+
+A condition fixes the season, the date and time (hence the sun), the sky, the weather, camera
+effects and structural changes. It never changes the permanent world: that comes from the
+recipe's seed alone. Dates carry the season and times the light, so the RobotCar-style folder
+name of a traversal (`YYYY-MM-DD-HH-MM-SS`) says what it shows.
+"""
+import dataclasses
+import datetime as dt
+import math
+import tomllib
+
+from structvpr import config as _config
+from structvpr.errors import ConfigError
+
+from .recipe import REPO
+
+PRESETS = REPO / "scenes" / "conditions.toml"
+SEASONS = ("spring", "summer", "autumn", "winter")
+OXFORD_LAT, OXFORD_LON = 51.75, -1.26
+
+
+@dataclasses.dataclass
+class Structural:
+    roadworks: int = 0            # roadworks sites (barriers, cones, a fenced pit) along the route
+    moved_cars: float = 0.0       # fraction of parking slots whose occupancy flips
+    scaffolding: int = 0          # buildings wrapped in scaffolding
+    replaced_buildings: int = 0   # buildings replaced by a different one
+
+
+@dataclasses.dataclass
+class Condition:
+    name: str = "summer-sun"
+    season: str = "summer"
+    date: str = "2015-06-16"      # YYYY-MM-DD
+    time: str = "12:30:00"        # local solar time HH:MM:SS
+    sky: str = "clear"            # clear | overcast
+    rain: float = 0.0             # 0..1: wet road sheen, streaks
+    snowfall: float = 0.0         # 0..1: falling flakes
+    snow_cover: float = 0.0       # 0..1: snow on horizontal surfaces
+    fog: float = 0.0              # 0..1: 0 none, 1 visibility of about 30 m
+    exposure: float = 0.0         # EV shift of the camera (negative: under-exposed)
+    noise: float = 0.01           # sensor noise standard deviation (0..1 intensity)
+    motion_blur: float = 0.0      # shutter time in seconds (blur grows with speed)
+    flare: bool = True            # glare and ghosts when the sun is in or near the view
+    lamps: str = "auto"           # auto (on when the sun is down) | on | off
+    headlights: str = "auto"
+    tags: list[str] = dataclasses.field(default_factory=list)
+    structural: Structural = dataclasses.field(default_factory=Structural)
+
+    def __post_init__(self):
+        if self.season not in SEASONS:
+            raise ConfigError(f"condition {self.name}: season {self.season!r} is not one of {', '.join(SEASONS)}")
+        if self.sky not in ("clear", "overcast"):
+            raise ConfigError(f"condition {self.name}: sky {self.sky!r} is not clear or overcast")
+        try:
+            self.when()
+        except ValueError as e:
+            raise ConfigError(f"condition {self.name}: date/time {self.date} {self.time}: {e}") from None
+
+    def when(self):
+        return dt.datetime.strptime(f"{self.date} {self.time}", "%Y-%m-%d %H:%M:%S")
+
+    def sun(self):
+        """(azimuth from north towards east, elevation), radians, at Oxford on the condition's date and time."""
+        return sun_position(self.when(), OXFORD_LAT)
+
+    @property
+    def night(self):
+        return self.sun()[1] < math.radians(-4)
+
+    def lamps_on(self):
+        return self.lamps == "on" or (self.lamps == "auto" and self.sun()[1] < math.radians(3))
+
+    def headlights_on(self):
+        return self.headlights == "on" or (self.headlights == "auto" and (self.sun()[1] < math.radians(3) or self.fog > 0.5))
+
+
+def sun_position(when, lat_deg):
+    """Solar azimuth and elevation from the day of year and local solar time (standard
+    declination and hour-angle formulas; good to about a degree)."""
+    doy = when.timetuple().tm_yday
+    decl = math.radians(-23.44) * math.cos(2 * math.pi / 365 * (doy + 10))
+    hours = when.hour + when.minute / 60 + when.second / 3600
+    ha = math.radians(15 * (hours - 12))
+    lat = math.radians(lat_deg)
+    sin_el = math.sin(lat) * math.sin(decl) + math.cos(lat) * math.cos(decl) * math.cos(ha)
+    el = math.asin(max(-1, min(1, sin_el)))
+    az = math.atan2(-math.sin(ha) * math.cos(decl),
+                    math.cos(lat) * math.sin(decl) - math.sin(lat) * math.cos(decl) * math.cos(ha))
+    return az % (2 * math.pi), el
+
+
+def presets(path=PRESETS):
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: condition presets not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def _merge(a, b):
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+def get(spec, path=PRESETS):
+    """A Condition from "name" or "name+name+..." (later presets override earlier ones; tags add up)."""
+    table = presets(path)
+    data, tags = {}, []
+    for name in spec.split("+"):
+        if name not in table:
+            raise ConfigError(f"{path}: no condition preset {name!r}; known: {', '.join(sorted(table))}")
+        entry = dict(table[name])
+        tags += [t for t in entry.pop("tags", []) if t not in tags]
+        data = _merge(data, entry)
+    data.update(name=spec, tags=tags)
+    return _config.from_dict(Condition, data, f"{path}[{spec}]")
+
+
+def start_time(condition, repeat=0):
+    """When the `repeat`-th drive under a condition starts (UTC): repeats are a week apart, as
+    RobotCar's drives were, so the date keeps the season."""
+    return (condition.when() + dt.timedelta(days=7 * repeat)).replace(tzinfo=dt.timezone.utc)
+
+
+def folder_name(condition, repeat=0):
+    """RobotCar-style traversal name YYYY-MM-DD-HH-MM-SS."""
+    return start_time(condition, repeat).strftime("%Y-%m-%d-%H-%M-%S")

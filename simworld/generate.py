@@ -1,0 +1,238 @@
+"""`structvpr generate`: traversals of one world under a list of conditions.
+
+    from simworld.generate import GenerateConfig, main
+    main(GenerateConfig(world="tiny", conditions=["summer-sun", "night"], frames=100,
+                        resolution=(320, 240), out="out/tiny", workers=2))
+
+Each traversal is one drive of the route (or `distance` metres of it) by the simulated
+vehicle, its lane offset, speed and stops drawn from the traversal's seed, rendered in stereo
+and written through `simworld.traversal` in the RobotCar layout. Traversals render in
+parallel processes (one EGL renderer each); a killed run resumes where it stopped.
+"""
+import dataclasses
+import multiprocessing
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from structvpr import config as _config
+from structvpr.errors import ConfigError, DataError
+from structvpr.files import write_text
+
+from . import __version__
+from . import conditions as C
+from . import recipe as Rc
+
+
+@dataclasses.dataclass
+class GenerateConfig:
+    world: str = "tiny"                       # recipe path or name in scenes/worlds
+    conditions: list[str] = dataclasses.field(default_factory=lambda: ["summer-sun", "winter-snow"])
+    out: str = "out/dataset"
+    frames: int | None = None                 # frames per traversal, spread over `distance`
+    spacing: float | None = None              # or: metres between frames (default 1.0)
+    distance: float | None = None             # metres driven (default: one lap of the route)
+    resolution: tuple[int, int] = (640, 480)
+    seed: int = 0                             # traversal seeds (lane, speed, stops, noise); world seed is the recipe's
+    workers: int = 1
+    depth: bool = True                        # ground-truth depth and transient masks under sim/
+    contact_sheet: bool = True
+    quiet: bool = False
+
+
+@dataclasses.dataclass
+class Job:
+    condition: str
+    repeat: int       # n-th traversal of the same condition: a week later
+    name: str
+    seed: int
+
+
+def plan(cfg):
+    """The traversals to write: (condition, repeat, folder name, seed), in order."""
+    jobs = []
+    for spec in cfg.conditions:
+        cond = C.get(spec)
+        k = 0  # a repeated condition (or one with the same date and time) drives a week later
+        while any(j.name == C.folder_name(cond, k) for j in jobs):
+            k += 1
+        jobs.append(Job(spec, k, C.folder_name(cond, k), zlib.crc32(f"{cfg.seed}:{spec}:{k}".encode())))
+    return jobs
+
+
+def drive_plan(world, cfg, job):
+    """Lane offset, speed, stops, start and frame spacing of one traversal (from its seed)."""
+    rng = np.random.default_rng([job.seed, 3])
+    route0 = world.route()
+    distance = cfg.distance if cfg.distance is not None else route0.length
+    if cfg.frames is not None:
+        n, spacing = cfg.frames, distance / cfg.frames
+    else:
+        spacing = cfg.spacing or 1.0
+        n = int(distance / spacing)
+    if n < 1:
+        raise ConfigError(f"no frames: distance {distance} m with spacing {spacing} m")
+    # stops at the route's corners (traffic lights), each with a coin flip and a wait
+    corners_s = [route0.project(c)[0] - world.road_half_width - 2.0 for c in world.route_corners]
+    stops = [(float(s % route0.length), float(rng.uniform(2, 8))) for s in corners_s if rng.random() < 0.5]
+    stops = [(s, w) for s, w in stops if 5.0 < s < distance]
+    return dict(lane_offset=float(rng.uniform(-0.4, 0.4)), speed=float(rng.uniform(6.0, 10.0)),
+                start=float(rng.uniform(0.0, 1.5)), stops=stops, frames=n, spacing=float(spacing))
+
+
+def render_traversal(recipe_path, cfg, job, world=None, progress=None):
+    """Drives and renders one traversal; resumes a partial one. Returns its summary."""
+    from . import frames
+    from . import world as W
+    from .render import StereoRenderer, intrinsics
+    from .traversal import Traversal
+    from .vehicle import Vehicle
+
+    recipe = Rc.load(recipe_path)
+    world = world or W.build(recipe)
+    cond = C.get(job.condition)
+    dp = drive_plan(world, cfg, job)
+    width, height = cfg.resolution
+    path = Path(cfg.out) / job.name
+    meta = dict(generator=f"simworld {__version__}", world=recipe.name, world_seed=recipe.seed,
+                traversal_seed=job.seed, condition=dataclasses.asdict(cond), drive=dp, hfov_deg=66.0,
+                camera_height=1.5)
+    w = Traversal.create(path, K=intrinsics(width, height), image_size=(width, height), baseline=0.24,
+                         tags=cond.tags, origin=recipe.origin, utm_zone=recipe.utm_zone, sim_meta=meta, resume=True)
+    done = w.num_frames
+    t0_us = int(C.start_time(cond, job.repeat).timestamp()) * frames.US_PER_S
+    summary = dict(name=job.name, condition=job.condition, frames=dp["frames"], resumed_at=done)
+    if done >= dp["frames"] or w.complete:
+        w.close()
+        summary["seconds"] = 0.0
+        return summary
+    route = world.route(dp["lane_offset"])
+    vehicle = Vehicle(route, dp["start"], dp["speed"], dp["stops"])
+    renderer = StereoRenderer(world, cond, width, height, seed=job.seed)
+    t = time.time()
+    try:
+        for i, (ts, T, v, yaw_rate, _) in enumerate(vehicle.drive(dp["frames"], dp["spacing"])):
+            if i < done:  # resume: the drive is deterministic, skip what was written
+                continue
+            out = renderer.render(T, frame=i, speed=v, yaw_rate=yaw_rate)
+            w.append(t0_us + int(round(ts * frames.US_PER_S)), T, out["left"], out["right"],
+                     depth=(out["depth_left"], out["depth_right"]) if cfg.depth else None,
+                     masks={"transient": (out["mask_left"], out["mask_right"])} if cfg.depth else None)
+            if progress:
+                progress(job.name, i + 1, dp["frames"], time.time() - t)
+    finally:
+        renderer.close()
+        vehicle.close()
+    w.close()
+    summary["seconds"] = time.time() - t
+    return summary
+
+
+def _worker(args):
+    recipe_path, cfg, jobs, queue = args
+    from . import world as W
+    world = W.build(Rc.load(recipe_path))
+    out = []
+    for job in jobs:
+        out.append(render_traversal(recipe_path, cfg, job, world,
+                                    progress=lambda *a: queue.put(a)))
+    return out
+
+
+def main(config=None, **overrides):
+    """Generates the dataset of `config` (a GenerateConfig, a TOML path or None for defaults,
+    updated by keyword overrides). Returns a summary dict; writes `<out>/world.toml`, the
+    traversals and `<out>/contact_sheet.png`."""
+    cfg = config if isinstance(config, GenerateConfig) else _config.load(GenerateConfig, config)
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    recipe_path = Rc.resolve(cfg.world)
+    recipe = Rc.load(recipe_path)
+    out = Path(cfg.out)
+    jobs = plan(cfg)
+    _write_world(out, recipe)
+    log = (lambda *a: None) if cfg.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    log(f"generate: world {recipe.name} ({recipe_path}), {len(jobs)} traversals -> {out}")
+    t0 = time.time()
+    last = {}
+
+    def progress(name, i, n, secs):
+        if i == n or i - last.get(name, 0) >= max(1, n // 10):
+            last[name] = i
+            log(f"  {name}: {i}/{n} frames, {i / max(secs, 1e-9):.1f} pairs/s")
+
+    workers = max(1, min(cfg.workers, len(jobs)))
+    if workers == 1:
+        from . import world as W
+        world = W.build(recipe)
+        results = [render_traversal(recipe_path, cfg, j, world, progress) for j in jobs]
+    else:
+        ctx = multiprocessing.get_context("spawn")  # fresh processes: one EGL context each
+        with ctx.Manager() as manager:
+            queue = manager.Queue()
+            chunks = [jobs[k::workers] for k in range(workers)]
+            with ctx.Pool(workers) as pool:
+                pending = pool.map_async(_worker, [(recipe_path, cfg, c, queue) for c in chunks])
+                while not pending.ready() or not queue.empty():
+                    try:
+                        progress(*queue.get(timeout=0.2))
+                    except Exception:  # queue.Empty
+                        pass
+                results = [r for chunk in pending.get() for r in chunk]
+    summary = dict(dataset=str(out), world=recipe.name, traversals=results, seconds=time.time() - t0,
+                   frames=sum(r["frames"] for r in results))
+    if cfg.contact_sheet:
+        summary["contact_sheet"] = str(contact_sheet(out, [j.name for j in jobs]))
+    log(f"generate: wrote {len(results)} traversals, {summary['frames']} stereo frames in "
+        f"{summary['seconds']:.1f} s to {out}")
+    for r in results:
+        log(f"  {r['name']}  {r['condition']:<20} {r['frames']} frames"
+            + (f" (resumed at {r['resumed_at']})" if r["resumed_at"] else ""))
+    if cfg.contact_sheet:
+        log(f"  contact sheet: {summary['contact_sheet']}")
+    return summary
+
+
+def _write_world(out, recipe):
+    """`<out>/world.toml`: the recipe as generated from (every key, defaults included) and the
+    generator version. A dataset holds one world: a different recipe is refused."""
+    text = (f"# generated by simworld {__version__}\n"
+            + _config.dumps_toml(dict(_config.to_dict(recipe), generator={"version": __version__})))
+    path = out / "world.toml"
+    if path.exists() and path.read_text() != text:
+        raise DataError(path, "this dataset was generated from a different world recipe (or generator "
+                              "version); use another --out")
+    write_text(path, text)
+
+
+def contact_sheet(out, names, places=6, thumb_width=240):
+    """A PNG grid: a row per traversal, a column per place (the frames nearest to evenly spaced
+    positions of the first traversal), so a person sees the same places under every condition."""
+    import cv2
+    from .traversal import Traversal
+    trs = [Traversal.open(Path(out) / n) for n in names]
+    ref = trs[0].poses[:, :3, 3]
+    picks = np.linspace(0, len(ref) - 1, min(places, len(ref))).round().astype(int)
+    W, H = trs[0].image_size
+    th = int(thumb_width * H / W)
+    label_w = 200
+    rows = []
+    for t in trs:
+        P = t.poses[:, :3, 3]
+        cells = []
+        for p in picks:
+            i = int(np.argmin(np.linalg.norm(P - ref[p], axis=1)))
+            cells.append(cv2.resize(t.image(i), (thumb_width, th), interpolation=cv2.INTER_AREA))
+        label = np.full((th, label_w, 3), 255, np.uint8)
+        cond = t.sim_meta.get("condition", {}).get("name", "") if t.has_sim else ""
+        cv2.putText(label, t.name, (6, th // 2 - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(label, cond, (6, th // 2 + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 160), 1, cv2.LINE_AA)
+        rows.append(np.concatenate([label] + cells, 1))
+    sheet = np.concatenate(rows, 0)
+    path = Path(out) / "contact_sheet.png"
+    from structvpr.files import atomic_path
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return path
