@@ -1,17 +1,65 @@
 """Command line of the recon stage (registered by structvpr.cli)."""
-from structvpr.errors import NotBuiltYet
+from structvpr.config import load
+
+from .reconstruct import BACKENDS, ReconstructConfig
+from .reconstruct import main as reconstruct_main
+from .submaps import VoxelizeConfig
+from .submaps import main as voxelize_main
+from .voxelize import KINDS
 
 
 def register(sub):
-    p = sub.add_parser("reconstruct", help="point cloud and poses of one traversal", description="point cloud and poses of one traversal")
-    p.add_argument("traversal", help='traversal folder')
-    p.add_argument("--backend", default='stereo-dso', help='stereo-dso | colmap-known | colmap-sfm | dso-external')
-    p.set_defaults(func=_not_built)
-    p = sub.add_parser("voxelize", help="one voxel grid per frame of one traversal", description="one voxel grid per frame of one traversal")
-    p.add_argument("traversal", help='traversal folder')
-    p.add_argument("--grid", default='bo', help='bo | so | ptc')
-    p.set_defaults(func=_not_built)
+    p = sub.add_parser("reconstruct", help="point cloud and poses of one traversal",
+                       description="Point cloud and poses of one traversal, written to "
+                                   "TRAVERSAL/recon/BACKEND/ (points.npz, poses.npz, report.json with "
+                                   "accuracy against the simulator's ground truth). A finished run is "
+                                   "kept; an interrupted one resumes.")
+    p.add_argument("traversal", help="traversal folder")
+    p.add_argument("--backend", choices=BACKENDS,
+                   help="stereo-dso (default, native semi-dense stereo VO) | colmap-known (SIFT + "
+                        "triangulation with the traversal's poses) | colmap-sfm (incremental mapping, "
+                        "Sim(3)-aligned) | dso-external (an installed stereo DSO binary)")
+    p.add_argument("--config", help="TOML file with ReconstructConfig keys ([stereo_dso], [colmap] tables)")
+    p.add_argument("--frames", type=int, help="use only the first N frames")
+    p.add_argument("--dso-binary", help="dso-external: the executable (default $DSO_BINARY)")
+    p.add_argument("--overwrite", action="store_true", default=None, help="redo a finished reconstruction")
+    p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
+    p.set_defaults(func=_reconstruct)
+
+    p = sub.add_parser("voxelize", help="one voxel grid per frame of one traversal",
+                       description="One voxel grid per frame: the points of the last N keyframes in "
+                                   "a box at the camera (z along gravity, x along its heading), "
+                                   "written sparse to TRAVERSAL/grids/<spec>.npz with a PNG of a few "
+                                   "submaps. Empty submaps are valid and flagged.")
+    p.add_argument("traversal", help="traversal folder")
+    p.add_argument("--grid", choices=KINDS,
+                   help="bo binary occupancy (default) | so soft occupancy (trilinear) | ptc point count")
+    p.add_argument("--box", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="box size in metres, forward x right x down (default 40 40 20)")
+    p.add_argument("--shape", type=int, nargs=3, metavar=("NX", "NY", "NZ"),
+                   help="voxels per axis (default 96 96 48)")
+    p.add_argument("--keyframes", type=int, help="N: keyframes per submap (default 10)")
+    p.add_argument("--source", help="reconstruction backend to read (default stereo-dso) or 'gt' for "
+                                    "the simulator's ground-truth structure")
+    p.add_argument("--config", help="TOML file with VoxelizeConfig keys")
+    p.add_argument("--overwrite", action="store_true", default=None, help="redo existing grids")
+    p.add_argument("--no-preview", dest="preview", action="store_false", default=None,
+                   help="do not write the PNG of submaps")
+    p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
+    p.set_defaults(func=_voxelize)
 
 
-def _not_built(args):
-    raise NotBuiltYet("the recon stage is not implemented yet")
+def _reconstruct(args):
+    cfg = load(ReconstructConfig, args.config, dict(
+        traversal=args.traversal, backend=args.backend, frames=args.frames,
+        dso_binary=args.dso_binary, overwrite=args.overwrite, quiet=args.quiet))
+    reconstruct_main(cfg)
+
+
+def _voxelize(args):
+    cfg = load(VoxelizeConfig, args.config, dict(
+        traversal=args.traversal, kind=args.grid, box=args.box, shape=args.shape,
+        keyframes=args.keyframes, source=args.source, overwrite=args.overwrite,
+        preview=args.preview, quiet=args.quiet))
+    path = voxelize_main(cfg)
+    print(path)

@@ -1,0 +1,77 @@
+"""What every backend writes to `<traversal>/recon/<backend>/`: points with their observing keyframe,
+estimated poses per frame, and a quality report.
+
+    points.npz   xyz (P, 3) float32 world metres; keyframe (P,) int32 frame index of the keyframe
+                 that observed each point, ascending
+    poses.npz    timestamps (F,) int64 us; poses (F, 4, 4) float64 camera-to-world; valid (F,) bool
+                 (False where tracking was lost); keyframes (K,) int32 frame indices, ascending
+    report.json  quality report (recon.quality)
+"""
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from structvpr.errors import DataError
+from structvpr.files import atomic_path, write_json
+
+
+@dataclasses.dataclass
+class Reconstruction:
+    xyz: np.ndarray
+    keyframe: np.ndarray
+    timestamps: np.ndarray
+    poses: np.ndarray
+    valid: np.ndarray
+    keyframes: np.ndarray
+
+    def __post_init__(self):
+        self.xyz = np.asarray(self.xyz, np.float32).reshape(-1, 3)
+        self.keyframe = np.asarray(self.keyframe, np.int32).ravel()
+        order = np.argsort(self.keyframe, kind="stable")
+        self.xyz, self.keyframe = self.xyz[order], self.keyframe[order]
+        self.timestamps = np.asarray(self.timestamps, np.int64)
+        self.poses = np.asarray(self.poses, np.float64).reshape(-1, 4, 4)
+        self.valid = np.asarray(self.valid, bool)
+        self.keyframes = np.unique(np.asarray(self.keyframes, np.int32))
+        n = len(self.timestamps)
+        if len(self.poses) != n or len(self.valid) != n or len(self.xyz) != len(self.keyframe):
+            raise ValueError("reconstruction arrays disagree in length")
+
+    def points_between(self, first, last):
+        """World points observed by keyframes with frame index in [first, last]."""
+        lo = np.searchsorted(self.keyframe, first, side="left")
+        hi = np.searchsorted(self.keyframe, last, side="right")
+        return self.xyz[lo:hi]
+
+    def save(self, folder, report):
+        """Writes points, poses and report atomically; report.json last, as the completion mark."""
+        folder = Path(folder)
+        with atomic_path(folder / "points.npz") as tmp:
+            np.savez_compressed(tmp, xyz=self.xyz, keyframe=self.keyframe)
+        with atomic_path(folder / "poses.npz") as tmp:
+            np.savez_compressed(tmp, timestamps=self.timestamps, poses=self.poses, valid=self.valid,
+                                keyframes=self.keyframes)
+        write_json(folder / "report.json", report)
+
+    @classmethod
+    def load(cls, folder):
+        folder = Path(folder)
+        if not (folder / "report.json").exists():
+            raise DataError(folder, "no finished reconstruction here (report.json missing); "
+                                    "run `structvpr reconstruct` first")
+        try:
+            with np.load(folder / "points.npz") as p, np.load(folder / "poses.npz") as q:
+                return cls(p["xyz"], p["keyframe"], q["timestamps"], q["poses"], q["valid"],
+                           q["keyframes"])
+        except (OSError, KeyError, ValueError) as e:
+            raise DataError(folder, f"unreadable reconstruction: {e}") from None
+
+
+def load_report(folder):
+    path = Path(folder) / "report.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(path, f"unreadable report: {e}") from None

@@ -1,0 +1,181 @@
+"""`colmap-known` and `colmap-sfm`: pycolmap 4.2.1 SIFT features on the left images, sequential
+matching, then either triangulation with the traversal's own poses (`colmap-known`) or
+incremental mapping with no poses (`colmap-sfm`), scaled and aligned to the traversal's poses by a
+Sim(3) fit from full poses (a fit from camera centres alone is degenerate on a straight drive).
+
+Work files live in `recon/<backend>/work/`; each finished step leaves a marker there, so an
+interrupted run resumes at the first unfinished step. A point's keyframe is the first frame
+that observes it; every frame with points is a keyframe.
+"""
+import dataclasses
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from simworld.frames import invert_se3
+from structvpr.errors import DataError
+
+from .cloud import Reconstruction
+
+
+@dataclasses.dataclass
+class ColmapConfig:
+    max_features: int = 4096
+    overlap: int = 5                # sequential matching: each image with the next N
+    max_reprojection_error: float = 2.0  # px; looser points are dropped
+    min_track_length: int = 2
+    threads: int = 2
+
+
+def _name(i):
+    return f"{i:06d}.png"
+
+
+def _step(work, name, fn):
+    marker = work / f".{name}.done"
+    if not marker.exists():
+        fn()
+        marker.touch()
+
+
+def run_colmap(t, n, backend, cfg, folder, log):
+    import pycolmap  # imported here: the other backends must not need it
+    pycolmap.logging.minloglevel = 2
+    work = Path(folder) / "work"
+    images, db = work / "images", work / "database.db"
+    work.mkdir(parents=True, exist_ok=True)
+
+    def write_images():
+        images.mkdir(exist_ok=True)
+        for i in range(n):
+            cv2.imwrite(str(images / _name(i)), cv2.cvtColor(t.image(i, "left"), cv2.COLOR_RGB2BGR))
+
+    def extract():
+        db.unlink(missing_ok=True)
+        K = t.intrinsics("left")
+        opts = pycolmap.FeatureExtractionOptions()
+        opts.sift.max_num_features = cfg.max_features
+        opts.num_threads = cfg.threads
+        pycolmap.extract_features(
+            db, images, image_names=[_name(i) for i in range(n)], camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=pycolmap.ImageReaderOptions(
+                camera_model="PINHOLE", camera_params=f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"),
+            extraction_options=opts, device=pycolmap.Device.cpu)
+
+    def match():
+        m = pycolmap.FeatureMatchingOptions()
+        m.num_threads = cfg.threads
+        pycolmap.match_sequential(db, matching_options=m,
+                                  pairing_options=pycolmap.SequentialPairingOptions(overlap=cfg.overlap),
+                                  device=pycolmap.Device.cpu)
+
+    log(f"{backend}: {n} images -> {work}")
+    _step(work, "images", write_images)
+    _step(work, "features", extract)
+    _step(work, "matches", match)
+    if backend == "colmap-known":
+        rec, events = _triangulate(pycolmap, t, n, db, images, work, cfg)
+    else:
+        rec, events = _map(pycolmap, t, n, db, images, work, cfg)
+    shutil.rmtree(images, ignore_errors=True)
+    (work / ".images.done").unlink(missing_ok=True)
+    return rec, events
+
+
+def _frame_of(name, path):
+    try:
+        return int(Path(name).stem)
+    except ValueError:
+        raise DataError(path, f"unexpected image name {name!r} in the COLMAP database") from None
+
+
+def _triangulate(pycolmap, t, n, db, images, work, cfg):
+    database = pycolmap.Database.open(str(db))
+    try:
+        cameras = database.read_all_cameras()
+        db_images = database.read_all_images()
+    finally:
+        database.close()
+    rec = pycolmap.Reconstruction()
+    for cam in cameras:
+        rec.add_camera_with_trivial_rig(cam)
+    for im in db_images:
+        i = _frame_of(im.name, db)
+        cam_from_world = pycolmap.Rigid3d(invert_se3(t.poses[i])[:3, :4])
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, camera_id=im.camera_id,
+                                                        image_id=im.image_id), cam_from_world)
+    out = work / "triangulated"
+    out.mkdir(exist_ok=True)
+    rec = pycolmap.triangulate_points(rec, db, images, out)
+    poses = t.poses[:n].copy()
+    return _collect(rec, t, n, poses, np.ones(n, bool), cfg), []
+
+
+def _map(pycolmap, t, n, db, images, work, cfg):
+    opts = pycolmap.IncrementalPipelineOptions()
+    # forward motion: the defaults find no initial pair in most runs (STACK.md)
+    opts.mapper.init_max_forward_motion = 1.0
+    opts.mapper.init_min_tri_angle = 4.0
+    opts.mapper.init_min_num_inliers = 50
+    opts.num_threads = cfg.threads
+    opts.random_seed = 0
+    out = work / "sparse"
+    out.mkdir(exist_ok=True)
+    models = pycolmap.incremental_mapping(db, images, out, options=opts)
+    if not models:
+        raise DataError(t.path, "colmap-sfm: incremental mapping registered no images "
+                                "(no good initial pair: too little texture or motion?)")
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    events = []
+    if len(models) > 1:
+        events.append(dict(frame=-1, timestamp=-1, event="split",
+                           detail=f"{len(models)} models; kept the largest ({rec.num_reg_images()} images)"))
+    est, valid = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
+    for im in rec.images.values():
+        if im.has_pose:
+            i = _frame_of(im.name, db)
+            est[i] = invert_se3(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
+            valid[i] = True
+    if valid.sum() < 2:
+        raise DataError(t.path, f"colmap-sfm: only {int(valid.sum())} image(s) registered")
+    s, R, tr = fit_sim3(est[valid], t.poses[:n][valid])
+    S = np.eye(4)
+    S[:3, :3], S[:3, 3] = s * R, tr
+    aligned = est.copy()
+    aligned[valid, :3, :3] = R @ est[valid, :3, :3]
+    aligned[valid, :3, 3] = est[valid, :3, 3] @ (s * R).T + tr
+    for i in np.flatnonzero(~valid):
+        events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
+                           detail="COLMAP did not register this image"))
+    return _collect(rec, t, n, aligned, valid, cfg, S), events
+
+
+def fit_sim3(est, ref):
+    """(s, R, t) with ref ~ s R est + t for camera poses: R from the rotations (chordal mean of
+    R_ref R_est^T), then s and t by least squares on the camera centres."""
+    M = np.einsum("nij,nkj->ik", ref[:, :3, :3], est[:, :3, :3])
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    ce, cr = est[:, :3, 3] @ R.T, ref[:, :3, 3]
+    me, mr = ce.mean(0), cr.mean(0)
+    var = np.sum((ce - me) ** 2)
+    s = float(np.sum((ce - me) * (cr - mr)) / var) if var > 1e-12 else 1.0
+    return s, R, mr - s * me
+
+
+def _collect(rec, t, n, poses, valid, cfg, S=None):
+    xyz, owner = [], []
+    for p in rec.points3D.values():
+        if p.error > cfg.max_reprojection_error or p.track.length() < cfg.min_track_length:
+            continue
+        first = min(_frame_of(rec.images[e.image_id].name, "database") for e in p.track.elements)
+        xyz.append(p.xyz)
+        owner.append(first)
+    xyz = np.array(xyz, np.float64).reshape(-1, 3)
+    if S is not None and len(xyz):
+        xyz = xyz @ S[:3, :3].T + S[:3, 3]
+    keyframes = np.unique(owner) if owner else np.zeros(0, int)
+    return Reconstruction(xyz, owner, t.timestamps[:n], poses, valid, keyframes)

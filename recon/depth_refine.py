@@ -1,0 +1,81 @@
+"""Temporal + static stereo refinement of a keyframe's point depths (DSO's inverse-depth update
+with poses held fixed): each point's inverse depth minimises the mean-free photometric error of a
+3x3 pattern between the keyframe and (a) its right image, (b) every frame tracked while it was the
+newest keyframe. Points whose error stays large (occlusions, mismatches) are dropped."""
+import cv2
+import numpy as np
+
+from .pixels import sample
+
+PATTERN = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), axis=-1).reshape(-1, 2)
+
+
+def _views(kf, frames, T_right_left):
+    """(image, T target<-keyframe camera) of every view that constrains the keyframe's depths."""
+    T_wk = kf.pose
+    views = [(kf.right, T_right_left)]
+    for index, image, T_cw in frames:
+        if index != kf.index:
+            views.append((image, T_cw @ T_wk))
+    return views
+
+
+def refine_keyframe(kf, frames, T_right_left, config, iterations=6):
+    views = _views(kf, frames, T_right_left)
+    K = kf.K
+    n = len(kf.xy)
+    if n == 0:
+        return
+    pix = kf.xy[:, None, :] + PATTERN[None]                          # (N, 9, 2)
+    ref = sample(kf.image, np.clip(pix.reshape(-1, 2), 0, np.array(kf.image.shape[::-1]) - 2.001))
+    ref = ref.reshape(n, -1)
+    ref -= ref.mean(1, keepdims=True)
+    rays = np.stack([(pix[..., 0] - K[0, 2]) / K[0, 0], (pix[..., 1] - K[1, 2]) / K[1, 1],
+                     np.ones(pix.shape[:2])], axis=-1)              # (N, 9, 3)
+    rho = 1.0 / kf.depth
+    smooth = [cv2.GaussianBlur(img, (5, 5), 1.0) for img, _ in views]
+    for it in range(iterations):
+        H = np.full(n, 1e-9)
+        g = np.zeros(n)
+        cost = np.zeros(n)
+        count = np.zeros(n)
+        for v, (img, T) in enumerate(views):
+            image = smooth[v] if it < iterations // 2 else img
+            r, J, ok = _residuals(image, T, K, rays, rho, ref)
+            H += np.where(ok, (J * J).sum(1), 0)
+            g += np.where(ok, (J * r).sum(1), 0)
+            cost += np.where(ok, (r * r).mean(1), 0)
+            count += ok
+        step = -g / H
+        rho = np.clip(rho + np.clip(step, -0.5 * rho, 0.5 * rho), 1.0 / config.max_depth, 10.0)
+    rms = np.sqrt(cost / np.maximum(count, 1))
+    keep = (count >= 1) & (rms < config.max_rmse) & np.isfinite(rho)
+    kf.xy, kf.depth = kf.xy[keep], 1.0 / rho[keep]
+    kf.refs = [r[keep] for r in kf.refs]
+
+
+def _residuals(image, T, K, rays, rho, ref):
+    """Mean-free pattern residuals (N, 9), their derivative by inverse depth, and which points
+    land inside the image in this view."""
+    R, t = T[:3, :3], T[:3, 3]
+    X = (rays @ R.T) / rho[:, None, None] + t                       # (N, 9, 3)
+    z = X[..., 2]
+    h, w = image.shape
+    zs = np.where(z > 0.1, z, 1.0)
+    u = K[0, 0] * X[..., 0] / zs + K[0, 2]
+    v = K[1, 1] * X[..., 1] / zs + K[1, 2]
+    ok = ((z > 0.1) & (u >= 1) & (u < w - 2) & (v >= 1) & (v < h - 2)).all(1)
+    u = np.where(ok[:, None], u, 2.0)
+    v = np.where(ok[:, None], v, 2.0)
+    uv = np.stack([u, v], -1).reshape(-1, 2)
+    I = sample(image, uv).reshape(u.shape)
+    gx = (sample(image, uv + [0.5, 0]) - sample(image, uv - [0.5, 0])).reshape(u.shape)
+    gy = (sample(image, uv + [0, 0.5]) - sample(image, uv - [0, 0.5])).reshape(u.shape)
+    r = (I - I.mean(1, keepdims=True)) - ref
+    # d X / d rho = -R ray / rho^2; chain through the projection
+    dX = -(rays @ R.T) / (rho[:, None, None] ** 2)
+    du = K[0, 0] * (dX[..., 0] * zs - X[..., 0] * dX[..., 2]) / zs ** 2
+    dv = K[1, 1] * (dX[..., 1] * zs - X[..., 1] * dX[..., 2]) / zs ** 2
+    J = gx * du + gy * dv
+    J = J - J.mean(1, keepdims=True)
+    return r, J, ok

@@ -1,0 +1,137 @@
+"""`structvpr reconstruct TRAVERSAL --backend B`: point cloud and poses of one traversal, written
+to `<traversal>/recon/<backend>/` (recon.cloud), with a quality report against the simulator's
+ground truth when the traversal has one. A finished run is not repeated (unless `overwrite`);
+stereo-dso checkpoints as it goes and resumes where it stopped."""
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from simworld.traversal import Traversal
+from structvpr.errors import ConfigError, DataError
+from structvpr.files import atomic_path
+
+from .cloud import Reconstruction, load_report
+from .colmap import ColmapConfig, run_colmap
+from .dso_external import run_dso_external
+from .quality import point_accuracy, summary_lines, trajectory_errors
+from .stereo_dso import StereoDSO, StereoDSOConfig
+
+BACKENDS = ("stereo-dso", "colmap-known", "colmap-sfm", "dso-external")
+MIN_FRAMES = 2
+
+
+@dataclasses.dataclass
+class ReconstructConfig:
+    traversal: str = ""
+    backend: str = "stereo-dso"
+    frames: int = 0                 # use only the first N frames (0: all)
+    overwrite: bool = False         # redo a finished reconstruction
+    checkpoint_every: int = 25      # stereo-dso: frames between checkpoints
+    dso_binary: str = ""            # dso-external: executable (else $DSO_BINARY)
+    quiet: bool = False
+    stereo_dso: StereoDSOConfig = dataclasses.field(default_factory=StereoDSOConfig)
+    colmap: ColmapConfig = dataclasses.field(default_factory=ColmapConfig)
+
+
+def _log(config, message):
+    if not config.quiet:
+        print(message, file=sys.stderr, flush=True)
+
+
+def output_dir(traversal_dir, backend):
+    return Path(traversal_dir) / "recon" / backend
+
+
+def _settings(config):
+    """What must match for a finished or checkpointed run to be reused."""
+    keep = {"frames": config.frames}
+    if config.backend == "stereo-dso":
+        keep["stereo_dso"] = dataclasses.asdict(config.stereo_dso)
+    elif config.backend.startswith("colmap"):
+        keep["colmap"] = dataclasses.asdict(config.colmap)
+    return keep
+
+
+def main(config):
+    """Reconstructs one traversal; returns the report (also in report.json)."""
+    if config.backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {config.backend!r}; choose one of {', '.join(BACKENDS)}")
+    if not config.traversal:
+        raise ConfigError("no traversal given")
+    t = Traversal.open(config.traversal)
+    n = len(t) if config.frames <= 0 else min(config.frames, len(t))
+    if n < MIN_FRAMES:
+        raise DataError(t.path / "stereo.timestamps",
+                        f"{n} frame(s); a reconstruction needs at least {MIN_FRAMES}")
+    folder = output_dir(t.path, config.backend)
+    settings = _settings(config)
+    if (folder / "report.json").exists() and not config.overwrite:
+        report = load_report(folder)
+        if report.get("settings") == json.loads(json.dumps(settings)):
+            _log(config, f"{folder}: already reconstructed (overwrite=True to redo)")
+            return report
+        _log(config, f"{folder}: settings changed; reconstructing again")
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    if config.backend == "stereo-dso":
+        rec, events, seconds = _run_stereo_dso(t, n, config, folder, settings)
+    elif config.backend == "dso-external":
+        rec, events = run_dso_external(t, n, config.dso_binary, folder, lambda m: _log(config, m))
+        seconds = time.perf_counter() - start
+    else:
+        rec, events = run_colmap(t, n, config.backend, config.colmap, folder, lambda m: _log(config, m))
+        seconds = time.perf_counter() - start
+    report = make_report(t, rec, config.backend, events, seconds)
+    report["settings"] = settings
+    rec.save(folder, report)
+    (folder / "progress.npz").unlink(missing_ok=True)
+    for line in summary_lines(report):
+        _log(config, line)
+    _log(config, f"wrote {folder}/points.npz, poses.npz, report.json")
+    return report
+
+
+def make_report(t, rec, backend, events, seconds):
+    n = len(rec.timestamps)
+    report = dict(backend=backend, traversal=str(t.path), frames=n, keyframes=int(len(rec.keyframes)),
+                  points=int(len(rec.xyz)), points_per_frame=len(rec.xyz) / n,
+                  points_per_keyframe=len(rec.xyz) / max(len(rec.keyframes), 1),
+                  tracked_frames=int(rec.valid.sum()), events=events, seconds=seconds,
+                  frames_per_second=n / max(seconds, 1e-9), has_sim=t.has_sim,
+                  reference_poses="traversal poses (ground truth in simulation)")
+    report["trajectory"] = trajectory_errors(rec.poses, t.poses[:n], rec.valid)
+    if t.has_sim:
+        report["accuracy"] = point_accuracy(t, rec)
+    return report
+
+
+def _run_stereo_dso(t, n, config, folder, settings):
+    vo = StereoDSO(t, config.stereo_dso)
+    progress = folder / "progress.npz"
+    first, spent = 0, 0.0
+    if progress.exists() and not config.overwrite:
+        try:
+            with np.load(progress) as st:
+                if str(st["settings"]) == json.dumps(settings, sort_keys=True):
+                    first = vo.restore(st)
+                    spent = float(st["seconds"])
+                    _log(config, f"{folder}: resuming at frame {first} of {n}")
+        except (OSError, KeyError, ValueError) as e:
+            _log(config, f"{progress}: unreadable checkpoint ({e}); starting over")
+            vo, first, spent = StereoDSO(t, config.stereo_dso), 0, 0.0
+    start = time.perf_counter()
+    for i in range(first, n):
+        vo.process(i)
+        done = i + 1
+        if done % config.checkpoint_every == 0 and done < n:
+            with atomic_path(progress) as tmp:
+                np.savez(tmp, settings=np.array(json.dumps(settings, sort_keys=True)),
+                         seconds=spent + time.perf_counter() - start, **vo.state(done))
+            _log(config, f"stereo-dso: frame {done}/{n}, {len(vo.kf_indices)} keyframes, "
+                         f"{done / (spent + time.perf_counter() - start):.1f} frames/s")
+    vo.finish()
+    return vo.reconstruction(n), vo.events, spent + time.perf_counter() - start

@@ -1,0 +1,58 @@
+"""Depth at selected pixels of a rectified stereo pair: semi-global matching for the integer
+disparity, then a sub-pixel Gauss-Newton refinement of each pixel's disparity on a small patch."""
+import cv2
+import numpy as np
+
+from .pixels import sample
+
+PATCH = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), axis=-1).reshape(-1, 2).astype(np.float64)
+
+
+def disparity_map(left, right, max_disparity=128):
+    """SGBM disparity (float32 pixels, <= 0 where none) of two grey uint8/float images."""
+    num = int(np.ceil(max_disparity / 16) * 16)
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=5, P1=8 * 25,
+                                 P2=32 * 25, disp12MaxDiff=1, uniquenessRatio=10,
+                                 speckleWindowSize=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = sgbm.compute(left.astype(np.uint8), right.astype(np.uint8)).astype(np.float32) / 16
+    return d
+
+
+def refine_disparity(left, right, xy, disparity, iterations=6):
+    """Sub-pixel disparities at integer pixels xy (N, 2) minimising the squared difference of a
+    5x5 patch between left(x) and right(x - d); NaN where it diverges or leaves the image."""
+    h, w = left.shape
+    gx_right = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3) / 8
+    pts = xy[:, None, :] + PATCH[None]                                # (N, 25, 2)
+    ref = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)
+    d = disparity.astype(np.float64).copy()
+    ok = np.ones(len(xy), bool)
+    for _ in range(iterations):
+        q = pts.copy()
+        q[..., 0] -= d[:, None]
+        inside = (q[..., 0].min(1) >= 0) & (q[..., 0].max(1) < w - 1)
+        ok &= inside
+        q[~inside] = pts[~inside]  # keep the samples valid; these pixels are dropped anyway
+        flat = q.reshape(-1, 2)
+        r = sample(right, flat).reshape(len(xy), -1) - ref
+        g = sample(gx_right, flat).reshape(len(xy), -1)
+        step = (g * r).sum(1) / np.maximum((g * g).sum(1), 1e-6)
+        d += np.clip(step, -1, 1)
+    ok &= np.abs(d - disparity) < 1.5
+    d[~ok] = np.nan
+    return d
+
+
+def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=0.5):
+    """Depth (N,) at integer pixels xy of the left image from a rectified pair; NaN where the
+    pair gives none or it falls outside [min_depth, max_depth]."""
+    xi = xy.astype(np.intp)
+    disp = disparity_map(left, right)[xi[:, 1], xi[:, 0]]
+    have = disp > 0
+    d = np.full(len(xy), np.nan)
+    if have.any():
+        d[have] = refine_disparity(left, right, xy[have], disp[have])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = K[0, 0] * baseline / d
+    z[~((z >= min_depth) & (z <= max_depth))] = np.nan
+    return z

@@ -1,0 +1,408 @@
+"""`stereo-dso`: semi-dense stereo visual odometry in the spirit of stereo DSO (Engel et al.; Wang
+et al.), in numpy/OpenCV.
+
+- Keyframes: pixels selected on image gradients (edges included), depth from the stereo pair
+  (SGBM + sub-pixel refinement), then refined by temporal stereo against the frames tracked
+  while the keyframe is in the window (recon.depth_refine).
+- Tracking: direct photometric alignment, coarse to fine over an image pyramid, of the current
+  frame against the points of a sliding window of keyframes, with an affine brightness model and
+  Huber weights (Gauss-Newton on SE(3) x (a, b)); constant-velocity prediction.
+- A new keyframe when the camera moved or turned enough since the last one, or too few window
+  points remain in view.
+- Tracking loss (too few inliers, too large residuals, an implausible jump) and frames where no
+  keyframe can be made (black or textureless images) are detected, warned about by frame, and
+  recorded in the report; tracking re-initialises from stereo at the next usable frame, placed by
+  the traversal's own relative motion (INS/odometry) since the last tracked frame.
+
+The trajectory starts at the traversal's first pose, so points are in (drifting) world metres.
+"""
+import dataclasses
+import json
+import time
+import warnings
+
+import cv2
+import numpy as np
+
+from simworld.frames import invert_se3
+
+from .cloud import Reconstruction
+from .depth_refine import refine_keyframe
+from .pixels import backproject, grey, index_intrinsics, pyramid, sample, select_pixels
+from .stereo import depth_at
+
+
+@dataclasses.dataclass
+class StereoDSOConfig:
+    levels: int = 4                 # pyramid levels for coarse-to-fine tracking
+    iterations: int = 10            # Gauss-Newton iterations per level at most
+    window: int = 5                 # keyframes whose points the tracker aligns against
+    keyframe_distance: float = 1.0  # metres moved since the last keyframe
+    keyframe_angle: float = 5.0     # degrees turned since the last keyframe
+    keyframe_visible: float = 0.5   # or fewer than this fraction of window points in view
+    min_points: int = 100           # below this a keyframe cannot be made / tracking is lost
+    max_points: int = 3000          # tracking points drawn from the window
+    max_depth: float = 40.0         # metres; farther stereo points are dropped
+    huber: float = 8.0              # grey levels
+    affine_prior: float = 100.0      # pull of (a, b) to the previous frame's, relative to the data
+    max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
+    min_inliers: float = 0.4        # fraction of visible points with residual under 2 huber
+    max_jump: float = 3.0           # metres of disagreement with the motion prediction
+    # tracking is also lost when its motion since the last keyframe disagrees with the traversal's
+    # own relative motion (INS/odometry, as an IMU-aided VO checks) by more than this many metres
+    # plus `check_fraction` of the distance; 0 turns the check off
+    check_distance: float = 0.3
+    check_fraction: float = 0.2
+    cell: int = 6                   # pixel selection: one candidate per cell x cell square
+    gradient_threshold: float = 7.0  # grey levels above the block median gradient
+    refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
+
+
+@dataclasses.dataclass
+class Keyframe:
+    index: int
+    pose: np.ndarray        # camera-to-world
+    xy: np.ndarray          # (N, 2) pixel index coordinates in the keyframe
+    depth: np.ndarray       # (N,) metres along the optical axis
+    image: np.ndarray       # grey float32, full resolution
+    right: np.ndarray       # the right image, grey float32
+    refs: list              # per pyramid level: reference intensities (N,)
+    K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
+
+    @property
+    def world(self):
+        return self.pose[:3, :3] @ backproject(self.K, self.xy, self.depth).T \
+            + self.pose[:3, 3:4]
+
+
+def _to_level(xy, level):
+    return (xy + 0.5) / 2.0 ** level - 0.5
+
+
+def _gradients(img):
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5
+    return gx, gy
+
+
+def _exp_se3(xi):
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(xi[3:6])[0]
+    T[:3, 3] = xi[:3]
+    return T
+
+
+class Tracker:
+    """Direct image alignment of one frame against 3D points with reference intensities."""
+
+    def __init__(self, K, config):
+        self.K = K
+        self.cfg = config
+
+    def align(self, pyr, points, refs, T_cw, affine=(1.0, 0.0)):
+        """Refines T_cw (world -> camera) and (a, b) so that I(project(T_cw X)) = a*ref + b.
+        Returns (T_cw, (a, b), stats dict)."""
+        cfg = self.cfg
+        a, b = affine
+        T = T_cw.copy()
+        for level in reversed(range(len(pyr))):
+            img = pyr[level]
+            gx, gy = _gradients(img)
+            Kl = index_intrinsics(self.K, level)
+            ref = refs[level]
+            lam = 1e-4
+            cost_prev = None
+            for _ in range(cfg.iterations):
+                res = self._residuals(img, gx, gy, Kl, points, ref, T, a, b, jacobian=True)
+                if res is None:
+                    break
+                r, J, w = res
+                cost = float(np.sum(w * r * r)) / max(len(r), 1)
+                if cost_prev is not None and cost > cost_prev * 1.0001:
+                    # step made it worse: undo it and damp more
+                    T, a, b = T_prev, a_prev, b_prev
+                    lam *= 10
+                    res = self._residuals(img, gx, gy, Kl, points, ref, T, a, b, jacobian=True)
+                    r, J, w = res
+                    cost = float(np.sum(w * r * r)) / max(len(r), 1)
+                else:
+                    lam = max(lam / 2, 1e-6)
+                H = J.T @ (J * w[:, None])
+                g = J.T @ (w * r)
+                H[np.diag_indices(8)] *= 1 + lam
+                # brightness prior: (a, b) stay near the previous frame's unless the data insist
+                n = len(r)
+                H[6, 6] += cfg.affine_prior * n * 1e4
+                H[7, 7] += cfg.affine_prior * n
+                g[6] += cfg.affine_prior * n * 1e4 * (a - affine[0])
+                g[7] += cfg.affine_prior * n * (b - affine[1])
+                try:
+                    delta = -np.linalg.solve(H, g)
+                except np.linalg.LinAlgError:
+                    break
+                T_prev, a_prev, b_prev, cost_prev = T, a, b, cost
+                T = _exp_se3(delta[:6]) @ T
+                a, b = a + delta[6], b + delta[7]
+                if np.abs(delta[:6]).max() < 1e-5:
+                    break
+        stats = self._quality(pyr[0], points, refs[0], T, a, b)
+        return T, (a, b), stats
+
+    def _project(self, Kl, points, T, shape):
+        Xc = points @ T[:3, :3].T + T[:3, 3]
+        z = Xc[:, 2]
+        front = z > 0.1
+        zs = np.where(front, z, 1.0)
+        u = Kl[0, 0] * Xc[:, 0] / zs + Kl[0, 2]
+        v = Kl[1, 1] * Xc[:, 1] / zs + Kl[1, 2]
+        h, w = shape
+        inside = front & (u >= 1) & (u < w - 2) & (v >= 1) & (v < h - 2)
+        return Xc, np.stack([u, v], axis=1), inside
+
+    def _residuals(self, img, gx, gy, Kl, points, ref, T, a, b, jacobian):
+        Xc, uv, inside = self._project(Kl, points, T, img.shape)
+        if inside.sum() < 8:
+            return None
+        Xc, uv, ref = Xc[inside], uv[inside], ref[inside]
+        r = sample(img, uv) - (a * ref + b)
+        k = self.cfg.huber
+        ar = np.abs(r)
+        w = np.where(ar <= k, 1.0, k / np.maximum(ar, 1e-9))
+        if not jacobian:
+            return r, None, w
+        x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+        u = sample(gx, uv) * Kl[0, 0] / z
+        v = sample(gy, uv) * Kl[1, 1] / z
+        c = -(u * x + v * y) / z
+        J = np.empty((len(r), 8))
+        J[:, 0], J[:, 1], J[:, 2] = u, v, c
+        J[:, 3] = y * c - z * v        # (X x (u, v, c)) components
+        J[:, 4] = z * u - x * c
+        J[:, 5] = x * v - y * u
+        J[:, 6] = -ref
+        J[:, 7] = -1.0
+        return r, J, w
+
+    def _quality(self, img, points, ref, T, a, b):
+        Kl = index_intrinsics(self.K, 0)
+        Xc, uv, inside = self._project(Kl, points, T, img.shape)
+        n_in = int(inside.sum())
+        if n_in == 0:
+            return dict(visible=0, visible_fraction=0.0, inliers=0.0, rmse=float("inf"))
+        r = sample(img, uv[inside]) - (a * ref[inside] + b)
+        good = np.abs(r) < 2 * self.cfg.huber
+        return dict(visible=n_in, visible_fraction=n_in / len(points),
+                    inliers=float(good.mean()),
+                    rmse=float(np.sqrt(np.mean(r[good] ** 2))) if good.any() else float("inf"))
+
+
+class StereoDSO:
+    """Frame-by-frame odometry over a traversal: `process(i)` for i = 0, 1, ..., then `finish()`
+    and `reconstruction()`. `state()` / `restore()` checkpoint it between frames."""
+
+    def __init__(self, traversal, config=None):
+        self.t = traversal
+        self.cfg = config or StereoDSOConfig()
+        self.K = traversal.intrinsics("left")
+        self.baseline = traversal.baseline
+        self.tracker = Tracker(self.K, self.cfg)
+        n = len(traversal)
+        self.poses = np.tile(np.eye(4), (n, 1, 1))
+        self.valid = np.zeros(n, bool)
+        self.keyframes = []        # Keyframe objects in the window
+        self.kf_indices = []       # all keyframe frame indices
+        self.points = {}           # keyframe index -> (N, 3) world points, final
+        self.events = []           # tracking losses, re-initialisations, unusable frames
+        self.affine = (1.0, 0.0)
+        self.last_valid = None
+        self.frame_times = []
+        self._pending = []         # (frame index, pyramid level-0 image, T_cw) since last keyframe
+
+    # -- public ----------------------------------------------------------------------------------
+    def process(self, i):
+        start = time.perf_counter()
+        left = grey(self.t.image(i, "left"))
+        pyr = pyramid(left, self.cfg.levels)
+        if not self.keyframes:
+            self._initialise(i, left, pyr, reason="start" if self.last_valid is None else "lost")
+        else:
+            self._track(i, left, pyr)
+        self.frame_times.append(time.perf_counter() - start)
+
+    def finish(self):
+        for kf in self.keyframes:
+            self._retire(kf)
+        self.keyframes = []
+
+    def reconstruction(self, frames=None):
+        n = len(self.t) if frames is None else frames
+        kfs = sorted(self.points)
+        xyz = np.concatenate([self.points[k] for k in kfs]) if kfs else np.zeros((0, 3))
+        owner = np.concatenate([np.full(len(self.points[k]), k) for k in kfs]) if kfs else np.zeros(0)
+        return Reconstruction(xyz, owner, self.t.timestamps[:n], self.poses[:n], self.valid[:n],
+                              self.kf_indices)
+
+    def state(self, done):
+        """Arrays that let `restore` continue after frame `done - 1` (images are re-read)."""
+        kfs = sorted(self.points)
+        win = self.keyframes
+        return dict(
+            done=done, poses=self.poses[:done], valid=self.valid[:done],
+            kf_indices=np.array(self.kf_indices, np.int64),
+            retired_index=np.array(kfs, np.int64),
+            retired_count=np.array([len(self.points[k]) for k in kfs], np.int64),
+            retired_xyz=np.concatenate([self.points[k] for k in kfs]) if kfs else np.zeros((0, 3), np.float32),
+            window_index=np.array([k.index for k in win], np.int64),
+            window_count=np.array([len(k.xy) for k in win], np.int64),
+            window_xy=np.concatenate([k.xy for k in win]) if win else np.zeros((0, 2)),
+            window_depth=np.concatenate([k.depth for k in win]) if win else np.zeros(0),
+            pending=np.array([p[0] for p in self._pending], np.int64),
+            affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
+            frame_times=np.array(self.frame_times), events=np.array(json.dumps(self.events)))
+
+    def restore(self, st):
+        done = int(st["done"])
+        self.poses[:done], self.valid[:done] = st["poses"], st["valid"]
+        self.kf_indices = [int(k) for k in st["kf_indices"]]
+        off = np.concatenate([[0], np.cumsum(st["retired_count"])])
+        self.points = {int(k): st["retired_xyz"][off[j]:off[j + 1]] for j, k in enumerate(st["retired_index"])}
+        off = np.concatenate([[0], np.cumsum(st["window_count"])])
+        self.keyframes = []
+        for j, k in enumerate(st["window_index"]):
+            k = int(k)
+            left = grey(self.t.image(k, "left"))
+            pyr = pyramid(left, self.cfg.levels)
+            xy = st["window_xy"][off[j]:off[j + 1]]
+            refs = [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
+                    for lv, p in enumerate(pyr)]
+            self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
+                                           left, grey(self.t.image(k, "right")), refs,
+                                           index_intrinsics(self.K)))
+        self._pending = [(int(k), grey(self.t.image(int(k), "left")), invert_se3(self.poses[int(k)]))
+                         for k in st["pending"]]
+        self.affine = tuple(float(v) for v in st["affine"])
+        self.last_valid = None if int(st["last_valid"]) < 0 else int(st["last_valid"])
+        self.frame_times = list(st["frame_times"])
+        self.events = json.loads(str(st["events"]))
+        return done
+
+    # -- internals -------------------------------------------------------------------------------
+    def _anchor(self, i):
+        """Pose for a (re-)initialisation at frame i: the traversal's pose at the start, else the
+        last tracked pose moved by the traversal's relative motion since then."""
+        tp = self.t.poses
+        if self.last_valid is None:
+            return tp[i].copy()
+        j = self.last_valid
+        return self.poses[j] @ invert_se3(tp[j]) @ tp[i]
+
+    def _event(self, i, kind, detail):
+        ts = int(self.t.timestamps[i])
+        self.events.append(dict(frame=int(i), timestamp=ts, event=kind, detail=detail))
+        warnings.warn(f"{self.t.path}: frame {i} ({ts}): {kind}: {detail}", stacklevel=3)
+
+    def _initialise(self, i, left, pyr, reason):
+        kf = self._make_keyframe(i, left, pyr, self._anchor(i))
+        if kf is None:
+            return
+        if reason != "start":
+            self._event(i, "reinitialised", "tracking restarted from stereo")
+        self._accept(i, kf.pose, keyframe=kf)
+
+    def _make_keyframe(self, i, left, pyr, pose):
+        xy = select_pixels(left, self.cfg.cell, threshold=self.cfg.gradient_threshold)
+        if len(xy) < self.cfg.min_points:
+            self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
+            return None
+        right = grey(self.t.image(i, "right"))
+        z = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth)
+        ok = np.isfinite(z)
+        if ok.sum() < self.cfg.min_points:
+            self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
+            return None
+        xy, z = xy[ok], z[ok]
+        refs = [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
+                for lv, p in enumerate(pyr)]
+        return Keyframe(i, pose.copy(), xy, z, left, right, refs, index_intrinsics(self.K))
+
+    def _window_points(self):
+        pts = np.concatenate([kf.world.T for kf in self.keyframes])
+        refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]
+        if len(pts) > self.cfg.max_points:
+            # the newest keyframe's points first, the rest evenly thinned: deterministic
+            keep = np.linspace(0, len(pts) - 1, self.cfg.max_points).astype(int)
+            pts, refs = pts[keep], [r[keep] for r in refs]
+        return pts, refs
+
+    def _track(self, i, left, pyr):
+        cfg = self.cfg
+        j = self.last_valid
+        T_prev = invert_se3(self.poses[j])
+        if j is not None and j - 1 >= 0 and self.valid[j - 1]:
+            motion = T_prev @ self.poses[j - 1]   # camera j-1 -> camera j, per frame
+            T_guess = motion @ T_prev if i - j == 1 else T_prev
+        else:
+            T_guess = T_prev
+        pts, refs = self._window_points()
+        T, affine, st = self.tracker.align(pyr, pts, refs, T_guess, self.affine)
+        pose = invert_se3(T)
+        jump = float(np.linalg.norm(pose[:3, 3] - invert_se3(T_guess)[:3, 3]))
+        reason = None
+        if st["visible"] < cfg.min_points:
+            reason = f"only {st['visible']} window points in view"
+        elif st["inliers"] < cfg.min_inliers:
+            reason = f"{st['inliers']:.0%} photometric inliers"
+        elif st["rmse"] > cfg.max_rmse:
+            reason = f"residual {st['rmse']:.1f} grey levels"
+        elif jump > cfg.max_jump or not np.all(np.isfinite(pose)):
+            reason = f"pose jumped {jump:.2f} m from the prediction"
+        elif not 0.3 < affine[0] < 3.0:
+            reason = f"brightness gain {affine[0]:.2f} implausible"
+        elif cfg.check_distance > 0:
+            last = self.keyframes[-1]
+            tp = self.t.poses
+            ours = invert_se3(last.pose) @ pose
+            theirs = invert_se3(tp[last.index]) @ tp[i]
+            gap = float(np.linalg.norm(ours[:3, 3] - theirs[:3, 3]))
+            if gap > cfg.check_distance + cfg.check_fraction * np.linalg.norm(theirs[:3, 3]):
+                reason = f"motion disagrees with the traversal's by {gap:.2f} m"
+        if reason is not None:
+            self._event(i, "tracking lost", reason)
+            for kf in self.keyframes:
+                self._retire(kf)
+            self.keyframes, self._pending = [], []
+            self.affine = (1.0, 0.0)
+            self._initialise(i, left, pyr, reason="lost")
+            return
+        self.affine = affine
+        last = self.keyframes[-1]
+        moved = np.linalg.norm(pose[:3, 3] - last.pose[:3, 3])
+        R_rel = last.pose[:3, :3].T @ pose[:3, :3]
+        turned = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
+        if moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle \
+                or st["visible_fraction"] < cfg.keyframe_visible:
+            kf = self._make_keyframe(i, left, pyr, pose)
+            if kf is not None:
+                self._pending.append((i, left, T))
+                self._accept(i, pose, keyframe=kf)
+                return
+        self._pending.append((i, left, T))
+        self._accept(i, pose)
+
+    def _accept(self, i, pose, keyframe=None):
+        self.poses[i] = pose
+        self.valid[i] = True
+        self.last_valid = i
+        if keyframe is None:
+            return
+        if self.cfg.refine_depth and self.keyframes:
+            refine_keyframe(self.keyframes[-1], self._pending, invert_se3(self.t.T_left_right),
+                            self.cfg)
+        self._pending = [(i, keyframe.image, invert_se3(pose))]
+        self.keyframes.append(keyframe)
+        self.kf_indices.append(i)
+        while len(self.keyframes) > self.cfg.window:
+            self._retire(self.keyframes.pop(0))
+
+    def _retire(self, kf):
+        self.points[kf.index] = kf.world.T.astype(np.float32)

@@ -1,0 +1,76 @@
+"""`structvpr voxelize TRAVERSAL --grid bo|so|ptc`: one voxel grid per frame from a finished
+reconstruction (or the simulator's ground truth, source "gt"), stored sparse in
+`<traversal>/grids/<spec>.npz` (recon.grids), with a PNG of a few submaps beside it."""
+import dataclasses
+import sys
+
+from simworld.traversal import Traversal
+from structvpr.errors import ConfigError, DataError
+
+from .cloud import Reconstruction
+from .figure import save_submaps_png
+from .grids import GridSpec, build_grids, grid_path, load_grids, save_grids
+from .gt import gt_reconstruction
+from .reconstruct import output_dir
+from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE
+
+
+@dataclasses.dataclass
+class VoxelizeConfig:
+    traversal: str = ""
+    kind: str = "bo"
+    box: tuple[float, float, float] = DEFAULT_BOX
+    shape: tuple[int, int, int] = DEFAULT_SHAPE
+    keyframes: int = 10             # N: the submap holds the points of the last N keyframes
+    source: str = "stereo-dso"      # a backend's reconstruction, or "gt"
+    overwrite: bool = False
+    preview: bool = True            # write <spec>.png beside the grids
+    gt_stride: int = 8              # source gt: pixel lattice step
+    gt_keyframe_distance: float = 1.0
+    quiet: bool = False
+
+    def spec(self):
+        try:
+            return GridSpec(self.kind, self.box, self.shape, self.keyframes, self.source)
+        except ValueError as e:
+            raise ConfigError(f"voxelize: {e}") from None
+
+
+def main(config):
+    """Writes the grids of one traversal; returns the path of the grid file."""
+    if not config.traversal:
+        raise ConfigError("no traversal given")
+    spec = config.spec()
+    t = Traversal.open(config.traversal)
+    path = grid_path(t.path, spec)
+    log = (lambda m: None) if config.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    if config.source == "gt":
+        source_file = t.path / "sim" / "meta.json"
+    else:
+        source_file = output_dir(t.path, config.source) / "report.json"
+        if not source_file.exists():
+            raise DataError(output_dir(t.path, config.source),
+                            f"no finished {config.source} reconstruction; run "
+                            f"`structvpr reconstruct {t.path} --backend {config.source}` first")
+    if path.exists() and not config.overwrite and path.stat().st_mtime >= source_file.stat().st_mtime:
+        log(f"{path}: up to date (overwrite=True to redo)")
+        return path
+    if config.source == "gt":
+        rec = gt_reconstruction(t, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
+    else:
+        rec = Reconstruction.load(output_dir(t.path, config.source))
+        if len(rec.timestamps) > len(t) or (rec.timestamps != t.timestamps[:len(rec.timestamps)]).any():
+            raise DataError(output_dir(t.path, config.source) / "poses.npz",
+                            "frame timestamps differ from the traversal's; reconstruct it again")
+    offsets, index, value, empty = build_grids(rec, spec)
+    save_grids(path, spec, rec.timestamps, offsets, index, value, empty)
+    n = len(empty)
+    if empty.any():
+        first = [int(i) for i in empty.nonzero()[0][:5]]
+        log(f"voxelize: {int(empty.sum())} of {n} frames have an empty submap (flagged in "
+            f"`empty`), e.g. frames {first}")
+    log(f"wrote {path}: {n} grids, {len(index) / max(n, 1):.0f} non-zero voxels per grid")
+    if config.preview:
+        png = save_submaps_png(t, load_grids(t.path, spec), path.with_suffix(".png"))
+        log(f"wrote {png}")
+    return path
