@@ -264,9 +264,11 @@ def pair_metrics(distances, gt, ns):
 def _source_distances(src, tq, tdb, fq, fdb, image_cache):
     if src.kind == "sequence":
         fq, fdb = src.frames[tq.name], src.frames[tdb.name]
-        qi = image_cache(tq, fq)
-        di = image_cache(tdb, fdb)
-        return src.meta["baseline"].distances(qi, di), fq, fdb
+        b, feats = src.meta["baseline"], src.meta.setdefault("features", {})
+        for t, f in ((tq, fq), (tdb, fdb)):
+            if t.name not in feats:
+                feats[t.name] = b.features(image_cache(t, f))
+        return b.distances_from_features(feats[tq.name], feats[tdb.name]), fq, fdb
     return pairwise_distances(src.descriptors[tq.name][fq], src.descriptors[tdb.name][fdb], src.metric), fq, fdb
 
 
@@ -375,7 +377,7 @@ def _dedupe_names(sources):
 
 
 def _jsonable_meta(meta):
-    return {k: v for k, v in meta.items() if k not in ("baseline", "raw", "train_raw")}
+    return {k: v for k, v in meta.items() if k not in ("baseline", "raw", "train_raw", "features")}
 
 
 def _fmt_mean(m):

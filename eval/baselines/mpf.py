@@ -200,8 +200,10 @@ class MultiProcessFusion:
     # -- fusion and sequence decoding --------------------------------------------------------
     def decode(self, query_images, database_images):
         """Per query: (final Viterbi log-scores (B,), decoded length, match id, quality)."""
+        return self.decode_features(self.features(query_images), self.features(database_images))
+
+    def decode_features(self, fq, fd):
         c = self.config
-        fq, fd = self.features(query_images), self.features(database_images)
         obs = [observations(d, c.epsilon, c.obs_threshold)
                for d in self.method_distances(fq, fd).values()]
         logobs = np.log(np.stack(obs))             # methods x Q x B
@@ -228,7 +230,11 @@ class MultiProcessFusion:
         return 0 if abs(roc[j]) < c.qt else j + 1
 
     def distances(self, query_images, database_images):
-        rows = [-score / length for score, length, _, _ in self.decode(query_images, database_images)]
+        return self.distances_from_features(self.features(query_images), self.features(database_images))
+
+    def distances_from_features(self, fq, fd):
+        """`distances` on what `features` gave (the protocol computes those once per traversal)."""
+        rows = [-score / length for score, length, _, _ in self.decode_features(fq, fd)]
         d = np.stack(rows)
         if not np.isfinite(d).all():
             raise EvalError("mpf: non-finite Viterbi scores")

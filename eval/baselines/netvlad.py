@@ -207,8 +207,7 @@ class NetVLAD:
         loss_fn = nn.TripletMarginLoss(margin=c.margin, p=2, reduction="mean")
         self.net.train()
         for _ in range(c.iterations):
-            ap = pairs.random_positives(rng, c.batch_size)
-            neg = np.stack([self._negatives(pairs, rng, a, c.num_negatives) for a in ap[:, 0]])
+            ap, neg = self._triplets(pairs, rng, c.batch_size, c.num_negatives)
             ids = np.concatenate([ap.ravel(), neg.ravel()])
             uniq, inv = np.unique(ids, return_inverse=True)
             desc = self.net(to_tensor([images[i] for i in uniq], c.image_size))
@@ -224,14 +223,20 @@ class NetVLAD:
         self.net.eval()
 
     @staticmethod
-    def _negatives(pairs, rng, anchor, count):
-        out = []
-        for _ in range(100):
-            j = rng.integers(0, len(pairs), 4 * count)
-            out.extend(j[pairs.labels(np.full(len(j), anchor), j) < 0])
-            if len(out) >= count:
-                return np.asarray(out[:count])
-        raise EvalError("netvlad: no negative (> 20 m) in the training images")
+    def _triplets(pairs, rng, count, num_negatives):
+        """`count` (anchor, positive) pairs with `num_negatives` negatives each; anchors with
+        too few places > 20 m away (the ends of a short route) are redrawn."""
+        ap, neg = [], []
+        for _ in range(100 * count):
+            a, p = pairs.random_positives(rng, 1)[0]
+            j = rng.integers(0, len(pairs), 8 * num_negatives)
+            j = j[pairs.labels(np.full(len(j), a), j) < 0]
+            if len(j) >= num_negatives:
+                ap.append((a, p))
+                neg.append(j[:num_negatives])
+                if len(ap) == count:
+                    return np.asarray(ap), np.asarray(neg)
+        raise EvalError("netvlad: too few negatives (> 20 m apart) in the training images")
 
 
 class _ConvPCA:

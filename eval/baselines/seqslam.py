@@ -148,15 +148,23 @@ class SeqSLAM:
     def fit(self, train_images, poses=None):
         return self     # nothing is learned
 
+    def features(self, images):
+        """Preprocessed image columns (pixels x N)."""
+        return preprocess(images, self.config.size, self.config.side_length)
+
     def scores(self, query_images, database_images):
-        c = self.config
-        A = preprocess(database_images, c.size, c.side_length)
-        B = preprocess(query_images, c.size, c.side_length)
-        DD = contrast_enhance(difference_matrix(A, B), c.contrast_r)
-        return trajectory_scores(DD, self.ds, c.vmin, c.vmax)
+        return self._scores(self.features(query_images), self.features(database_images))
+
+    def _scores(self, fq, fd):
+        DD = contrast_enhance(difference_matrix(fd, fq), self.config.contrast_r)
+        return trajectory_scores(DD, self.ds, self.config.vmin, self.config.vmax)
 
     def distances(self, query_images, database_images):
-        score = self.scores(query_images, database_images)     # (reference x query)
+        return self.distances_from_features(self.features(query_images), self.features(database_images))
+
+    def distances_from_features(self, fq, fd):
+        """`distances` on what `features` gave (the protocol computes those once per traversal)."""
+        score = self._scores(fq, fd)     # (reference x query)
         n, m = score.shape
         half = self.ds // 2
         out = np.full((m, n), np.inf)

@@ -1,0 +1,161 @@
+"""Each baseline recognises places on a small pair of drives far above chance, plus checks of
+their layers and stages against hand-computed values."""
+import argparse
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from eval import baselines
+from eval.baselines.mpf import observations, patch_normalize_minmax, select_methods, viterbi
+from eval.baselines.netvlad import NetVLAD, NetVLADLayer
+from eval.metrics import EvalError
+from eval.pca import PCA
+from simworld.frames import T_VEHICLE_CAMERA, build_se3
+from structvpr.errors import ConfigError, DataError
+
+N = 40          # places 1 m apart
+W, H = 96, 64
+
+
+def _drive(strip, gain, shift, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(N):
+        o = 16 + i * 10 + shift
+        img = strip[:, o:o + W].astype(float) * gain + rng.normal(0, 10, (H, W, 3))
+        out.append(np.clip(img, 0, 255).astype(np.uint8))
+    return out
+
+
+@pytest.fixture(scope="module")
+def drives():
+    """Database and query drives along one textured street (10 px per metre), the query under
+    other light and 0.3 m off; training drives from another street."""
+    rng = np.random.default_rng(0)
+    def strip():
+        small = rng.integers(0, 255, (8, (N * 10 + W + 32) // 6, 3), dtype=np.uint8)
+        return cv2.resize(small, (small.shape[1] * 6, H), interpolation=cv2.INTER_CUBIC)
+    test, train = strip(), strip()
+    poses = np.stack([build_se3([float(i), 0, 0, 0, 0, 0]) @ T_VEHICLE_CAMERA for i in range(N)])
+    return {"db": _drive(test, 1.0, 0, 1), "query": _drive(test, 0.6, 3, 2),
+            "train": [_drive(train, 1.0, 0, 3), _drive(train, 0.7, 3, 4)], "poses": poses}
+
+
+def _recall1(d, tolerance=2):
+    """Fraction of scorable queries (a finite distance) whose nearest is within 2 places."""
+    valid = np.isfinite(d).any(1)
+    return float(np.mean((np.abs(np.argmin(d, axis=1) - np.arange(len(d))) <= tolerance)[valid]))
+
+
+CASES = {
+    "netvlad": dict(image_size=(48, 64), num_clusters=8, pca_dim=16, iterations=4, batch_size=2,
+                    num_negatives=2),
+    "densevlad": dict(vocabulary=16, pca_dim=16, step=4),
+    "seqslam": dict(ds=10),
+    "mpf": dict(cnn_size=(48, 64), hog_size=(64, 96), hog_cell=16, r_window=3),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_baseline_recognises_places(name, drives):
+    b = baselines.get(name, **CASES[name])
+    b.fit(drives["train"], [drives["poses"]] * 2)
+    d = b.distances(drives["query"], drives["db"])
+    assert d.shape == (N, N) and not np.isnan(d).any()
+    assert np.isfinite(d).any(1).sum() >= N - 10      # SeqSLAM cannot score the first and last ds/2
+    chance = 5 / N
+    assert _recall1(d) > 4 * chance, name     # 0.5
+
+
+def test_registry_and_bad_input():
+    assert set(baselines.names()) == {"netvlad", "densevlad", "seqslam", "mpf"}
+    with pytest.raises(ConfigError, match="unknown baseline"):
+        baselines.get("bow")
+    with pytest.raises(ConfigError, match="seqslam"):
+        baselines.get("seqslam", speed=3)
+    with pytest.raises(EvalError, match="HxWx3 uint8"):
+        baselines.get("seqslam").distances([np.zeros((4, 4))], [np.zeros((4, 4, 3), np.uint8)])
+    with pytest.raises(EvalError, match="fit"):
+        baselines.get("densevlad").distances([np.zeros((64, 64, 3), np.uint8)], [np.zeros((64, 64, 3), np.uint8)])
+
+
+def test_netvlad_layer_properties():
+    torch.manual_seed(0)
+    layer = NetVLADLayer(num_clusters=4, dim=8)
+    x = torch.randn(2, 8, 3, 5)
+    v = layer(x)
+    assert v.shape == (2, 32)
+    torch.testing.assert_close(v.norm(dim=1), torch.ones(2))
+    # V_k = sum_i a_k(x_i) (x_i - c_k) on L2-normalised x, intra-normalised, then global L2
+    xn = torch.nn.functional.normalize(x, dim=1).view(2, 8, -1)
+    a = torch.softmax(torch.einsum("kd,ndp->nkp", layer.conv.weight[:, :, 0, 0], xn), dim=1)
+    ref = torch.stack([torch.stack([(a[n, k] * (xn[n] - layer.centroids[k][:, None])).sum(1)
+                                    for k in range(4)]) for n in range(2)])
+    ref = torch.nn.functional.normalize(torch.nn.functional.normalize(ref, dim=2).view(2, -1), dim=1)
+    torch.testing.assert_close(v, ref, atol=1e-5, rtol=1e-5)
+    # alpha: -ln(0.01) / mean(top-1 - top-2 dot product), weights alpha * unit centre
+    cents = np.eye(4, 8, dtype=np.float32) * 2
+    desc = np.eye(8, dtype=np.float32)[:4]
+    layer.init_params(cents, desc)
+    alpha = -np.log(0.01) / 1.0
+    np.testing.assert_allclose(layer.conv.weight[:, :, 0, 0].detach().numpy(), alpha * cents / 2, rtol=1e-6)
+
+
+def test_netvlad_loads_pytorch_netvlad_checkpoint(tmp_path):
+    src = NetVLAD(image_size=(32, 32), num_clusters=4, pca_dim=None, seed=1)
+    state = {f"module.{k}": v for k, v in src.net.state_dict().items()}
+    path = tmp_path / "checkpoint.pth.tar"
+    torch.save({"epoch": 3, "state_dict": state, "best_score": 0.9,
+                "parsed_args": argparse.Namespace(num_clusters=4)}, path)
+    dst = NetVLAD(image_size=(32, 32), num_clusters=4, pca_dim=None, seed=2, weights=str(path))
+    assert dst.pretrained
+    im = [np.random.default_rng(0).integers(0, 255, (32, 32, 3), dtype=np.uint8)]
+    np.testing.assert_allclose(dst.raw_descriptors(im), src.raw_descriptors(im), atol=1e-6)
+    torch.save({"state_dict": {"foo": torch.zeros(1)}}, tmp_path / "bad.pth")
+    with pytest.raises(DataError, match="not a pytorch-NetVlad checkpoint"):
+        NetVLAD(weights=str(tmp_path / "bad.pth"))
+
+
+@pytest.mark.parametrize("dual", [False, True])
+def test_pca_whitening(dual):
+    rng = np.random.default_rng(0)
+    n, d = (200, 10) if not dual else (20, 300)
+    x = rng.standard_normal((n, d)) * np.linspace(5, 1, d)
+    pca = PCA(4).fit(x)
+    y = (x - pca.mean) @ pca.W          # before the final L2: whitened, decorrelated
+    np.testing.assert_allclose(np.cov(y.T, bias=True), np.eye(4), atol=1e-6)
+    assert np.allclose(np.linalg.norm(pca.transform(x), axis=1), 1)
+    with pytest.raises(EvalError, match="needs at least"):
+        PCA(n).fit(x)
+
+
+def test_viterbi_hand_computed():
+    lo = np.log(0.001)
+    logobs = np.log(np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9]]))
+    delta, path = viterbi(logobs, max_velocity=1, low_prob=0.001)
+    assert list(path) == [0, 1, 2]
+    # delta_1(k) = max(delta_0(k-1), delta_0(k), max delta_0 + log 0.001) + logobs_1(k)
+    d0 = logobs[0]
+    expected = [max(d0[0], d0.max() + lo) + logobs[1, 0], max(d0[0], d0[1]) + logobs[1, 1],
+                max(d0[1], d0[2], d0.max() + lo) + logobs[1, 2]]
+    np.testing.assert_allclose(delta[1], expected)
+    # going backwards costs the low transition probability: the best paths never step back
+    delta, path = viterbi(logobs[::-1], max_velocity=1, low_prob=0.001)
+    assert np.all(np.diff(path) >= 0)
+    assert delta[-1].max() == pytest.approx(np.log(0.9) + 2 * np.log(0.1))
+
+
+def test_mpf_observations_and_method_selection():
+    o = observations(np.array([[0.0, 1.0, 0.25]]), epsilon=0.001, threshold=0.5)
+    np.testing.assert_allclose(o, [[0.999, 0.001, 0.749]])
+    def peak(i):                                     # an observation row peaking at i
+        return np.exp(-(np.arange(50) - i) ** 2 / 8.0)
+    # three methods agree near 10, one is off at 40 -> the odd one (lowest O at 10) dropped
+    assert select_methods([peak(10), peak(11), peak(40), peak(12)], r_window=3) == [0, 1, 3]
+    # all agree, or none: all four fused
+    assert select_methods([peak(10)] * 4, 3) == [0, 1, 2, 3]
+    assert select_methods([peak(0), peak(10), peak(20), peak(30)], 3) == [0, 1, 2, 3]
+    img = np.tile(np.arange(8.0), (8, 2))            # two blocks each ramp 0..7 -> 0..255
+    np.testing.assert_allclose(patch_normalize_minmax(img, 8)[0, :8], np.round(np.arange(8) * 255 / 7))
