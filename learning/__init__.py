@@ -26,8 +26,8 @@ import importlib
 
 # Lazy, so that `structvpr --help` (which imports learning.cli) does not load torch.
 _WHERE = {"build_model": "networks", "train_main": "train", "train_samples": "train",
-          "TrainingDiverged": "train", "describe": "describe", "load_model": "describe",
-          "read_descriptors": "describe", "TrainConfig": "config", "load_config": "config"}
+          "TrainingDiverged": "train", "describe": "descriptors", "load_model": "descriptors",
+          "read_descriptors": "descriptors", "TrainConfig": "config", "load_config": "config"}
 __all__ = list(_WHERE)
 
 

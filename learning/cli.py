@@ -42,7 +42,7 @@ def _train(args):
 
 
 def _describe(args):
-    from .describe import describe
+    from .descriptors import describe
     for t in args.traversal:
         describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
                  precision=args.precision)

@@ -97,9 +97,12 @@ class Validator:
         self.items = None
         if len(self.pairs.anchors):
             m = min(256, 4 * len(self.idx))
-            pos, neg = self.pairs.random_positives(rng, m), self.pairs.random_negatives(rng, m)
-            self.items = np.concatenate([np.c_[pos, np.ones(m, np.int64)],
-                                         np.c_[neg, -np.ones(m, np.int64)]])
+            pos = np.c_[self.pairs.random_positives(rng, m), np.ones(m, np.int64)]
+            try:
+                neg = np.c_[self.pairs.random_negatives(rng, m), -np.ones(m, np.int64)]
+            except ValueError:  # a short validation segment: positives only
+                neg = np.zeros((0, 3), np.int64)
+            self.items = np.concatenate([pos, neg])
         P = samples.poses[self.idx]
         G = samples.groups[self.idx]
         self.geo = frames.position_distances(P, P)
@@ -147,6 +150,10 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
         raise DataError(run_dir, f"the training split has no positive pairs (< {config.pairs.positive_m} m "
                                  f"and < {config.pairs.positive_deg} deg apart, from different "
                                  f"traversals): need two or more traversals of the same route")
+    try:
+        pairs.random_negatives(np.random.default_rng(0), 1)
+    except ValueError as e:
+        raise DataError(run_dir, f"the training split: {e}") from None
     validator = Validator(val, config) if val is not None and len(val) else None
     torch.manual_seed(config.seed)
     model = build_model(**model_kwargs(config, stage))

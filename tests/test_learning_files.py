@@ -1,0 +1,84 @@
+"""Training from traversals on disk (RobotCar layout + recon grid files) and `structvpr describe`."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from learning import describe, load_model, read_descriptors, train_main
+from learning.config import DataConfig, StageConfig, TrainConfig
+from learning.data import TraversalSamples
+from learning.mining import MiningConfig
+from learning.toy import toy_samples
+from recon.grids import GridSpec, grid_path, save_grids
+from simworld.traversal import Traversal
+from structvpr.cli import main as cli
+from structvpr.config import dumps_toml
+from structvpr.errors import DataError
+
+SPEC = GridSpec(kind="bo", box=(40.0, 40.0, 20.0), shape=(16, 16, 8), keyframes=10, source="toy")
+
+
+def write_dataset(root, traversals=3, length_m=200, drop_grid_of=None):
+    s = toy_samples(traversals=traversals, length_m=length_m, spacing_m=2.0, image_size=(32, 24), seed=3)
+    K = np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
+    for g in range(traversals):
+        sel = np.flatnonzero(s.groups == g)
+        w = Traversal.create(root / f"2020-0{g + 1}-01-12-00-00", K=K, image_size=(32, 24),
+                             baseline=0.24, tags=["toy"], sim_meta={"toy": True}, bayer=False)
+        for k, i in enumerate(sel):
+            rgb = np.round((s.images[i].numpy().transpose(1, 2, 0) + 0.5) * 255).astype(np.uint8)
+            w.append(1_600_000_000_000_000 + g * 10**9 + k * 100_000, s.poses[i], rgb, rgb)
+        t = w.close()
+        dense = s.grids[sel].numpy().reshape(len(sel), -1)
+        keep = np.arange(len(sel)) if drop_grid_of != g else np.arange(1, len(sel))
+        index = [np.flatnonzero(dense[i]).astype(np.int32) for i in keep]
+        offsets = np.concatenate([[0], np.cumsum([len(x) for x in index])]).astype(np.int64)
+        save_grids(grid_path(t.path, SPEC), SPEC, t.timestamps[keep], offsets, np.concatenate(index),
+                   np.ones(offsets[-1], np.float32), np.array([len(x) == 0 for x in index]))
+    return root
+
+
+def config():
+    return TrainConfig(optimizer="adam", bf16=True, log_every=10, val_every=10, checkpoint_every=10,
+                       mining=MiningConfig(k_start=12, k_max=24, n_start=8),
+                       appearance=StageConfig(10, 12, 2e-3), structure=StageConfig(10, 12, 2e-3),
+                       composite=StageConfig(10, 12, 1e-3),
+                       data=DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8"))
+
+
+def test_train_from_disk_then_describe(tmp_path):
+    data = write_dataset(tmp_path / "data")
+    (data / "split.toml").write_text("train = [0.0, 0.5]\nval = [0.5, 0.75]\ntest = [0.75, 1.0]\n")
+    run = tmp_path / "run"
+    (tmp_path / "cfg.toml").write_text(dumps_toml(dataclasses.asdict(config())))
+    assert cli(["train", "--data", str(data), "--out", str(run), "--config", str(tmp_path / "cfg.toml")]) == 0
+    split = json.loads((run / "split.json").read_text())
+    parts = {p for t in split["traversals"].values() for p in t["part"]}
+    assert {"train", "val", "test"} <= parts and split["source"].endswith("split.toml")
+    assert split["config"]["train"] == [0.0, 0.5]
+    for stage in ("appearance", "structure", "composite"):
+        assert (run / stage / "best.pt").is_file() and (run / stage / "curves.png").is_file()
+    trav = sorted(p for p in data.iterdir())[0]
+    assert cli(["describe", "--run", str(run), str(trav)]) == 0
+    ts, desc = read_descriptors(run / "descriptors" / f"{trav.name}.npz")
+    t = Traversal.open(trav)
+    assert np.array_equal(ts, t.timestamps) and desc.shape == (len(t), 256) and desc.dtype == np.float32
+    # The same numbers as the model on the same inputs; a branch alone gives its own size.
+    model, ck = load_model(run)
+    s = TraversalSamples([t], [np.arange(len(t))], config().data)
+    with torch.no_grad():
+        ref = model(*s.load(np.arange(len(t)))).numpy()
+    assert np.allclose(desc, ref, atol=1e-5)
+    ts2, d2 = describe(run, trav, stage="structure", log=lambda *a: None)
+    assert d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
+
+
+def test_missing_grid_and_wrong_shape_are_errors(tmp_path):
+    data = write_dataset(tmp_path / "data", traversals=2, length_m=100, drop_grid_of=1)
+    with pytest.raises(DataError, match=r"grids/bo_b40x40x20_s16x16x8_n10_toy.npz: 1 frame\(s\) .* no grid"):
+        train_main(config(), data, tmp_path / "run", log=lambda *a: None)
+    t = Traversal.open(sorted(data.iterdir())[0])
+    with pytest.raises(DataError, match="the model was trained on"):
+        TraversalSamples([t], [np.arange(len(t))], config().data, grid_shape=(32, 32, 16))
