@@ -28,12 +28,15 @@ BASELINE = 0.24
 ZNEAR, ZFAR = 0.25, 400.0
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
-# material -> (roughness, metallic); textured where the world (or condition) has a texture
-MATERIALS = {
-    "asphalt": (0.95, 0.0), "paving": (0.9, 0.0), "concrete": (0.9, 0.0), "grass": (1.0, 0.0),
-    "bark": (1.0, 0.0), "foliage": (0.9, 0.0), "roof": (0.9, 0.0), "facade": (0.75, 0.0),
-    "paint": (0.6, 0.0), "metal": (0.5, 0.3), "car": (0.35, 0.4), "glass": (0.15, 0.6), "lamp": (0.5, 0.0),
-}
+# Lighting is baked into vertex colours and rendered FLAT (texture x vertex colour): llvmpipe
+# runs pyrender's PBR shader about 4x slower than the flat one (STACK.md measures the rest).
+# Night light (lamps, headlights) is deferred to numpy on depth. The alpha channel tags
+# surfaces for the effects: 1 plain, TAG_WET road (rain sheen), TAG_LAMP emissive, 0 sky.
+MATERIALS = ("asphalt", "paving", "concrete", "grass", "bark", "foliage", "roof", "facade", "paint", "metal",
+             "car", "glass", "lamp")
+TAG_WET, TAG_LAMP = 0.8, 0.4
+TAGS = {"asphalt": TAG_WET, "paving": TAG_WET, "lamp": TAG_LAMP}
+FLAGS = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
 
 
 def intrinsics(width, height, hfov_deg=HFOV_DEG):
@@ -57,10 +60,12 @@ class StereoRenderer:
         self.K = intrinsics(self.W, self.H)
         self.T_lr = T_left_right(baseline)
         self.look = _Look(condition)
-        self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0), ambient_light=self.look.ambient)
+        self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0))
         common, base_only, added = S.compose(world, condition, seed)
         tex = S.textures(world, condition, seed)
-        self.materials = {m: self._material(m, tex.get(m)) for m in MATERIALS}
+        self.materials = {m: pyrender.MetallicRoughnessMaterial(
+            baseColorTexture=pyrender.Texture(source=tex[m], source_channels="RGB") if m in tex else None)
+            for m in MATERIALS}
         self.common = [self._add(m, b) for m, b in common.items() if b]
         self.base_only = [self._add(m, b) for m, b in base_only.items() if b]
         self.added = [self._add(m, b) for m, b in added.items() if b]
@@ -68,7 +73,6 @@ class StereoRenderer:
             n.mesh.is_visible = False
         fx = self.K[0, 0]
         self.cam_node = self.scene.add(pyrender.IntrinsicsCamera(fx, fx, self.W / 2, self.H / 2, ZNEAR, ZFAR))
-        self._lights()
         self.renderer = pyrender.OffscreenRenderer(self.W, self.H)
         self.post = Post(self, condition, seed)
 
@@ -76,64 +80,23 @@ class StereoRenderer:
     def draw_calls(self):
         return len(self.common) + len(self.added)
 
-    def _material(self, name, texture):
-        rough, metal = MATERIALS[name]
-        kw = {}
-        if texture is not None:
-            kw["baseColorTexture"] = pyrender.Texture(source=texture, source_channels="RGB")
-        if name == "lamp" and self.condition.lamps_on():
-            kw["emissiveFactor"] = (1.0, 0.92, 0.75)
-        return pyrender.MetallicRoughnessMaterial(roughnessFactor=rough, metallicFactor=metal, doubleSided=False, **kw)
-
     def _add(self, material, buf):
         pos, nrm, uv, col, tri = buf.merged()
+        col = col.copy()
+        col[:, :3] *= self.look.vertex_light(nrm) if material != "lamp" else self.look.lamp_light
+        col[:, 3] = TAGS.get(material, 1.0)
         mat = self.materials[material]
         prim = pyrender.Primitive(positions=pos, normals=nrm, color_0=col, indices=tri, material=mat,
                                   texcoord_0=uv if mat.baseColorTexture is not None else None)
         return self.scene.add(pyrender.Mesh([prim]))
 
-    def _lights(self):
-        lk = self.look
-        if lk.sun_intensity > 0:
-            self.scene.add(pyrender.DirectionalLight(color=lk.sun_colour, intensity=lk.sun_intensity),
-                           pose=_look_along(-lk.sun_dir))
-        if lk.sky_intensity > 0:  # overcast / skylight from above
-            self.scene.add(pyrender.DirectionalLight(color=lk.sky_colour, intensity=lk.sky_intensity),
-                           pose=_look_along(np.array([0.2, 0.1, 1.0])))
-        self.lamp_nodes = []
-        if self.condition.lamps_on() and len(self.world.lamps):
-            for _ in range(3):
-                self.lamp_nodes.append(self.scene.add(pyrender.PointLight(color=(1.0, 0.85, 0.6), intensity=60.0)))
-        self.head_nodes = []
-        if self.condition.headlights_on():
-            for _ in range(2):
-                self.head_nodes.append(self.scene.add(pyrender.SpotLight(color=(1.0, 0.97, 0.9), intensity=180.0,
-                                                                         innerConeAngle=0.15, outerConeAngle=0.45)))
-
-    def _place_lights(self, T_wl):
-        if self.lamp_nodes:  # the nearest lamps ahead of the camera carry the lights
-            c = T_wl[:3, 3]
-            fwd = T_wl[:3, 2]
-            rel = self.world.lamps - c
-            ahead = rel @ fwd > -5.0
-            d = np.linalg.norm(rel, axis=1) + np.where(ahead, 0.0, 1e6)
-            for node, i in zip(self.lamp_nodes, np.argsort(d)):
-                P = np.eye(4)
-                P[:3, 3] = self.world.lamps[i] + [0, 0, 0.3]
-                self.scene.set_pose(node, P)
-        for node, side in zip(self.head_nodes, (-0.8, 0.8)):
-            P = T_wl @ np.array([[1, 0, 0, side + 0.12], [0, 1, 0, 0.8], [0, 0, 1, 0.5], [0, 0, 0, 1.0]])
-            tilt = np.array([[1, 0, 0, 0], [0, math.cos(0.08), -math.sin(0.08), 0], [0, math.sin(0.08), math.cos(0.08), 0], [0, 0, 0, 1]])
-            self.scene.set_pose(node, P @ tilt @ GL_FROM_CV)
-
     def render(self, T_world_left, frame=0, speed=0.0, yaw_rate=0.0):
         """Both cameras at a left-camera pose: dict of left/right RGB uint8, depth float32 metres
         (0 = nothing), transient masks (bool)."""
-        self._place_lights(T_world_left)
         out = {}
         for cam, T in (("left", T_world_left), ("right", T_world_left @ self.T_lr)):
             self.scene.set_pose(self.cam_node, T @ GL_FROM_CV)
-            colour, depth = self.renderer.render(self.scene)
+            colour, depth = self.renderer.render(self.scene, flags=FLAGS)
             mask = np.zeros(depth.shape, bool)
             if self.base_only or self.added:
                 mask = self._transient(depth)
@@ -158,40 +121,40 @@ class StereoRenderer:
         self.renderer.delete()
 
 
-def _look_along(direction):
-    """A pose whose -z axis points along `direction` (pyrender lights shine along -z)."""
-    z = -np.asarray(direction, float) / np.linalg.norm(direction)
-    x = np.cross([0.3, 0.7, 0.1], z)
-    x /= np.linalg.norm(x)
-    P = np.eye(4)
-    P[:3, 0], P[:3, 1], P[:3, 2] = x, np.cross(z, x), z
-    return P
-
-
 class _Look:
-    """Sun, sky and ambient light from a condition."""
+    """Sun, sky and ambient light of a condition; baked per vertex (day) or deferred (night)."""
 
     def __init__(self, c):
         az, el = c.sun()
         self.sun_dir = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)])  # towards the sun
-        self.elevation = el
         day = float(np.clip((el + math.radians(6)) / math.radians(16), 0.0, 1.0))  # 0 at night, 1 by 10 deg up
         warm = float(np.clip(1.0 - el / math.radians(25), 0.0, 1.0))
-        self.sun_colour = (1.0, 1.0 - 0.25 * warm, 1.0 - 0.55 * warm)
         overcast = c.sky == "overcast"
-        self.sun_intensity = 0.0 if (overcast or el <= 0) else 3.2 * day
-        self.sky_colour = (0.9, 0.93, 1.0)
-        self.sky_intensity = (1.6 if overcast else 0.5) * day
-        amb = (0.55 if overcast else 0.38) * day + 0.015
-        self.ambient = (amb * 0.95, amb * 0.97, amb * 1.05)
-        # sky gradient (horizon, zenith) in linear-ish display units
+        self.sun = 0.0 if (overcast or el <= 0) else 0.62 * day
+        self.sun_colour = np.array([1.0, 1.0 - 0.22 * warm, 1.0 - 0.5 * warm])
+        self.sky_light = (0.5 if overcast else 0.18) * day
+        self.ambient = (0.42 if overcast else 0.3) * day
+        self.deferred = day < 0.35  # dusk and night: lamps and headlights light the scene
+        self.night_ambient = 0.04 + 0.3 * day
+        self.lamps = c.lamps_on()
+        self.headlights = c.headlights_on()
+        self.lamp_light = np.array([1.0, 0.95, 0.85]) if self.lamps else np.array([0.35, 0.35, 0.35])
         if day < 0.05:
             self.sky = ((0.05, 0.05, 0.08), (0.01, 0.01, 0.03))
         elif overcast:
-            self.sky = ((0.78, 0.79, 0.8), (0.62, 0.64, 0.67))
+            self.sky = ((0.8, 0.81, 0.82), (0.64, 0.66, 0.69))
         else:
             self.sky = ((0.75 + 0.2 * warm, 0.82 - 0.1 * warm, 0.92 - 0.35 * warm), (0.35, 0.55, 0.9))
         self.sky = tuple(tuple(v * max(day, 0.08) ** 0.5 for v in col) for col in self.sky)
+
+    def vertex_light(self, normals):
+        """Light reaching each vertex (RGB factor on the albedo): ambient, sky from above, sun."""
+        if self.deferred:
+            return np.ones((len(normals), 3), np.float32)
+        up = -normals[:, 2:3]
+        sun = np.clip(normals @ self.sun_dir, 0.0, None)[:, None]
+        L = self.ambient + self.sky_light * (0.6 + 0.4 * up) + self.sun * sun * self.sun_colour
+        return np.clip(L, 0.0, 1.0).astype(np.float32)
 
 
 class Post:
@@ -209,18 +172,22 @@ class Post:
         rng = np.random.default_rng([seed, 99])
         self.noise = rng.normal(0, 1, (self.H * 2, self.W * 2, 3)).astype(np.float32)
         self.offsets = {"left": np.zeros(3), "right": r.T_lr[:3, 3]}
+        self.lamps = r.world.lamps
 
-    def apply(self, colour, depth, T, cam, frame, speed, yaw_rate):
+    def apply(self, rgba, depth, T, cam, frame, speed, yaw_rate):
         c = self.c
-        img = colour.astype(np.float32) / 255.0
+        img = rgba[..., :3].astype(np.float32) / 255.0
+        tag = rgba[..., 3]
         sky = depth == 0
         R = T[:3, :3]
         up = -(self.rays @ R.T)[..., 2] / np.linalg.norm(self.rays, axis=-1)  # sine of ray elevation
+        if self.look.deferred:
+            img = self._night(img, depth, tag, T, cam)
         hor, zen = (np.array(v, np.float32) for v in self.look.sky)
         grad = np.clip(up, 0, 1)[..., None] ** 0.6
         img[sky] = (hor + (zen - hor) * grad)[sky]
         if c.rain > 0:
-            img = self._sheen(img, depth, up)
+            img = self._sheen(img, tag == round(255 * TAG_WET), up)
         if c.fog > 0:
             k = 0.1 * c.fog
             fog_col = np.array(self.look.sky[0], np.float32)
@@ -230,7 +197,7 @@ class Post:
         rng = np.random.default_rng([self.seed, frame, 7])  # same for both cameras: the same 3D flakes
         if c.snowfall > 0 or c.rain > 0:
             extra = self._particles(img, depth, cam, rng)
-        if c.flare and self.look.sun_intensity > 0:
+        if c.flare and self.look.sun > 0:
             img = self._flare(img, R, depth)
         if c.motion_blur > 0 and (speed > 0.5 or abs(yaw_rate) > 0.05):
             img = self._blur(img, c.motion_blur * speed, c.motion_blur * yaw_rate)
@@ -242,9 +209,46 @@ class Post:
             img += n * (c.noise * (0.5 + np.sqrt(np.clip(img, 0, 1))))
         return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), extra
 
-    def _sheen(self, img, depth, up):
-        """Wet road: the scene mirrored about the horizon, blended in where the ray hits the ground."""
-        ground = (up < -0.01) & (depth > 0)
+    def _night(self, img, depth, tag, T, cam):
+        """Deferred lighting on the albedo: ambient, street lamps and headlights (Lambert with
+        1/d^2 falloff, normals from depth), at half resolution (light varies smoothly); lamps
+        themselves glow."""
+        lk = self.look
+        h, w = self.H // 2, self.W // 2
+        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        P = cv2.resize(self.rays, (w, h), interpolation=cv2.INTER_NEAREST) * d[..., None]  # camera frame
+        n = np.cross(np.gradient(P, axis=0), np.gradient(P, axis=1))
+        n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-9
+        n *= np.where(np.sum(n * P, -1, keepdims=True) > 0, -1.0, 1.0)  # towards the camera
+        E = np.full((h, w, 3), lk.night_ambient, np.float32)
+        Rt, t = T[:3, :3].T, T[:3, 3]
+        sources = []
+        if lk.lamps and len(self.lamps):
+            near = np.argsort(np.linalg.norm(self.lamps - t, axis=1))[:6]
+            sources += [((self.lamps[i] - t) @ Rt.T, 22.0, np.array([1.0, 0.8, 0.55]), None) for i in near]
+        if lk.headlights:
+            base = -self.offsets[cam]  # headlights sit on the car, below and ahead of the left camera
+            for x in (-0.65, 0.85):
+                sources.append((base + [x, 0.8, 0.8], 35.0, np.array([0.95, 0.95, 1.0]), np.array([0, 0.1, 1.0])))
+        for pos, power, col, axis in sources:
+            L = pos - P
+            dist2 = np.sum(L * L, -1)
+            Lh = L / np.sqrt(dist2 + 1e-9)[..., None]
+            f = power * np.clip(np.sum(n * Lh, -1), 0, None) / (dist2 + 1.0)
+            if axis is not None:  # spot cone
+                f *= np.clip((np.sum(-Lh * axis / np.linalg.norm(axis), -1) - 0.85) / 0.1, 0, 1)
+            E += f[..., None] * col
+        E = cv2.resize(E, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
+        lamp = tag == round(255 * TAG_LAMP)
+        out = img * E
+        if lamp.any():  # glowing lamp heads with a halo
+            glow = cv2.GaussianBlur(np.where(lamp[..., None], img, 0.0), (0, 0), 4.0)
+            out = np.where(lamp[..., None], img, out) + 1.5 * glow
+        return out
+
+    def _sheen(self, img, wet, up):
+        """Wet road: the scene mirrored about the horizon, blended in on wet surfaces."""
+        ground = wet & (up < 0)
         v = np.arange(self.H)[:, None]
         horizon = self.K[1, 2]
         mirror = np.clip((2 * horizon - v).astype(int), 0, self.H - 1)

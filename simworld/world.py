@@ -214,19 +214,19 @@ def _building(ms, b, rect, h0):
 def _tree(static, parts, rng, p, kind, h0, idx):
     x, y = p
     trunk_h = rng.uniform(2.2, 3.5)
-    G.trimesh_part(static, "bark", G.shape("cylinder", radius=0.16, height=trunk_h * 1.3, sections=7),
+    G.trimesh_part(static, "bark", G.shape("cylinder", radius=0.16, height=trunk_h * 1.3, sections=5),
                    G.translate(x, y, h0 + trunk_h * 0.65), uv_scale=1.0)
     if kind == "conifer":
         for k in range(3):
             r = 1.8 - 0.45 * k
-            G.trimesh_part(static, "foliage", G.shape("cone", radius=r, height=2.8, sections=9),
+            G.trimesh_part(static, "foliage", G.shape("cone", radius=r, height=2.8, sections=7),
                            G.translate(x, y, h0 + trunk_h * 0.6 + k * 1.5), colour=(0.25, 0.42, 0.25), uv_scale=2.0)
         return
     for k in range(3):
         off = rng.normal(0, 0.6, 2)
         r = rng.uniform(1.2, 1.9)
         ms = G.MeshSet()
-        G.trimesh_part(ms, "foliage", G.shape("icosphere", subdivisions=1, radius=1.0),
+        G.trimesh_part(ms, "foliage", G.shape("icosphere", subdivisions=0, radius=1.0),
                        G.translate(x + off[0], y + off[1], h0 + trunk_h + r * 0.7 + k * 0.5,
                                    scale=(r, r, r * 0.85)), uv_scale=2.0)
         parts.append(Part(f"leaves:{idx}:{k}:{rng.random():.4f}", ms))
@@ -285,16 +285,10 @@ def car(ms, x, y, yaw, colour):
     G.box(ms, "glass", (x - 0.2 * np.cos(yaw), y - 0.2 * np.sin(yaw), -1.05), (2.3, 1.62, 0.55), yaw=yaw,
           colour=(0.15, 0.18, 0.22))
     c, s = np.cos(yaw), np.sin(yaw)
-    for a in (-1.35, 1.35):
+    for a in (-1.35, 1.35):  # wheels as boxes: a car is 40 triangles, not 400
         for b in (-0.8, 0.8):
-            wx, wy = x + a * c - b * s, y + a * s + b * c
-            G.trimesh_part(ms, "metal", G.shape("cylinder", radius=0.33, height=0.22, sections=10),
-                           G.translate(wx, wy, 0.33, yaw=yaw) @ _rot_x90(), colour=(0.05, 0.05, 0.05))
-
-
-def _rot_x90():
-    import trimesh
-    return trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+            G.box(ms, "metal", (x + a * c - b * s, y + a * s + b * c, 0.0), (0.64, 0.22, 0.64), yaw=yaw,
+                  colour=(0.05, 0.05, 0.05))
 
 
 def _markings(ms, rng, rr, xs, ys, R):
