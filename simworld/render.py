@@ -54,7 +54,7 @@ def T_left_right(baseline=BASELINE):
 class StereoRenderer:
     """Renders a world under one condition from left-camera poses (OpenCV, camera -> world NED)."""
 
-    def __init__(self, world, condition, width, height, seed=0, baseline=BASELINE):
+    def __init__(self, world, condition, width, height, seed=0, baseline=BASELINE, gl=None):
         self.world, self.condition, self.seed = world, condition, seed
         self.W, self.H = int(width), int(height)
         self.K = intrinsics(self.W, self.H)
@@ -73,7 +73,8 @@ class StereoRenderer:
             n.mesh.is_visible = False
         fx = self.K[0, 0]
         self.cam_node = self.scene.add(pyrender.IntrinsicsCamera(fx, fx, self.W / 2, self.H / 2, ZNEAR, ZFAR))
-        self.renderer = pyrender.OffscreenRenderer(self.W, self.H)
+        # an OffscreenRenderer may be handed on (the gym environment keeps one per process)
+        self.renderer = gl or pyrender.OffscreenRenderer(self.W, self.H)
         self.post = Post(self, condition, seed)
 
     @property

@@ -78,15 +78,19 @@ class Vehicle:
         T, v, _ = self.state()
         x, y = T[0, 3], T[1, 3]
         heading = math.atan2(T[1, 0], T[0, 0])
-        s, _ = self.route.project(np.array([x, y]), s_hint=self.s % self.route.length)
-        ds = (s - self.s % self.route.length + self.route.length / 2) % self.route.length - self.route.length / 2
-        self.s += ds
+        self._progress(T)
         look = max(4.0, 0.9 * v)
         (tx, ty), _ = self.route.at(self.s + look)
         alpha = math.atan2(ty - y, tx - x) - heading
         alpha = math.atan2(math.sin(alpha), math.cos(alpha))
         steer = math.atan2(2 * WHEELBASE * math.sin(alpha), look)  # positive = to the right (NED)
-        vt = self._target_speed()
+        self.actuate(steer, self._target_speed(), v)
+        pybullet.stepSimulation(physicsClientId=c)
+        self.t += self.dt
+
+    def actuate(self, steer, vt, v):
+        """Steering angle (radians, positive to the right) and target speed (m/s) at speed v."""
+        c = self.client
         for j in STEERING:
             pybullet.setJointMotorControl2(self.car, j, pybullet.POSITION_CONTROL, targetPosition=-steer,
                                            force=50 * SCALE, physicsClientId=c)
@@ -94,8 +98,22 @@ class Vehicle:
         for j in WHEELS:
             pybullet.setJointMotorControl2(self.car, j, pybullet.VELOCITY_CONTROL, targetVelocity=vt / WHEEL_RADIUS,
                                            force=MAX_TORQUE * (1.6 if brake else 1.0), physicsClientId=c)
-        pybullet.stepSimulation(physicsClientId=c)
-        self.t += self.dt
+
+    def advance(self, steer, vt, seconds):
+        """Manual driving (the gymnasium environment): hold the controls for `seconds`."""
+        for _ in range(max(1, int(round(seconds / self.dt)))):
+            T, v, _ = self.state()
+            self.actuate(steer, vt, v)
+            pybullet.stepSimulation(physicsClientId=self.client)
+            self.t += self.dt
+        return self._progress(self.state()[0])
+
+    def _progress(self, T):
+        """Updates the (unwrapped) arc length from the pose; returns the lateral offset (left +)."""
+        L = self.route.length
+        s, lat = self.route.project(T[:2, 3], s_hint=self.s % L)
+        self.s += (s - self.s % L + L / 2) % L - L / 2
+        return lat
 
     def drive(self, n_frames, spacing):
         """Yields (time s, T_world_camera, speed, yaw rate, lateral offset from the path) every
@@ -105,7 +123,7 @@ class Vehicle:
         while k < n_frames:
             if self.s - start >= k * spacing:
                 T, v, w = self.state()
-                _, lat = self.route.project(T[:2, 3], s_hint=self.s % self.route.length)
+                lat = self._progress(T)
                 yield self.t, T @ frames.T_VEHICLE_CAMERA, v, w, lat
                 k += 1
             self.step()  # at least one step between frames: timestamps strictly increase
