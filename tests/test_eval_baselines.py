@@ -2,7 +2,6 @@
 their layers and stages against hand-computed values."""
 import argparse
 
-import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,61 +11,44 @@ from eval.baselines.mpf import observations, patch_normalize_minmax, select_meth
 from eval.baselines.netvlad import NetVLAD, NetVLADLayer
 from eval.metrics import EvalError
 from eval.pca import PCA
-from simworld.frames import T_VEHICLE_CAMERA, build_se3
+from simworld.traversal import open_dataset
 from structvpr.errors import ConfigError, DataError
 
-N = 40          # places 1 m apart
-W, H = 96, 64
-
-
-def _drive(strip, gain, shift, seed):
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(N):
-        o = 16 + i * 10 + shift
-        img = strip[:, o:o + W].astype(float) * gain + rng.normal(0, 10, (H, W, 3))
-        out.append(np.clip(img, 0, 255).astype(np.uint8))
-    return out
 
 
 @pytest.fixture(scope="module")
-def drives():
-    """Database and query drives along one textured street (10 px per metre), the query under
-    other light and 0.3 m off; training drives from another street."""
-    rng = np.random.default_rng(0)
-    def strip():
-        small = rng.integers(0, 255, (8, (N * 10 + W + 32) // 6, 3), dtype=np.uint8)
-        return cv2.resize(small, (small.shape[1] * 6, H), interpolation=cv2.INTER_CUBIC)
-    test, train = strip(), strip()
-    poses = np.stack([build_se3([float(i), 0, 0, 0, 0, 0]) @ T_VEHICLE_CAMERA for i in range(N)])
-    return {"db": _drive(test, 1.0, 0, 1), "query": _drive(test, 0.6, 3, 2),
-            "train": [_drive(train, 1.0, 0, 3), _drive(train, 0.7, 3, 4)], "poses": poses}
-
-
-def _recall1(d, tolerance=2):
-    """Fraction of scorable queries (a finite distance) whose nearest is within 2 places."""
-    valid = np.isfinite(d).any(1)
-    return float(np.mean((np.abs(np.argmin(d, axis=1) - np.arange(len(d))) <= tolerance)[valid]))
+def drives(tiny_dataset):
+    """The rendered tiny dataset: database summer-sun, queries autumn-sun (40 frames 1 m apart
+    on the same road), fitting on the night drive."""
+    autumn, night, summer = open_dataset(tiny_dataset)
+    images = {t: [t.image(i) for i in range(len(t))] for t in (autumn, night, summer)}
+    return {"db": images[summer], "query": images[autumn], "train": images[night],
+            "train_poses": night.poses, "positions": (autumn.poses[:, :3, 3], summer.poses[:, :3, 3])}
 
 
 CASES = {
-    "netvlad": dict(image_size=(48, 64), num_clusters=8, pca_dim=16, iterations=4, batch_size=2,
+    # PCA whitening is left out: fitted on 40 images it amplifies noise (tested on its own below)
+    "netvlad": dict(image_size=(60, 80), num_clusters=16, pca_dim=None, iterations=3, batch_size=2,
                     num_negatives=2),
-    "densevlad": dict(vocabulary=16, pca_dim=16, step=4),
+    "densevlad": dict(vocabulary=64, pca_dim=None, step=6),
     "seqslam": dict(ds=10),
-    "mpf": dict(cnn_size=(48, 64), hog_size=(64, 96), hog_cell=16, r_window=3),
+    "mpf": dict(cnn_size=(60, 80), hog_size=(120, 160), hog_cell=16, r_window=3),
 }
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_baseline_recognises_places(name, drives):
     b = baselines.get(name, **CASES[name])
-    b.fit(drives["train"], [drives["poses"]] * 2)
+    b.fit(drives["train"], drives["train_poses"])
     d = b.distances(drives["query"], drives["db"])
-    assert d.shape == (N, N) and not np.isnan(d).any()
-    assert np.isfinite(d).any(1).sum() >= N - 10      # SeqSLAM cannot score the first and last ds/2
-    chance = 5 / N
-    assert _recall1(d) > 4 * chance, name     # 0.5
+    n = len(drives["query"])
+    assert d.shape == (n, len(drives["db"])) and not np.isnan(d).any()
+    scorable = np.isfinite(d).any(1)        # SeqSLAM cannot score the first and last ds/2
+    assert scorable.sum() >= n - 10
+    # top-1 within 2.5 m of the query: chance is about 5 / 40
+    q, db = drives["positions"]
+    err = np.linalg.norm(q - db[np.argmin(d, axis=1)], axis=1)
+    assert np.mean(err[scorable] < 2.5) > 0.5, (name, np.round(err, 1))
 
 
 def test_registry_and_bad_input():
