@@ -116,7 +116,7 @@ class StereoRenderer:
             n.mesh.is_visible = True
         for n in self.base_only:
             n.mesh.is_visible = False
-        return np.abs(base - depth) > 0.01 + 0.002 * np.maximum(base, depth)
+        return np.abs(base - depth) > 1e-6 * (1.0 + np.maximum(base, depth))  # the same surface gives the same bits
 
     def close(self):
         self.renderer.delete()
