@@ -1,7 +1,9 @@
-"""Temporal + static stereo refinement of a keyframe's point depths (DSO's inverse-depth update
-with poses held fixed): each point's inverse depth minimises the mean-free photometric error of a
-3x3 pattern between the keyframe and (a) its right image, (b) every frame tracked while it was the
-newest keyframe. Points whose error stays large (occlusions, mismatches) are dropped."""
+"""Temporal-stereo refinement of a keyframe's point depths (DSO's inverse-depth update with poses
+held fixed): each point's inverse depth minimises the mean-free photometric error of a 3x3 pattern
+between the keyframe and every frame tracked while it was the newest keyframe, plus a prior that
+holds it to its static-stereo estimate (whose disparity is good to `stereo_sigma_px`), so that
+points whose gradient runs along the motion keep their stereo depth. Points whose error stays
+large (occlusions, mismatches) are dropped."""
 import cv2
 import numpy as np
 
@@ -10,21 +12,11 @@ from .pixels import sample
 PATTERN = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), axis=-1).reshape(-1, 2)
 
 
-def _views(kf, frames, T_right_left):
-    """(image, T target<-keyframe camera) of every view that constrains the keyframe's depths."""
-    T_wk = kf.pose
-    views = [(kf.right, T_right_left)]
-    for index, image, T_cw in frames:
-        if index != kf.index:
-            views.append((image, T_cw @ T_wk))
-    return views
-
-
-def refine_keyframe(kf, frames, T_right_left, config, iterations=6):
-    views = _views(kf, frames, T_right_left)
+def refine_keyframe(kf, frames, baseline, config, iterations=6):
+    views = [(image, T_cw @ kf.pose) for index, image, T_cw in frames if index != kf.index]
     K = kf.K
     n = len(kf.xy)
-    if n == 0:
+    if n == 0 or not views:
         return
     pix = kf.xy[:, None, :] + PATTERN[None]                          # (N, 9, 2)
     ref = sample(kf.image, np.clip(pix.reshape(-1, 2), 0, np.array(kf.image.shape[::-1]) - 2.001))
@@ -32,18 +24,20 @@ def refine_keyframe(kf, frames, T_right_left, config, iterations=6):
     ref -= ref.mean(1, keepdims=True)
     rays = np.stack([(pix[..., 0] - K[0, 2]) / K[0, 0], (pix[..., 1] - K[1, 2]) / K[1, 1],
                      np.ones(pix.shape[:2])], axis=-1)              # (N, 9, 3)
-    rho = 1.0 / kf.depth
+    rho = rho0 = 1.0 / kf.depth
+    # prior weight in squared grey levels per unit inverse depth^2: sigma_rho = sigma_d / (f b)
+    prior = (config.photometric_sigma * K[0, 0] * baseline / config.stereo_sigma_px) ** 2
     smooth = [cv2.GaussianBlur(img, (5, 5), 1.0) for img, _ in views]
     for it in range(iterations):
-        H = np.full(n, 1e-9)
-        g = np.zeros(n)
+        H = np.full(n, prior)
+        g = prior * (rho - rho0)
         cost = np.zeros(n)
         count = np.zeros(n)
         for v, (img, T) in enumerate(views):
             image = smooth[v] if it < iterations // 2 else img
             r, J, ok = _residuals(image, T, K, rays, rho, ref)
-            H += np.where(ok, (J * J).sum(1), 0)
-            g += np.where(ok, (J * r).sum(1), 0)
+            H += np.where(ok, (J * J).mean(1), 0)
+            g += np.where(ok, (J * r).mean(1), 0)
             cost += np.where(ok, (r * r).mean(1), 0)
             count += ok
         step = -g / H

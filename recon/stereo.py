@@ -43,12 +43,18 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
     return d
 
 
-def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=0.5):
+def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=0.5, max_jump=1.0):
     """Depth (N,) at integer pixels xy of the left image from a rectified pair; NaN where the
     pair gives none or it falls outside [min_depth, max_depth]."""
     xi = xy.astype(np.intp)
-    disp = disparity_map(left, right)[xi[:, 1], xi[:, 0]]
-    have = disp > 0
+    dmap = disparity_map(left, right)
+    disp = dmap[xi[:, 1], xi[:, 0]]
+    # drop occlusion boundaries: where the disparity jumps within the 3x3 neighbourhood the
+    # patch straddles two surfaces and neither depth is reliable
+    valid = np.where(dmap > 0, dmap, np.nan)
+    lo = -cv2.dilate(np.nan_to_num(-valid, nan=-1e6), np.ones((3, 3)))
+    hi = cv2.dilate(np.nan_to_num(valid, nan=-1e6), np.ones((3, 3)))
+    have = (disp > 0) & ((hi - lo)[xi[:, 1], xi[:, 0]] < max_jump)
     d = np.full(len(xy), np.nan)
     if have.any():
         d[have] = refine_disparity(left, right, xy[have], disp[have])

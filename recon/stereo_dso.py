@@ -53,9 +53,12 @@ class StereoDSOConfig:
     # plus `check_fraction` of the distance; 0 turns the check off
     check_distance: float = 0.3
     check_fraction: float = 0.2
-    cell: int = 6                   # pixel selection: one candidate per cell x cell square
+    cell: int = 0                   # pixel selection: one candidate per cell x cell square (0: 6 px at 640 wide)
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
+    refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
+    stereo_sigma_px: float = 0.3    # disparity accuracy of static stereo (the refinement's prior)
+    photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
 
 
 @dataclasses.dataclass
@@ -68,6 +71,8 @@ class Keyframe:
     right: np.ndarray       # the right image, grey float32
     refs: list              # per pyramid level: reference intensities (N,)
     K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
+    followers: list = dataclasses.field(default_factory=list)  # (index, image, T_cw) tracked after it
+    refined: bool = False
 
     @property
     def world(self):
@@ -99,15 +104,34 @@ class Tracker:
         self.K = K
         self.cfg = config
 
-    def align(self, pyr, points, refs, T_cw, affine=(1.0, 0.0)):
+    def align(self, pyr, points, refs, guesses, affine=(1.0, 0.0)):
         """Refines T_cw (world -> camera) and (a, b) so that I(project(T_cw X)) = a*ref + b.
+        `guesses`: one T_cw or a list of them (DSO's motion hypotheses); each is aligned on the
+        coarse levels and the one with the lowest cost is refined on the fine levels.
         Returns (T_cw, (a, b), stats dict)."""
+        guesses = [guesses] if np.ndim(guesses) == 2 else list(guesses)
+        grads = [_gradients(img) for img in pyr]
+        top = len(pyr) - 1
+        split = max(top - 1, 0)  # levels top..split are coarse
+        best = None
+        for T0 in guesses:
+            T, a, b, cost = self._levels(pyr, grads, points, refs, T0, affine, range(top, split - 1, -1))
+            if best is None or cost < best[3]:
+                best = (T, a, b, cost)
+        T, a, b, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
+                                  start=best[1:3])
+        return T, (a, b), self._quality(pyr[0], points, refs[0], T, a, b)
+
+    def _levels(self, pyr, grads, points, refs, T_cw, affine, levels, start=None):
+        """Gauss-Newton / Levenberg-Marquardt over the given pyramid levels; returns T, a, b and the
+        mean robust cost at the last level."""
         cfg = self.cfg
-        a, b = affine
+        a, b = start if start is not None else affine
         T = T_cw.copy()
-        for level in reversed(range(len(pyr))):
+        cost = np.inf
+        for level in levels:
             img = pyr[level]
-            gx, gy = _gradients(img)
+            gx, gy = grads[level]
             Kl = index_intrinsics(self.K, level)
             ref = refs[level]
             lam = 1e-4
@@ -115,16 +139,15 @@ class Tracker:
             for _ in range(cfg.iterations):
                 res = self._residuals(img, gx, gy, Kl, points, ref, T, a, b, jacobian=True)
                 if res is None:
+                    cost = np.inf
                     break
                 r, J, w = res
-                cost = float(np.sum(w * r * r)) / max(len(r), 1)
+                cost = float(np.sum(w * r * r)) / len(r)
                 if cost_prev is not None and cost > cost_prev * 1.0001:
-                    # step made it worse: undo it and damp more
-                    T, a, b = T_prev, a_prev, b_prev
+                    # the step made it worse: undo it and damp more
+                    T, a, b, cost = T_prev, a_prev, b_prev, cost_prev
+                    r, J, w = res_prev
                     lam *= 10
-                    res = self._residuals(img, gx, gy, Kl, points, ref, T, a, b, jacobian=True)
-                    r, J, w = res
-                    cost = float(np.sum(w * r * r)) / max(len(r), 1)
                 else:
                     lam = max(lam / 2, 1e-6)
                 H = J.T @ (J * w[:, None])
@@ -140,13 +163,12 @@ class Tracker:
                     delta = -np.linalg.solve(H, g)
                 except np.linalg.LinAlgError:
                     break
-                T_prev, a_prev, b_prev, cost_prev = T, a, b, cost
+                T_prev, a_prev, b_prev, cost_prev, res_prev = T, a, b, cost, (r, J, w)
                 T = _exp_se3(delta[:6]) @ T
                 a, b = a + delta[6], b + delta[7]
                 if np.abs(delta[:6]).max() < 1e-5:
                     break
-        stats = self._quality(pyr[0], points, refs[0], T, a, b)
-        return T, (a, b), stats
+        return T, a, b, cost
 
     def _project(self, Kl, points, T, shape):
         Xc = points @ T[:3, :3].T + T[:3, 3]
@@ -216,7 +238,6 @@ class StereoDSO:
         self.affine = (1.0, 0.0)
         self.last_valid = None
         self.frame_times = []
-        self._pending = []         # (frame index, pyramid level-0 image, T_cw) since last keyframe
 
     # -- public ----------------------------------------------------------------------------------
     def process(self, i):
@@ -256,7 +277,8 @@ class StereoDSO:
             window_count=np.array([len(k.xy) for k in win], np.int64),
             window_xy=np.concatenate([k.xy for k in win]) if win else np.zeros((0, 2)),
             window_depth=np.concatenate([k.depth for k in win]) if win else np.zeros(0),
-            pending=np.array([p[0] for p in self._pending], np.int64),
+            window_followers=np.array(json.dumps([[f[0] for f in k.followers] for k in win])),
+            window_refined=np.array([k.refined for k in win], bool),
             affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
             frame_times=np.array(self.frame_times), events=np.array(json.dumps(self.events)))
 
@@ -278,8 +300,10 @@ class StereoDSO:
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
                                            left, grey(self.t.image(k, "right")), refs,
                                            index_intrinsics(self.K)))
-        self._pending = [(int(k), grey(self.t.image(int(k), "left")), invert_se3(self.poses[int(k)]))
-                         for k in st["pending"]]
+        for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
+                                          st["window_refined"]):
+            kf.followers = [(j, grey(self.t.image(j, "left")), invert_se3(self.poses[j])) for j in followers]
+            kf.refined = bool(refined)
         self.affine = tuple(float(v) for v in st["affine"])
         self.last_valid = None if int(st["last_valid"]) < 0 else int(st["last_valid"])
         self.frame_times = list(st["frame_times"])
@@ -307,10 +331,11 @@ class StereoDSO:
             return
         if reason != "start":
             self._event(i, "reinitialised", "tracking restarted from stereo")
-        self._accept(i, kf.pose, keyframe=kf)
+        self._accept(i, kf.pose, left, keyframe=kf)
 
     def _make_keyframe(self, i, left, pyr, pose):
-        xy = select_pixels(left, self.cfg.cell, threshold=self.cfg.gradient_threshold)
+        cell = self.cfg.cell or max(2, round(6 * left.shape[1] / 640))
+        xy = select_pixels(left, cell, threshold=self.cfg.gradient_threshold)
         if len(xy) < self.cfg.min_points:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
@@ -344,7 +369,8 @@ class StereoDSO:
         else:
             T_guess = T_prev
         pts, refs = self._window_points()
-        T, affine, st = self.tracker.align(pyr, pts, refs, T_guess, self.affine)
+        # hypotheses: constant velocity and no motion (DSO tries more)
+        T, affine, st = self.tracker.align(pyr, pts, refs, [T_guess, T_prev], self.affine)
         pose = invert_se3(T)
         jump = float(np.linalg.norm(pose[:3, 3] - invert_se3(T_guess)[:3, 3]))
         reason = None
@@ -370,7 +396,7 @@ class StereoDSO:
             self._event(i, "tracking lost", reason)
             for kf in self.keyframes:
                 self._retire(kf)
-            self.keyframes, self._pending = [], []
+            self.keyframes = []
             self.affine = (1.0, 0.0)
             self._initialise(i, left, pyr, reason="lost")
             return
@@ -383,26 +409,33 @@ class StereoDSO:
                 or st["visible_fraction"] < cfg.keyframe_visible:
             kf = self._make_keyframe(i, left, pyr, pose)
             if kf is not None:
-                self._pending.append((i, left, T))
-                self._accept(i, pose, keyframe=kf)
+                self._accept(i, pose, left, keyframe=kf)
                 return
-        self._pending.append((i, left, T))
-        self._accept(i, pose)
+        self._accept(i, pose, left)
 
-    def _accept(self, i, pose, keyframe=None):
+    def _accept(self, i, pose, left, keyframe=None):
         self.poses[i] = pose
         self.valid[i] = True
         self.last_valid = i
+        if self.cfg.refine_depth:
+            for kf in self.keyframes:
+                if not kf.refined:
+                    kf.followers.append((i, left, invert_se3(pose)))
+                    if len(kf.followers) >= self.cfg.refine_frames:
+                        self._refine(kf)
         if keyframe is None:
             return
-        if self.cfg.refine_depth and self.keyframes:
-            refine_keyframe(self.keyframes[-1], self._pending, invert_se3(self.t.T_left_right),
-                            self.cfg)
-        self._pending = [(i, keyframe.image, invert_se3(pose))]
         self.keyframes.append(keyframe)
         self.kf_indices.append(i)
         while len(self.keyframes) > self.cfg.window:
             self._retire(self.keyframes.pop(0))
 
+    def _refine(self, kf):
+        if kf.followers and not kf.refined:
+            refine_keyframe(kf, kf.followers, self.baseline, self.cfg)
+        kf.refined, kf.followers = True, []
+
     def _retire(self, kf):
+        if self.cfg.refine_depth:
+            self._refine(kf)
         self.points[kf.index] = kf.world.T.astype(np.float32)

@@ -1,0 +1,217 @@
+"""Every reconstruction backend on the tiny simulated dataset, measured against its ground truth;
+bad input (too few frames, a missing image, black frames, an absent or crashing DSO binary);
+resuming; voxelizing the result and the ground-truth structure."""
+import shutil
+import sys
+import textwrap
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
+from recon.cloud import Reconstruction
+from recon.reconstruct import output_dir
+from recon.stereo_dso import StereoDSO
+from simworld.traversal import Traversal
+from structvpr.cli import main as cli
+from structvpr.errors import DataError
+
+
+def _by_condition(dataset, name):
+    for d in sorted(dataset.iterdir()):
+        if (d / "sim" / "meta.json").exists() and Traversal.open(d).sim_meta["condition"]["name"] == name:
+            return d
+    raise LookupError(name)
+
+
+def copy_traversal(dataset, condition, dest):
+    """A writable copy (the shared dataset is read-only for tests)."""
+    src = _by_condition(dataset, condition)
+    out = dest / src.name
+    shutil.copytree(src, out, ignore=shutil.ignore_patterns("recon", "grids"))
+    return out
+
+
+def quiet(**kw):
+    return ReconstructConfig(quiet=True, **kw)
+
+
+@pytest.fixture(scope="module")
+def summer(tiny_dataset, tmp_path_factory):
+    """The summer-sun traversal reconstructed by stereo-dso (the default backend)."""
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path_factory.mktemp("summer"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = reconstruct_main(quiet(traversal=str(path)))
+    return path, report
+
+
+def test_stereo_dso_meets_its_accuracy_bounds(summer):
+    path, report = summer
+    assert report["frames"] == 40 and report["tracked_frames"] >= 36
+    acc, traj = report["accuracy"], report["trajectory"]
+    # measured on this dataset (320x240, 1 m between frames): ~3 % of depth, ~2.5 % drift
+    assert acc["median_relative_error_within_20m"] < 0.05
+    assert acc["median_error_m"] < 0.6
+    assert traj["relative_drift"] < 0.05
+    assert traj["ate_aligned_m"] < 1.0
+    assert report["points_per_frame"] > 100
+    rec = Reconstruction.load(output_dir(path, "stereo-dso"))
+    assert len(rec.xyz) == report["points"] and np.all(np.isin(rec.keyframe, rec.keyframes))
+    assert rec.timestamps.tolist() == Traversal.open(path).timestamps.tolist()
+
+
+def test_finished_reconstruction_is_kept(summer, capsys):
+    path, report = summer
+    again = reconstruct_main(ReconstructConfig(traversal=str(path)))
+    assert again == report
+    assert "already reconstructed" in capsys.readouterr().err
+
+
+def test_voxelize_reconstruction_and_ground_truth(summer):
+    path, _ = summer
+    p = voxelize_main(VoxelizeConfig(traversal=str(path), kind="bo", quiet=True))
+    assert p.exists() and p.with_suffix(".png").exists()
+    g = load_grids(path, p.stem)
+    assert len(g) == 40 and g.empty.sum() <= 4
+    q = voxelize_main(VoxelizeConfig(traversal=str(path), kind="bo", source="gt", quiet=True))
+    gt = load_grids(path, q.stem)
+    assert not gt.empty.any()
+    # the reconstructed structure lies on the true one: most occupied voxels are within one
+    # voxel of a ground-truth occupied voxel
+    frames = [10, 20, 30]
+    est, ref = g.dense(frames) > 0, gt.dense(frames) > 0
+    near = np.stack([cv2.dilate(r.reshape(96, -1).astype(np.uint8), np.ones((3, 3))).reshape(r.shape)
+                     for r in ref]) > 0
+    assert (est & near).sum() / est.sum() > 0.6
+
+
+def test_night_is_tracked_or_reported(tiny_dataset, tmp_path):
+    path = copy_traversal(tiny_dataset, "night", tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = reconstruct_main(quiet(traversal=str(path), frames=20))
+    traj = report["trajectory"]
+    # never garbage: what is marked tracked stays close to the truth, the rest is reported
+    assert traj["ate_aligned_m"] < 1.0
+    assert report["tracked_frames"] + len([e for e in report["events"] if e["event"] == "unusable"]) >= 20
+
+
+def test_black_frames_are_reported_by_frame_and_give_empty_grids(tiny_dataset, tmp_path):
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
+    t = Traversal.open(path)
+    for i in range(8, 11):
+        for cam in ("left", "right"):
+            cv2.imwrite(str(t.image_path(i, cam)), np.zeros((240, 320), np.uint8))
+    with pytest.warns(UserWarning, match=r"frame 8 \("):
+        report = reconstruct_main(quiet(traversal=str(path), frames=16))
+    rec = Reconstruction.load(output_dir(path, "stereo-dso"))
+    assert not rec.valid[8:11].any() and rec.valid[:8].all()
+    assert {e["frame"] for e in report["events"] if e["event"] == "unusable"} >= {8, 9, 10}
+    assert any(e["event"] == "reinitialised" and e["frame"] >= 11 for e in report["events"])
+    grids = load_grids(path, voxelize_main(VoxelizeConfig(traversal=str(path), quiet=True,
+                                                          preview=False)).stem)
+    assert grids.empty[8:11].all()
+
+
+def test_interrupted_stereo_dso_resumes_to_the_same_result(tiny_dataset, tmp_path, monkeypatch):
+    a = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "a")
+    b = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "b")
+    cfg = dict(frames=14, checkpoint_every=6)
+    reconstruct_main(quiet(traversal=str(a), **cfg))
+    original = StereoDSO.process
+
+    def interrupted(self, i):
+        if i == 9:
+            raise KeyboardInterrupt
+        original(self, i)
+    monkeypatch.setattr(StereoDSO, "process", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct_main(quiet(traversal=str(b), **cfg))
+    folder = output_dir(b, "stereo-dso")
+    assert (folder / "progress.npz").exists() and not (folder / "report.json").exists()
+    monkeypatch.setattr(StereoDSO, "process", original)
+    reconstruct_main(quiet(traversal=str(b), **cfg))
+    assert not (folder / "progress.npz").exists()
+    ra, rb = Reconstruction.load(output_dir(a, "stereo-dso")), Reconstruction.load(folder)
+    assert np.allclose(ra.poses, rb.poses, atol=1e-9) and np.allclose(ra.xyz, rb.xyz, atol=1e-5)
+
+
+def test_too_few_frames_and_missing_images(tiny_dataset, tmp_path):
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
+    with pytest.raises(DataError, match="at least 2"):
+        reconstruct_main(quiet(traversal=str(path), frames=1))
+    victim = Traversal.open(path).image_path(5, "right")
+    victim.unlink()
+    with pytest.raises(DataError, match="missing"):
+        reconstruct_main(quiet(traversal=str(path)))
+
+
+def test_voxelize_without_reconstruction_fails_cleanly(tiny_dataset, tmp_path, capsys):
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
+    assert cli(["voxelize", str(path), "--source", "colmap-known", "--quiet"]) == 2
+    assert "structvpr reconstruct" in capsys.readouterr().err
+    assert not (path / "grids").exists()
+
+
+def test_colmap_known_triangulates_with_the_traversal_poses(tiny_dataset, tmp_path):
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
+    report = reconstruct_main(quiet(traversal=str(path), backend="colmap-known", frames=12))
+    assert report["points"] > 200
+    assert report["accuracy"]["median_relative_error_within_20m"] < 0.05
+    assert report["trajectory"]["ate_m"] < 1e-6  # its poses are the traversal's
+
+
+def test_colmap_sfm_is_aligned_to_the_traversal(tiny_dataset, tmp_path):
+    path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
+    report = reconstruct_main(quiet(traversal=str(path), backend="colmap-sfm", frames=12))
+    assert report["tracked_frames"] >= 8
+    assert report["trajectory"]["ate_m"] < 0.5   # after the Sim(3) fit: metric and in place
+    assert report["accuracy"]["median_relative_error_within_20m"] < 0.1
+
+
+FAKE_DSO = """\
+import pathlib, sys
+args = dict(a.split("=", 1) for a in sys.argv[1:])
+mode = pathlib.Path(args["files"]).parents[4].name  # the test folder above the traversal
+out = pathlib.Path(args["output"])
+if mode == "crash":
+    print("segmentation fault (simulated)", file=sys.stderr)
+    sys.exit(139)
+frames = sorted(pathlib.Path(args["files"]).glob("*.png"))
+poses = [f"{i} 1 0 0 0 0 1 0 0 0 0 1 {0.5 * i}" for i in range(len(frames)) if i != 3]
+(out / "poses.txt").write_text("\\n".join(poses) + "\\n")
+points = ["0 0 0 5", "0 1 0 6", "2 0 1 8"] + (["1 2 x 4"] if mode == "malformed" else [])
+(out / "points.txt").write_text("\\n".join(points) + "\\n")
+"""
+
+
+def test_dso_external_adapter(tiny_dataset, tmp_path, monkeypatch):
+    exe = tmp_path / "fake_dso"
+    exe.write_text(f"#!{sys.executable}\n" + textwrap.dedent(FAKE_DSO))
+    exe.chmod(0o755)
+    monkeypatch.delenv("DSO_BINARY", raising=False)
+    ok = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "ok")
+    with pytest.raises(DataError, match="DSO_BINARY"):
+        reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6))
+    with pytest.raises(DataError, match="not found"):
+        reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6,
+                               dso_binary=str(tmp_path / "nowhere")))
+    monkeypatch.setenv("DSO_BINARY", str(exe))
+    report = reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6))
+    rec = Reconstruction.load(output_dir(ok, "dso-external"))
+    assert report["tracked_frames"] == 5 and not rec.valid[3]
+    assert [e["frame"] for e in report["events"]] == [3]
+    t = Traversal.open(ok)
+    # DSO's frame is the first camera's: point (0, 0, 5) lies 5 m along the first optical axis
+    assert np.allclose(rec.xyz[0], t.poses[0][:3, :3] @ [0, 0, 5] + t.poses[0][:3, 3], atol=1e-4)
+    assert np.allclose(rec.poses[2][:3, 3], t.poses[0][:3, :3] @ [0, 0, 1.0] + t.poses[0][:3, 3])
+    crash = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "crash")
+    with pytest.raises(DataError, match="status 139.*segmentation fault"):
+        reconstruct_main(quiet(traversal=str(crash), backend="dso-external", frames=6))
+    assert not (output_dir(crash, "dso-external") / "report.json").exists()
+    bad = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "malformed")
+    with pytest.raises(DataError, match=r"points.txt:4: malformed"):
+        reconstruct_main(quiet(traversal=str(bad), backend="dso-external", frames=6))
