@@ -172,6 +172,9 @@ class Post:
                              -1).astype(np.float32)
         rng = np.random.default_rng([seed, 99])
         self.noise = rng.normal(0, 1, (self.H * 2, self.W * 2, 3)).astype(np.float32)
+        self.unit_rays = self.rays / np.linalg.norm(self.rays, axis=-1, keepdims=True)
+        yy, xx = np.mgrid[0:self.H // 4, 0:self.W // 4].astype(np.float32) * 4 + 1.5
+        self.grid4 = (xx, yy)  # quarter-resolution pixel centres (flare)
         self.offsets = {"left": np.zeros(3), "right": r.T_lr[:3, 3]}
         self.lamps = r.world.lamps
 
@@ -181,12 +184,11 @@ class Post:
         tag = rgba[..., 3]
         sky = depth == 0
         R = T[:3, :3]
-        up = -(self.rays @ R.T)[..., 2] / np.linalg.norm(self.rays, axis=-1)  # sine of ray elevation
+        up = self.unit_rays @ (-R[2, :]).astype(np.float32)  # sine of each ray's elevation
         if self.look.deferred:
             img = self._night(img, depth, tag, T, cam)
         hor, zen = (np.array(v, np.float32) for v in self.look.sky)
-        grad = np.clip(up, 0, 1)[..., None] ** 0.6
-        img[sky] = (hor + (zen - hor) * grad)[sky]
+        img[sky] = hor + (zen - hor) * np.clip(up[sky], 0, 1)[:, None] ** 0.6
         if c.rain > 0:
             img = self._sheen(img, tag == round(255 * TAG_WET), up)
         if c.fog > 0:
@@ -207,15 +209,17 @@ class Post:
             nr = np.random.default_rng([self.seed, frame, 1 if cam == "left" else 2])
             y0, x0 = nr.integers(0, self.H), nr.integers(0, self.W)
             n = self.noise[y0:y0 + self.H, x0:x0 + self.W]
-            img += n * (c.noise * (0.5 + np.sqrt(np.clip(img, 0, 1))))
-        return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), extra
+            img += n * (c.noise * (0.5 + img))  # read noise plus a shot-noise-like part
+        img *= 255.0
+        img += 0.5
+        return np.clip(img, 0, 255, out=img).astype(np.uint8), extra
 
     def _night(self, img, depth, tag, T, cam):
         """Deferred lighting on the albedo: ambient, street lamps and headlights (Lambert with
-        1/d^2 falloff, normals from depth), at half resolution (light varies smoothly); lamps
-        themselves glow."""
+        1/d^2 falloff, normals from depth), at quarter resolution (light varies smoothly);
+        lamps themselves glow."""
         lk = self.look
-        h, w = self.H // 2, self.W // 2
+        h, w = self.H // 4, self.W // 4
         d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         P = cv2.resize(self.rays, (w, h), interpolation=cv2.INTER_NEAREST) * d[..., None]  # camera frame
         n = np.cross(np.gradient(P, axis=0), np.gradient(P, axis=1))
@@ -225,7 +229,7 @@ class Post:
         Rt, t = T[:3, :3].T, T[:3, 3]
         sources = []
         if lk.lamps and len(self.lamps):
-            near = np.argsort(np.linalg.norm(self.lamps - t, axis=1))[:6]
+            near = np.argsort(np.linalg.norm(self.lamps - t, axis=1))[:4]
             sources += [((self.lamps[i] - t) @ Rt.T, 22.0, np.array([1.0, 0.8, 0.55]), None) for i in near]
         if lk.headlights:
             base = -self.offsets[cam]  # headlights sit on the car, below and ahead of the left camera
@@ -294,16 +298,16 @@ class Post:
         vis = 1.0
         if 0 <= u < self.W and 0 <= v < self.H and depth[int(v), int(u)] > 0:
             vis = 0.25  # the sun is behind something: only a faint veil
-        yy, xx = np.mgrid[0:self.H, 0:self.W].astype(np.float32)
+        xx, yy = self.grid4  # smooth: computed at quarter resolution
         r2 = ((xx - u) ** 2 + (yy - v) ** 2) / (0.25 * self.W) ** 2
         glow = vis * (cosang - 0.3) / 0.7 * (0.9 * np.exp(-r2 * 2.0) + 0.25 * np.exp(-r2 * 0.2))
-        img = img + glow[..., None] * np.array([1.0, 0.95, 0.8], np.float32)
+        add = glow[..., None] * np.array([1.0, 0.95, 0.8], np.float32)
         cx, cy = self.K[0, 2], self.K[1, 2]
         for k, (t, rad) in enumerate(((-0.4, 0.05), (-0.8, 0.09), (0.5, 0.03))):  # ghosts through the centre
             gx, gy = cx + (u - cx) * t, cy + (v - cy) * t
             g = np.exp(-(((xx - gx) ** 2 + (yy - gy) ** 2) / (rad * self.W) ** 2) ** 2)
-            img = img + 0.12 * vis * g[..., None] * np.array([0.6, 0.9, 1.0] if k % 2 else [1.0, 0.8, 0.5], np.float32)
-        return img
+            add += 0.12 * vis * g[..., None] * np.array([0.6, 0.9, 1.0] if k % 2 else [1.0, 0.8, 0.5], np.float32)
+        return img + cv2.resize(add, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
 
     def _blur(self, img, metres, radians):
         """Forward motion as a zoom blur about the centre, turning as a horizontal smear."""
