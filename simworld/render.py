@@ -26,6 +26,7 @@ _pr.glRenderbufferStorageMultisample = lambda target, samples, *a: _gl_msaa(targ
 HFOV_DEG = 66.0
 BASELINE = 0.24
 ZNEAR, ZFAR = 0.25, 400.0
+SUN_DISTANCE, SHADOW_HALF_WIDTH = 2000.0, 45.0  # the shadow map covers 90 m across, ahead of the car
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 # Lighting is baked into vertex colours and rendered FLAT (texture x vertex colour): llvmpipe
@@ -60,6 +61,7 @@ class StereoRenderer:
         self.K = intrinsics(self.W, self.H)
         self.T_lr = T_left_right(baseline)
         self.look = _Look(condition)
+        self.shadows = self.look.sun > 0 and condition.rain == 0  # rain needs the alpha tags
         self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0))
         common, base_only, added = S.compose(world, condition, seed)
         tex = S.textures(world, condition, seed)
@@ -73,6 +75,11 @@ class StereoRenderer:
             n.mesh.is_visible = False
         fx = self.K[0, 0]
         self.cam_node = self.scene.add(pyrender.IntrinsicsCamera(fx, fx, self.W / 2, self.H / 2, ZNEAR, ZFAR))
+        if self.shadows:  # the sun's camera: far away along the sun, nearly parallel rays
+            f = self.W / 2 * SUN_DISTANCE / SHADOW_HALF_WIDTH
+            self.sun_K = np.array([[f, 0, self.W / 2], [0, f, self.H / 2], [0, 0, 1.0]])
+            self.sun_node = self.scene.add(pyrender.IntrinsicsCamera(
+                f, f, self.W / 2, self.H / 2, SUN_DISTANCE - 300.0, SUN_DISTANCE + 300.0))
         # an OffscreenRenderer may be handed on (the gym environment keeps one per process)
         self.renderer = gl or pyrender.OffscreenRenderer(self.W, self.H)
         self.post = Post(self, condition, seed)
@@ -84,8 +91,14 @@ class StereoRenderer:
     def _add(self, material, buf):
         pos, nrm, uv, col, tri = buf.merged()
         col = col.copy()
-        col[:, :3] *= self.look.vertex_light(nrm) if material != "lamp" else self.look.lamp_light
-        col[:, 3] = TAGS.get(material, 1.0)
+        if material == "lamp":
+            col[:, :3] *= self.look.lamp_light
+            col[:, 3] = TAGS[material]
+        else:
+            light, sun_share = self.look.vertex_light(nrm)
+            col[:, :3] *= light
+            # with sun shadows the alpha channel carries the sun's share of each surface's light
+            col[:, 3] = sun_share if self.shadows else TAGS.get(material, 1.0)
         mat = self.materials[material]
         prim = pyrender.Primitive(positions=pos, normals=nrm, color_0=col, indices=tri, material=mat,
                                   texcoord_0=uv if mat.baseColorTexture is not None else None)
@@ -95,15 +108,33 @@ class StereoRenderer:
         """Both cameras at a left-camera pose: dict of left/right RGB uint8, depth float32 metres
         (0 = nothing), transient masks (bool)."""
         out = {}
+        shadow = self._shadow_map(T_world_left) if self.shadows else None
         for cam, T in (("left", T_world_left), ("right", T_world_left @ self.T_lr)):
             self.scene.set_pose(self.cam_node, T @ GL_FROM_CV)
             colour, depth = self.renderer.render(self.scene, flags=FLAGS)
             mask = np.zeros(depth.shape, bool)
             if self.base_only or self.added:
                 mask = self._transient(depth)
-            rgb, extra = self.post.apply(colour, depth, T, cam, frame, speed, yaw_rate)
+            rgb, extra = self.post.apply(colour, depth, T, cam, frame, speed, yaw_rate, shadow)
             out[cam], out[f"depth_{cam}"], out[f"mask_{cam}"] = rgb, depth, mask | extra
         return out
+
+    def _shadow_map(self, T_wl):
+        """Depth seen from the sun over the ground ahead of the car (one per stereo pair):
+        (sun camera pose OpenCV -> world, depth)."""
+        ahead = T_wl[:3, 3] + T_wl[:3, 2] * (SHADOW_HALF_WIDTH * 0.6)
+        ahead[2] = 0.0
+        z = -self.look.sun_dir
+        x = np.cross([0.0, 0.0, -1.0], z)
+        x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0, 0])
+        S = np.eye(4)
+        S[:3, 0], S[:3, 1], S[:3, 2] = x, np.cross(z, x), z
+        S[:3, 3] = ahead - z * SUN_DISTANCE
+        self.scene.main_camera_node = self.sun_node
+        self.scene.set_pose(self.sun_node, S @ GL_FROM_CV)
+        depth = self.renderer.render(self.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
+        self.scene.main_camera_node = self.cam_node
+        return S, depth
 
     def _transient(self, depth):
         """Pixels whose depth differs from the permanent world's (rendered depth-only)."""
@@ -149,13 +180,15 @@ class _Look:
         self.sky = tuple(tuple(v * max(day, 0.08) ** 0.5 for v in col) for col in self.sky)
 
     def vertex_light(self, normals):
-        """Light reaching each vertex (RGB factor on the albedo): ambient, sky from above, sun."""
+        """Light reaching each vertex (RGB factor on the albedo: ambient, sky from above, sun)
+        and the sun's share of it (what a shadow takes away)."""
         if self.deferred:
-            return np.ones((len(normals), 3), np.float32)
+            return np.ones((len(normals), 3), np.float32), np.zeros(len(normals), np.float32)
         up = -normals[:, 2:3]
-        sun = np.clip(normals @ self.sun_dir, 0.0, None)[:, None]
-        L = self.ambient + self.sky_light * (0.6 + 0.4 * up) + self.sun * sun * self.sun_colour
-        return np.clip(L, 0.0, 1.0).astype(np.float32)
+        sun = self.sun * np.clip(normals @ self.sun_dir, 0.0, None)[:, None]
+        L = self.ambient + self.sky_light * (0.6 + 0.4 * up)
+        share = (sun / (L + sun + 1e-6))[:, 0]
+        return np.clip(L + sun * self.sun_colour, 0.0, 1.0).astype(np.float32), share.astype(np.float32)
 
 
 class Post:
@@ -177,8 +210,9 @@ class Post:
         self.grid4 = (xx, yy)  # quarter-resolution pixel centres (flare)
         self.offsets = {"left": np.zeros(3), "right": r.T_lr[:3, 3]}
         self.lamps = r.world.lamps
+        self.sun_K = getattr(r, "sun_K", None)
 
-    def apply(self, rgba, depth, T, cam, frame, speed, yaw_rate):
+    def apply(self, rgba, depth, T, cam, frame, speed, yaw_rate, shadow=None):
         c = self.c
         img = rgba[..., :3].astype(np.float32) / 255.0
         tag = rgba[..., 3]
@@ -187,6 +221,8 @@ class Post:
         up = self.unit_rays @ (-R[2, :]).astype(np.float32)  # sine of each ray's elevation
         if self.look.deferred:
             img = self._night(img, depth, tag, T, cam)
+        if shadow is not None:
+            img *= 1.0 - self._shadowed(depth, T, shadow)[..., None] * (tag.astype(np.float32) / 255.0)[..., None]
         hor, zen = (np.array(v, np.float32) for v in self.look.sky)
         img[sky] = hor + (zen - hor) * np.clip(up[sky], 0, 1)[:, None] ** 0.6
         if c.rain > 0:
@@ -250,6 +286,25 @@ class Post:
             glow = cv2.GaussianBlur(np.where(lamp[..., None], img, 0.0), (0, 0), 4.0)
             out = np.where(lamp[..., None], img, out) + 1.5 * glow
         return out
+
+    def _shadowed(self, depth, T, shadow):
+        """1 where the sun is blocked, computed at half resolution (soft edges) from the sun's
+        depth map: each pixel's world point projected into the sun camera."""
+        S, sun_depth = shadow
+        h, w = self.H // 2, self.W // 2
+        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        P = self.rays[::2, ::2][:h, :w] * d[..., None]
+        Pw = P @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)
+        Ps = (Pw - S[:3, 3].astype(np.float32)) @ S[:3, :3].astype(np.float32)
+        K = self.sun_K
+        u = (K[0, 0] * Ps[..., 0] / Ps[..., 2] + K[0, 2]).astype(np.int32)
+        v = (K[1, 1] * Ps[..., 1] / Ps[..., 2] + K[1, 2]).astype(np.int32)
+        inside = (u >= 0) & (u < self.W) & (v >= 0) & (v < self.H) & (d > 0)
+        occluder = sun_depth[np.clip(v, 0, self.H - 1), np.clip(u, 0, self.W - 1)]
+        texel = 2 * SHADOW_HALF_WIDTH / self.W
+        lit_depth = np.where(occluder > 0, occluder, np.inf)
+        s = (inside & (Ps[..., 2] > lit_depth + 0.1 + 2.5 * texel)).astype(np.float32)
+        return cv2.resize(s, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
 
     def _sheen(self, img, wet, up):
         """Wet road: the scene mirrored about the horizon, blended in on wet surfaces."""
