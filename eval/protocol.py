@@ -161,6 +161,10 @@ def run_sources(run, traversals, log=print):
                 from learning import describe
                 ts, desc = describe(run, t, stage=stage, out=path, log=log)
             src.descriptors[t.name] = _align(path, ts, desc, t)
+            first = next(iter(src.descriptors.values()))
+            if src.descriptors[t.name].shape[1] != first.shape[1]:
+                raise DataError(path, f"descriptors of {src.descriptors[t.name].shape[1]} dimensions, but "
+                                      f"{first.shape[1]} for {traversals[0].name} of the same run")
         out.append(src)
     return out
 

@@ -204,11 +204,13 @@ def _plot_retrieval(config, curves, names, pairs, traversals, path):
         for j, n in enumerate(have, 1):
             _, fdb, top1, pos = curves[("top1", n, q, db)]
             ok = bool(pos[k, top1[k]])
+            metres = np.linalg.norm(traversals[q].poses[fq[k], :3, 3] - traversals[db].poses[fdb[top1[k]], :3, 3])
             ax = axes[i, j]
             ax.imshow(traversals[db].image(int(fdb[top1[k]])))
             for side in ax.spines.values():
                 side.set(color="green" if ok else "red", linewidth=4)
-            ax.set_title(f"{n}: {'right' if ok else 'wrong'}", fontsize=6, color="green" if ok else "red")
+            ax.set_title(f"{n}: {'right' if ok else 'wrong'}, {metres:.1f} m", fontsize=6,
+                         color="green" if ok else "red")
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])

@@ -131,3 +131,32 @@ def test_missing_descriptors_is_a_clear_error(dataset, tmp_path):
     with pytest.raises(DataError, match="no descriptor for 5 of 60 frames"):
         evaluate_main({"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": []},
                       log=lambda *a: None)
+
+
+def test_mismatched_dimensions_name_the_file(dataset, tmp_path):
+    root, _ = dataset
+    travs = open_dataset(root)
+    run = _make_run(tmp_path / "run", travs)
+    path = run / "descriptors" / f"{travs[1].name}.npz"
+    np.savez(path, timestamps=travs[1].timestamps, descriptors=np.zeros((len(travs[1]), 7), np.float32))
+    with pytest.raises(DataError, match=f"{travs[1].name}.npz.*7 dimensions"):
+        evaluate_main({"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": []},
+                      log=lambda *a: None)
+
+
+def test_cli(dataset, tmp_path, capsys):
+    from structvpr.cli import main
+    root, _ = dataset
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--help"])
+    assert "--baselines" in capsys.readouterr().out
+    run = _make_run(tmp_path / "run", open_dataset(root))
+    assert main(["evaluate", "--run", str(run), "--data", str(root), "--out", str(tmp_path / "rep"),
+                 "--baselines", "none"]) == 0
+    assert (tmp_path / "rep" / "report.md").is_file()
+    bad = _make_run(tmp_path / "bad", open_dataset(root), drop=1)
+    assert main(["evaluate", "--run", str(bad), "--data", str(root), "--out", str(tmp_path / "r2"),
+                 "--baselines", "none"]) == 2
+    assert "no descriptor for 1 of 60 frames" in capsys.readouterr().err
+    assert main(["evaluate", "--run", str(run), "--data", str(root), "--out", str(tmp_path / "r3"),
+                 "--baselines", "bow"]) == 2
