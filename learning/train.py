@@ -63,10 +63,18 @@ def describe_samples(model, samples, indices, device, batch=32, amp=None):
     out = []
     with torch.no_grad(), (amp or torch.autocast(device.type, enabled=False)):
         for s in range(0, len(indices), batch):
-            images, grids = samples.load(indices[s:s + batch])
+            chunk = indices[s:s + batch]
+            images, grids = samples.load(padded(chunk, batch if len(indices) > batch else len(chunk)))
             out.append(model(_to(images, device, model.uses_images),
-                             _to(grids, device, model.uses_grids)).float().cpu())
+                             _to(grids, device, model.uses_grids))[:len(chunk)].float().cpu())
     return torch.cat(out) if out else torch.zeros(0, model.dim)
+
+
+def padded(indices, size):
+    """`indices` repeated at the end up to `size`: every forward pass then has the same shape,
+    and oneDNN builds its kernels once instead of for every new batch size (seconds each)."""
+    indices = np.asarray(indices)
+    return np.concatenate([indices, np.full(size - len(indices), indices[0])]) if len(indices) < size else indices
 
 
 def _to(x, device, used):
@@ -207,11 +215,11 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
             unique, inv = np.unique(items[:, :ncols], return_inverse=True)
             local = items.copy()
             local[:, :ncols] = inv.reshape(len(items), ncols)
-            images, grids = train.load(unique)
+            images, grids = train.load(padded(unique, ncols * scfg.batch_size))
             with autocast(config, device):
                 desc = model(_to(images, device, model.uses_images),
                              _to(grids, device, model.uses_grids))
-            loss = item_losses(config.loss, desc.float(), torch.from_numpy(local).to(device),
+            loss = item_losses(config.loss, desc[:len(unique)].float(), torch.from_numpy(local).to(device),
                                config.alpha, config.m).mean()
             if not torch.isfinite(loss):
                 good = (f"{last_path} (iteration {st['saved_it']})" if st["saved_it"] is not None
