@@ -31,7 +31,7 @@ def register(sub):
     g.add_argument("--frames", type=int, help="frames per traversal, evenly spaced over the distance driven")
     g.add_argument("--spacing", type=float, help="metres between frames (default 1.0)")
     p.add_argument("--distance", type=float, help="metres to drive (default: one lap of the route)")
-    p.add_argument("--resolution", type=_resolution, default=(640, 480), help="WIDTHxHEIGHT (default 640x480; RobotCar is 1280x960)")
+    p.add_argument("--resolution", type=_resolution, default=(1280, 960), help="WIDTHxHEIGHT (default 1280x960 as RobotCar; 320x240 is quick)")
     p.add_argument("--seed", type=int, default=0, help="seed of the drives (lane offset, speed, stops, noise); "
                                                        "the world's own seed is in its recipe (default 0)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes, one renderer each (default 1)")

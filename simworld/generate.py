@@ -35,7 +35,7 @@ class GenerateConfig:
     frames: int | None = None                 # frames per traversal, spread over `distance`
     spacing: float | None = None              # or: metres between frames (default 1.0)
     distance: float | None = None             # metres driven (default: one lap of the route)
-    resolution: tuple[int, int] = (640, 480)
+    resolution: tuple[int, int] = (1280, 960)        # RobotCar's Bumblebee XB3
     seed: int = 0                             # traversal seeds (lane, speed, stops, noise); world seed is the recipe's
     workers: int = 1
     depth: bool = True                        # ground-truth depth and transient masks under sim/

@@ -68,6 +68,8 @@ class WorldRecipe:
     vegetation: Vegetation = dataclasses.field(default_factory=Vegetation)
     furniture: Furniture = dataclasses.field(default_factory=Furniture)
     cars: Cars = dataclasses.field(default_factory=Cars)
+    # written into <dataset>/world.toml ({"version": ...}), so that file loads back as a recipe
+    generator: dict = dataclasses.field(default_factory=dict)
 
 
 def resolve(world):

@@ -20,3 +20,21 @@ def test_tiny_dataset_layout(tiny_dataset):
         assert 0.8 < np.median(steps) < 1.2
     starts = np.array([t.poses[0, :3, 3] for t in trs])
     assert np.ptp(starts, axis=0).max() < 3.0
+
+
+def test_tiny_dataset_poses_on_the_road_and_masks(tiny_dataset):
+    from simworld import recipe
+    from simworld import world as W
+    from simworld.frames import T_VEHICLE_CAMERA, invert_se3, se3_to_xyzrpy
+    world = W.build(recipe.load(tiny_dataset / "world.toml"))
+    route = world.route()
+    for t in open_dataset(tiny_dataset):
+        V = t.poses @ invert_se3(T_VEHICLE_CAMERA)
+        lat = [route.project(p[:2, 3])[1] for p in V]
+        assert np.abs(lat).max() < 1.5  # in the left lane, give or take the lane offset
+        yaw = np.unwrap([se3_to_xyzrpy(p)[5] for p in V])
+        assert np.abs(np.diff(yaw)).max() < np.radians(10)
+        assert np.all(np.abs(V[:, 2, 3] + 1.5) < 0.05)  # camera 1.5 m above the road
+        transient = np.mean([t.mask(i).mean() for i in range(0, len(t), 5)])
+        # leaves that fell (autumn) or are gone (night is in winter) differ from the permanent world
+        assert (transient > 0.002) == (t.sim_meta["condition"]["season"] != "summer")
