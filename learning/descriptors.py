@@ -33,8 +33,9 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
-    (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 (AMX/oneDNN on
-    a CPU that has it, much faster; descriptors still float32)."""
+    (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
+    channels-last images (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
+    still float32, within about 1 % of fp32)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -48,14 +49,17 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
                                grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
     if precision not in ("fp32", "bf16"):
         raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
-    amp = (torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16"
-           else contextlib.nullcontext())
+    fast = precision == "bf16"
+    amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
+    if fast and model.appearance is not None:
+        model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
     out_list = []
     with torch.inference_mode(), amp:
         for s in range(0, len(t), batch):
             images, grids = samples.load(np.arange(s, min(s + batch, len(t))))
-            d = model(None if images is None else images.to(device),
-                      None if grids is None else grids.to(device))
+            if images is not None:
+                images = images.to(device, memory_format=torch.channels_last if fast else torch.preserve_format)
+            d = model(images, None if grids is None else grids.to(device))
             out_list.append(d.float().cpu().numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if not np.isfinite(desc).all():

@@ -81,6 +81,9 @@ def test_train_from_disk_then_describe(tmp_path):
     with torch.no_grad():
         ref = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, ref, atol=1e-5)
+    _, fast = describe(run, trav, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
+    rel = np.abs(fast - desc).sum(1) / np.abs(desc).sum(1)
+    assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
     ts2, d2 = describe(run, trav, stage="structure", log=lambda *a: None)
     assert d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
 

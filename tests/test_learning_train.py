@@ -122,3 +122,13 @@ def test_a_split_without_positive_pairs_is_refused(tmp_path):
     far = toy_samples(traversals=1, length_m=60, spacing_m=6.0, seed=0)  # frames 6 m apart
     with pytest.raises(DataError, match="no positive pairs"):
         train_samples(small_config(modality="appearance"), far, None, tmp_path / "run", log=quiet)
+
+
+@pytest.mark.parametrize("loss", ["contrastive", "triplet"])
+def test_other_losses_train(tmp_path, loss):
+    train = toy_samples(traversals=2, length_m=40, seed=0)
+    cfg = small_config(modality="structure", loss=loss, structure=StageConfig(12, 9, 2e-3))
+    train_samples(cfg, train, None, tmp_path / "run", log=quiet)
+    hist = checkpoint.load(tmp_path / "run" / "structure" / "last.pt")["state"]["history"]
+    assert hist[-1]["it"] == 12 and all(np.isfinite(h["loss"]) for h in hist)
+    assert hist[-1]["k"] is not None  # mined with this loss
