@@ -15,7 +15,8 @@ def register(sub):
     p.add_argument("--data", required=True, help="dataset folder (traversals of one world)")
     p.add_argument("--out", required=True, metavar="REPORT", help="report folder")
     p.add_argument("--config", help="TOML file with EvalConfig keys (baseline parameters in "
-                                    "[netvlad], [densevlad], [seqslam], [mpf] tables)")
+                                    "[netvlad], [densevlad], [seqslam], [mpf] tables), or a preset "
+                                    "name: cpu-small (default: the paper's settings)")
     p.add_argument("--baselines", help="comma-separated subset of netvlad,densevlad,seqslam,mpf, "
                                        "or 'none' (default: all)")
     p.add_argument("--part", help="split part to evaluate (default test)")

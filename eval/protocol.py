@@ -47,7 +47,14 @@ class EvalConfig:
     describe_batch: int = 16
 
 
+PRESETS = Path(__file__).parent / "presets"
+
+
 def load_config(path=None, overrides=None):
+    """EvalConfig from a TOML file (a path, or a preset name such as "cpu-small" from
+    eval/presets/) and overrides (a dict; None values skipped)."""
+    if path is not None and not Path(path).exists() and (PRESETS / f"{path}.toml").exists():
+        path = PRESETS / f"{path}.toml"
     return load(EvalConfig, path, overrides)
 
 
@@ -332,6 +339,7 @@ def evaluate_main(config, log=print):
 
     sources = [s for r in runs for s in run_sources(r, traversals, log)]
     sources += baseline_sources(config, traversals, train, test, log)
+    sources.sort(key=_table_order)
     _dedupe_names(sources)
 
     cache = {}
@@ -369,6 +377,17 @@ def evaluate_main(config, log=print):
     metrics["seconds"] = time.perf_counter() - t_start
     report.write(config, metrics, curves, by_name, log)
     return metrics
+
+
+_ORDER = ["concat", "weighted", "linear", "mlp", "appearance", "structure",
+          "NetVLAD", "Multi-Process Fusion", "DenseVLAD", "SeqSLAM"]
+
+
+def _table_order(src):
+    """Columns as the paper's Table III: our fusions, single modalities, then the baselines."""
+    key = src.meta.get("fusion") if src.meta.get("modality") == "composite" else src.meta.get("modality")
+    key = key if src.kind == "ours" else src.name.split(" ")[0] if src.name.startswith("SeqSLAM") else src.name
+    return _ORDER.index(key) if key in _ORDER else len(_ORDER)
 
 
 def _dedupe_names(sources):

@@ -69,6 +69,12 @@ def _make_run(run, travs, modality="appearance", drop=0):
     return run
 
 
+def test_preset():
+    from eval.protocol import load_config
+    c = load_config("cpu-small", {"data": "d"})
+    assert c.netvlad["iterations"] == 10 and c.data == "d" and c.baselines == ["netvlad", "densevlad", "seqslam", "mpf"]
+
+
 def test_unique_pairs_and_spacing():
     names = [f"t{i}" for i in range(10)]
     pairs = unique_pairs(names)
@@ -89,8 +95,8 @@ def test_evaluate_end_to_end(dataset, tmp_path):
                        "densevlad": {"vocabulary": 16, "pca_dim": 8, "step": 3, "halve": False},
                        "train_frames": 15, "dims": [4, 8], "timing_repeats": 1}, log=lambda *a: None)
     assert len(m["pairs"]) == 3
-    names = set(m["methods"])
-    assert {"appearance", "concat", "SeqSLAM 3 m", "DenseVLAD"} <= names
+    names = list(m["methods"])
+    assert names == ["concat", "appearance", "DenseVLAD", "SeqSLAM 3 m"]     # Table III's order
     assert set(m["dim_study"]["ours PCA"]) == {"4", "8"}
     assert all(p["recall@1"] > 0.3 for p in m["dim_study"]["ours PCA"].values())
     for name, r in m["methods"].items():
