@@ -11,6 +11,7 @@ parallel processes (one EGL renderer each); a killed run resumes where it stoppe
 """
 import dataclasses
 import multiprocessing
+import queue as _queue
 import sys
 import time
 import zlib
@@ -163,24 +164,33 @@ def main(config=None, **overrides):
             last[name] = i
             log(f"  {name}: {i}/{n} frames, {i / max(secs, 1e-9):.1f} pairs/s")
 
-    workers = max(1, min(cfg.workers, len(jobs)))
-    if workers == 1:
+    from .traversal import JOURNAL, Traversal
+    done = [j for j in jobs if (out / j.name / "stereo.timestamps").exists() and not (out / j.name / JOURNAL).exists()]
+    todo = [j for j in jobs if j not in done]
+    results = [dict(name=j.name, condition=j.condition, frames=len(Traversal.open(out / j.name)), resumed_at=-1,
+                    seconds=0.0) for j in done]
+    workers = max(1, min(cfg.workers, len(todo)))
+    if not todo:
+        pass  # all complete: nothing to start
+    elif workers == 1:
         from . import world as W
         world = W.build(recipe)
-        results = [render_traversal(recipe_path, cfg, j, world, progress) for j in jobs]
+        results += [render_traversal(recipe_path, cfg, j, world, progress) for j in todo]
     else:
         ctx = multiprocessing.get_context("spawn")  # fresh processes: one EGL context each
         with ctx.Manager() as manager:
             queue = manager.Queue()
-            chunks = [jobs[k::workers] for k in range(workers)]
+            chunks = [todo[k::workers] for k in range(workers)]
             with ctx.Pool(workers) as pool:
                 pending = pool.map_async(_worker, [(recipe_path, cfg, c, queue) for c in chunks])
                 while not pending.ready() or not queue.empty():
                     try:
                         progress(*queue.get(timeout=0.2))
-                    except Exception:  # queue.Empty
+                    except _queue.Empty:
                         pass
-                results = [r for chunk in pending.get() for r in chunk]
+                results += [r for chunk in pending.get() for r in chunk]
+    order = [j.name for j in jobs]
+    results.sort(key=lambda r: order.index(r["name"]))
     summary = dict(dataset=str(out), world=recipe.name, traversals=results, seconds=time.time() - t0,
                    frames=sum(r["frames"] for r in results))
     if cfg.contact_sheet:
@@ -189,7 +199,7 @@ def main(config=None, **overrides):
         f"{summary['seconds']:.1f} s to {out}")
     for r in results:
         log(f"  {r['name']}  {r['condition']:<20} {r['frames']} frames"
-            + (f" (resumed at {r['resumed_at']})" if r["resumed_at"] else ""))
+            + {-1: " (already complete)", 0: ""}.get(r["resumed_at"], f" (resumed at frame {r['resumed_at']})"))
     if cfg.contact_sheet:
         log(f"  contact sheet: {summary['contact_sheet']}")
     return summary

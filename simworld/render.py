@@ -64,7 +64,7 @@ class StereoRenderer:
         self.shadows = self.look.sun > 0 and condition.rain == 0  # rain needs the alpha tags
         self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0))
         common, base_only, added = S.compose(world, condition, seed)
-        tex = S.textures(world, condition, seed)
+        tex = S.textures(world, condition)
         self.materials = {m: pyrender.MetallicRoughnessMaterial(
             baseColorTexture=pyrender.Texture(source=tex[m], source_channels="RGB") if m in tex else None)
             for m in MATERIALS}

@@ -131,7 +131,7 @@ def _scaffold(ms, b, h0):
           colour=(0.2, 0.35, 0.7))
 
 
-def textures(world, condition, seed):
+def textures(world, condition):
     """Surface textures under this condition (copies of the world's where the weather changes them)."""
     rng = np.random.default_rng([world.recipe.seed, zlib.crc32(condition.name.encode()), 11])
     tex = dict(world.textures)

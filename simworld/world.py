@@ -95,7 +95,7 @@ def build(recipe):
             G.quad(static, "grass", (gx0, gy0, -h0 - 0.01), (gx1, gy0, -h0 - 0.01), (gx1, gy1, -h0 - 0.01),
                    (gx0, gy1, -h0 - 0.01), uv=[(gx0 / 3, gy0 / 3), (gx1 / 3, gy0 / 3), (gx1 / 3, gy1 / 3),
                                                (gx0 / 3, gy1 / 3)], outward=G.UP)
-        # each side: (start, end, inward normal, frontage yaw) along the curb
+        # each side: (start, end, inward normal) along the curb, counter-clockwise
         sides = {
             "s": (np.array([ax0, ay0]), np.array([ax0, ay1]), np.array([1.0, 0.0])),
             "n": (np.array([ax1, ay1]), np.array([ax1, ay0]), np.array([-1.0, 0.0])),
