@@ -48,6 +48,20 @@ def metrics_rows(n, dims):
     return rows
 
 
+def seqslam_rows(n):
+    """SeqSLAM from preprocessed 64 x 32 columns: the part that grows with n^2 and ds."""
+    from eval.baselines.seqslam import SeqSLAM
+    rng = np.random.default_rng(0)
+    a = rng.integers(119, 136, (2048, n)).astype(np.float32)
+    b = rng.integers(119, 136, (2048, n)).astype(np.float32)
+    rows = []
+    for ds in (40, 80):
+        s = SeqSLAM(ds=ds)
+        rows.append((f"SeqSLAM distances {n} x {n}, ds {ds} (difference matrix, contrast, trajectories)",
+                     _best(lambda: s.distances_from_features(a, b), 1)))
+    return rows
+
+
 def baseline_rows(n_images, size):
     from eval import baselines
     rng = np.random.default_rng(0)
@@ -80,7 +94,7 @@ def main():
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, numpy {np.__version__}")
     n = 500 if args.quick else 2000
     print(f"\n| metric step | seconds |\n|---|---|")
-    for name, s in metrics_rows(n, (128, 256, 512)):
+    for name, s in metrics_rows(n, (128, 256, 512)) + seqslam_rows(n):
         print(f"| {name} | {s:.3f} |")
     print(f"\n| baseline | fit s | distances s |\n|---|---|---|")
     for name, fit, dist in baseline_rows(10 if args.quick else 40, (240, 320)):

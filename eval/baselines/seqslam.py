@@ -13,6 +13,7 @@ ds/2 references, trajectories running off the database) are +inf, never retrieve
 from dataclasses import dataclass
 
 import cv2
+import faiss
 import numpy as np
 
 from structvpr.errors import ConfigError
@@ -63,12 +64,11 @@ def preprocess(images, size=(32, 64), side=8):
 
 
 def difference_matrix(reference, query):
-    """doDifferenceMatrix.m: D(i, j) = sum_p |A(p, i) - B(p, j)| / n, n = number of references."""
-    a, b = np.asarray(reference, np.float64), np.asarray(query, np.float64)
-    d = np.empty((a.shape[1], b.shape[1]))
-    for i in range(a.shape[1]):
-        d[i] = np.abs(a[:, i:i + 1] - b).sum(0)
-    return d / a.shape[1]
+    """doDifferenceMatrix.m: D(i, j) = sum_p |A(p, i) - B(p, j)| / n, n = number of references.
+    Summed by faiss in float32, exact for uint8 pixel values (sums stay below 2^24)."""
+    a, b = np.asarray(reference, np.float32), np.asarray(query, np.float32)
+    d = faiss.pairwise_distances(np.ascontiguousarray(a.T), np.ascontiguousarray(b.T), faiss.METRIC_L1)
+    return d.astype(np.float64) / a.shape[1]
 
 
 def contrast_enhance(D, R=10):
@@ -93,22 +93,23 @@ def trajectory_scores(DD, ds, vmin=0.8, vmax=1.2):
     """score[s, N] = min over velocities v of sum_k DD[s + floor(k v), N - ds/2 + k], k = 0..ds,
     with an inf row past the last reference (doFindMatches.m, 0-based s and N). Queries
     N < ds/2 or N >= m - ds/2 are NaN, as in OpenSeqSLAM."""
-    DD = np.asarray(DD, np.float64)
+    DD = np.asarray(DD, np.float32)       # MATLAB works in single precision too
     n, m = DD.shape
     half = ds // 2
-    pad = np.vstack([DD, np.full((ds * 2 + 2, m), np.inf)])     # rows past n read inf
+    pad = np.vstack([DD, np.full((ds * 2 + 2, m), np.inf, np.float32)])     # rows past n read inf
     score = np.full((n, m), np.nan)
-    cols = np.arange(half, m - half)
-    if len(cols) == 0:
+    q = m - 2 * half                       # queries with a full window: N = half .. m-half-1
+    if q <= 0:
         return score
-    best = np.full((n, len(cols)), np.inf)
+    best = np.full((n, q), np.inf, np.float32)
+    total = np.empty((n, q), np.float32)
     for v in velocities(ds, vmin, vmax):
         offsets = np.floor(np.arange(ds + 1) * v).astype(int)
-        total = np.zeros((n, len(cols)))
-        for k, o in enumerate(offsets):
-            total += pad[o:o + n, cols - half + k]
-        best = np.minimum(best, total)
-    score[:, cols] = best
+        total[:] = 0
+        for k, o in enumerate(offsets):     # column N - half + k of every query N at once
+            np.add(total, pad[o:o + n, k:k + q], out=total)
+        np.minimum(best, total, out=best)
+    score[:, half:m - half] = best
     return score
 
 
