@@ -43,10 +43,14 @@ def test_same_seed_same_pixels_other_seed_other_noise(tiny):
 
 def test_conditions_change_images_in_the_expected_direction(tiny):
     T = [pose_at(tiny, 12.0), pose_at(tiny, 70.0)]
-    names = ["summer-sun", "night", "winter-snow", "autumn-sun", "rain", "summer-overcast", "fog"]
+    names = ["summer-sun", "night", "winter-snow", "autumn-sun", "rain", "summer-overcast", "fog",
+             "summer-overcast+overexposed", "summer-overcast+underexposed"]
     out = {n: render(tiny, n, T) for n in names}
     mean = lambda n, k="left": np.mean([o[k].astype(float).mean() for o in out[n]])
     assert mean("night") < 0.5 * mean("summer-sun")
+    assert mean("summer-overcast+underexposed") < 0.7 * mean("summer-overcast") < 0.7 * mean("summer-overcast+overexposed")
+    flakes = np.mean([o["mask_left"].mean() for o in out["winter-snow"]])
+    assert flakes > 0.005  # falling snow (and the bare trees) are masked as transient
     H, W = SIZE[1], SIZE[0]
     road = (slice(int(H * 0.8), H), slice(int(W * 0.35), int(W * 0.65)))  # the lane ahead
     road_mean = lambda n: np.mean([o["left"][road].astype(float).mean() for o in out[n]])
