@@ -339,6 +339,8 @@ def evaluate_main(config, log=print):
 
     sources = [s for r in runs for s in run_sources(r, traversals, log)]
     sources += baseline_sources(config, traversals, train, test, log)
+    if not sources:
+        raise ConfigError("evaluate: nothing to evaluate (no run and no baseline)")
     sources.sort(key=_table_order)
     _dedupe_names(sources)
 
