@@ -1,14 +1,18 @@
 """`colmap-known` and `colmap-sfm`: pycolmap 4.2.1 SIFT features on the left images, sequential
 matching, then either triangulation with the traversal's own poses (`colmap-known`) or
 incremental mapping with no poses (`colmap-sfm`), scaled and aligned to the traversal's poses by a
-Sim(3) fit from full poses (a fit from camera centres alone is degenerate on a straight drive).
+Sim(3) fit from full poses (a fit from camera centres alone is degenerate on a straight drive);
+a model that registers too few frames or disagrees with those poses is retried with other
+initialisation settings and, failing that, reported as unreliable.
 
 Work files live in `recon/<backend>/work/`; each finished step leaves a marker there, so an
 interrupted run resumes at the first unfinished step. A point's keyframe is the first frame
 that observes it; every frame with points is a keyframe.
 """
 import dataclasses
+import json
 import shutil
+import warnings
 from pathlib import Path
 
 import cv2
@@ -16,6 +20,7 @@ import numpy as np
 
 from simworld.frames import invert_se3
 from structvpr.errors import DataError
+from structvpr.files import write_text
 
 from .cloud import Reconstruction
 
@@ -26,7 +31,9 @@ class ColmapConfig:
     overlap: int = 5                # sequential matching: each image with the next N
     max_reprojection_error: float = 2.0  # px; looser points are dropped
     min_track_length: int = 2
-    threads: int = 2
+    init_tri_angles: tuple[float, ...] = (4.0, 8.0, 2.0)  # colmap-sfm: tried in turn (degrees)
+    max_alignment_residual: float = 0.3  # colmap-sfm: metres RMS from the traversal's poses
+    threads: int = 1                # more is faster, but COLMAP then differs from run to run
 
 
 def _name(i):
@@ -45,7 +52,12 @@ def run_colmap(t, n, backend, cfg, folder, log):
     pycolmap.logging.minloglevel = 2
     work = Path(folder) / "work"
     images, db = work / "images", work / "database.db"
+    # the finished steps of an earlier run are reused only for the same frames and options
+    settings = json.dumps(dict(frames=n, traversal=str(t.path), **dataclasses.asdict(cfg)), sort_keys=True)
+    if (work / "settings.json").exists() and (work / "settings.json").read_text() != settings:
+        shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
+    write_text(work / "settings.json", settings)
 
     def write_images():
         images.mkdir(exist_ok=True)
@@ -78,7 +90,7 @@ def run_colmap(t, n, backend, cfg, folder, log):
     if backend == "colmap-known":
         rec, events = _triangulate(pycolmap, t, n, db, images, work, cfg)
     else:
-        rec, events = _map(pycolmap, t, n, db, images, work, cfg)
+        rec, events = _map(pycolmap, t, n, db, images, work, cfg, log)
     shutil.rmtree(images, ignore_errors=True)
     (work / ".images.done").unlink(missing_ok=True)
     return rec, events
@@ -113,25 +125,57 @@ def _triangulate(pycolmap, t, n, db, images, work, cfg):
     return _collect(rec, t, n, poses, np.ones(n, bool), cfg), []
 
 
-def _map(pycolmap, t, n, db, images, work, cfg):
-    opts = pycolmap.IncrementalPipelineOptions()
-    # forward motion: the defaults find no initial pair in most runs (STACK.md)
-    opts.mapper.init_max_forward_motion = 1.0
-    opts.mapper.init_min_tri_angle = 4.0
-    opts.mapper.init_min_num_inliers = 50
-    opts.num_threads = cfg.threads
-    opts.random_seed = 0
-    out = work / "sparse"
-    out.mkdir(exist_ok=True)
-    models = pycolmap.incremental_mapping(db, images, out, options=opts)
-    if not models:
+def _map(pycolmap, t, n, db, images, work, cfg, log):
+    """Incremental mapping, tried with each initial triangulation angle of `cfg.init_tri_angles`
+    until the largest model covers most frames and agrees with the traversal's poses after the
+    Sim(3) fit (forward motion makes COLMAP's initialisation fragile); the best one is kept."""
+    events, best = [], None
+    for angle in cfg.init_tri_angles:
+        opts = pycolmap.IncrementalPipelineOptions()
+        # forward motion: the defaults find no initial pair in most runs (STACK.md)
+        opts.mapper.init_max_forward_motion = 1.0
+        opts.mapper.init_min_tri_angle = angle
+        opts.mapper.init_min_num_inliers = 50
+        opts.num_threads = 1  # with more threads the result changes from run to run
+        opts.random_seed = 0
+        out = work / f"sparse-{angle:g}"
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir()
+        models = pycolmap.incremental_mapping(db, images, out, options=opts)
+        if not models:
+            continue
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        attempt = _align(rec, t, n, db)
+        if attempt is None:
+            continue
+        residual, valid = attempt[0], attempt[2]
+        log(f"colmap-sfm: init angle {angle:g} deg: {len(models)} model(s), largest {int(valid.sum())}/{n} "
+            f"images, {residual:.3f} m from the traversal's poses after Sim(3)")
+        score = (valid.sum() >= 0.8 * n and residual <= cfg.max_alignment_residual, valid.sum(), -residual)
+        if best is None or score > best[0]:
+            best = (score, rec, attempt, len(models))
+        if score[0]:
+            break
+    if best is None:
         raise DataError(t.path, "colmap-sfm: incremental mapping registered no images "
                                 "(no good initial pair: too little texture or motion?)")
-    rec = max(models.values(), key=lambda r: r.num_reg_images())
-    events = []
-    if len(models) > 1:
+    (good, _, _), rec, (residual, aligned, valid, S), count = best
+    if count > 1:
         events.append(dict(frame=-1, timestamp=-1, event="split",
-                           detail=f"{len(models)} models; kept the largest ({rec.num_reg_images()} images)"))
+                           detail=f"{count} models; kept the largest ({int(valid.sum())} images)"))
+    if not good:
+        detail = (f"best model registers {int(valid.sum())}/{n} images and lies {residual:.2f} m "
+                  f"(RMS) from the traversal's poses: unreliable")
+        events.append(dict(frame=-1, timestamp=-1, event="poor model", detail=detail))
+        warnings.warn(f"{t.path}: colmap-sfm: {detail}", stacklevel=2)
+    for i in np.flatnonzero(~valid):
+        events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
+                           detail="COLMAP did not register this image"))
+    return _collect(rec, t, n, aligned, valid, cfg, S), events
+
+
+def _align(rec, t, n, db):
+    """(RMS centre residual, aligned poses, registered mask, Sim(3) 4x4) of a model, or None."""
     est, valid = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
     for im in rec.images.values():
         if im.has_pose:
@@ -139,17 +183,15 @@ def _map(pycolmap, t, n, db, images, work, cfg):
             est[i] = invert_se3(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
             valid[i] = True
     if valid.sum() < 2:
-        raise DataError(t.path, f"colmap-sfm: only {int(valid.sum())} image(s) registered")
+        return None
     s, R, tr = fit_sim3(est[valid], t.poses[:n][valid])
     S = np.eye(4)
     S[:3, :3], S[:3, 3] = s * R, tr
     aligned = est.copy()
     aligned[valid, :3, :3] = R @ est[valid, :3, :3]
     aligned[valid, :3, 3] = est[valid, :3, 3] @ (s * R).T + tr
-    for i in np.flatnonzero(~valid):
-        events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
-                           detail="COLMAP did not register this image"))
-    return _collect(rec, t, n, aligned, valid, cfg, S), events
+    residual = float(np.sqrt(np.mean(np.sum((aligned[valid, :3, 3] - t.poses[:n][valid, :3, 3]) ** 2, 1))))
+    return residual, aligned, valid, S
 
 
 def fit_sim3(est, ref):

@@ -100,7 +100,7 @@ def run_dso_external(t, n, binary, folder, log, timeout=None):
     point_rows = _read_rows(out / "points.txt", 4)
     anchor = t.poses[0]
     poses, valid = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
-    for line_no, (i, *m) in enumerate(pose_rows, 1):
+    for i, *m in pose_rows:
         if not 0 <= i < n:
             raise DataError(out / "poses.txt", f"frame {i} is not one of the {n} frames given")
         P = np.eye(4)

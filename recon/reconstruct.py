@@ -14,7 +14,7 @@ from simworld.traversal import Traversal
 from structvpr.errors import ConfigError, DataError
 from structvpr.files import atomic_path
 
-from .cloud import Reconstruction, load_report
+from .cloud import load_report
 from .colmap import ColmapConfig, run_colmap
 from .dso_external import run_dso_external
 from .quality import point_accuracy, summary_lines, trajectory_errors

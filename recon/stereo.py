@@ -21,7 +21,7 @@ def disparity_map(left, right, max_disparity=128):
 def refine_disparity(left, right, xy, disparity, iterations=6):
     """Sub-pixel disparities at integer pixels xy (N, 2) minimising the squared difference of a
     5x5 patch between left(x) and right(x - d); NaN where it diverges or leaves the image."""
-    h, w = left.shape
+    w = left.shape[1]
     gx_right = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3) / 8
     pts = xy[:, None, :] + PATCH[None]                                # (N, 25, 2)
     ref = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)

@@ -207,7 +207,7 @@ class Tracker:
 
     def _quality(self, img, points, ref, T, a, b):
         Kl = index_intrinsics(self.K, 0)
-        Xc, uv, inside = self._project(Kl, points, T, img.shape)
+        _, uv, inside = self._project(Kl, points, T, img.shape)
         n_in = int(inside.sum())
         if n_in == 0:
             return dict(visible=0, visible_fraction=0.0, inliers=0.0, rmse=float("inf"))

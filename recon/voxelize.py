@@ -42,14 +42,17 @@ def _contributions(points, camera_pose, kind, box, shape):
         return _flat(g.astype(np.int64), shape), None
     # Soft occupancy: weight 1.0 per point, split trilinearly over the 8 surrounding voxel centres;
     # the share of a centre outside the grid (points in the outer half-voxel) is dropped.
-    c = g - 0.5
-    base = np.floor(c).astype(np.int64)
-    frac = (c - base).T                                             # (3, N)
-    cells = base.T[:, None, :] + np.arange(2)[None, :, None]        # (3, 2, N): lower, upper
-    weights = np.stack([1.0 - frac, frac], axis=1)                  # (3, 2, N)
-    weights *= (cells >= 0) & (cells < np.asarray(shape)[:, None, None])
-    np.clip(cells, 0, np.asarray(shape)[:, None, None] - 1, out=cells)  # zero weight there now
-    (ix, iy, iz), (wx, wy, wz) = cells, weights
+    c = np.ascontiguousarray((g - 0.5).T)                           # (3, N)
+    base = np.floor(c)
+    frac = c - base
+    size = np.array(shape)[:, None]
+    lower, upper = base.astype(np.int64), base.astype(np.int64) + 1
+    # per axis: the two neighbouring centres and their weights (0 where outside the grid)
+    w0 = np.where(lower >= 0, 1.0 - frac, 0.0)
+    w1 = np.where(upper < size, frac, 0.0)
+    i0, i1 = np.maximum(lower, 0), np.minimum(upper, size - 1)
+    ix, iy, iz = (np.stack([i0[a], i1[a]]) for a in range(3))
+    wx, wy, wz = (np.stack([w0[a], w1[a]]) for a in range(3))
     flat = (ix[:, None, None] * shape[1] + iy[None, :, None]) * shape[2] + iz[None, None, :]
     w = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
     return flat.ravel(), w.ravel()  # zero weights included: harmless to a sum
@@ -69,9 +72,10 @@ def voxelize_sparse(points, camera_pose, kind="bo", box=DEFAULT_BOX, shape=DEFAU
     box, shape = _check(kind, box, shape)
     flat, w = _contributions(points, camera_pose, kind, box, shape)
     if kind == "so":
-        idx, inverse = np.unique(flat, return_inverse=True)
-        values = np.bincount(inverse, weights=w, minlength=len(idx))
-        idx, values = idx[values > 0], values[values > 0]
+        # 8 contributions a point: a full-size sum beats sorting them
+        acc = np.bincount(flat, weights=w, minlength=int(np.prod(shape)))
+        idx = np.flatnonzero(acc)
+        values = acc[idx]
     else:
         idx, values = np.unique(flat, return_counts=True)
         if kind == "bo":
@@ -94,5 +98,8 @@ def voxelize(points, camera_pose, kind="bo", box=DEFAULT_BOX, shape=DEFAULT_SHAP
     kind: "bo" 1 where a voxel holds a point; "ptc" the number of points in a voxel; "so" each
     point's weight 1.0 spread trilinearly over its 8 nearest voxel centres.
     """
-    index, values = voxelize_sparse(points, camera_pose, kind, box, shape)
-    return densify(index, values, tuple(int(s) for s in shape))
+    box, shape = _check(kind, box, shape)
+    if kind != "so":
+        return densify(*voxelize_sparse(points, camera_pose, kind, box, shape), shape)
+    flat, w = _contributions(points, camera_pose, kind, box, shape)
+    return np.bincount(flat, weights=w, minlength=int(np.prod(shape))).astype(np.float32).reshape(shape)

@@ -45,7 +45,7 @@ def _rec(valid=None):
 def test_grids_hold_the_points_of_the_keyframe_window():
     rec, pts = _rec()
     spec = GridSpec("ptc", keyframes=2)
-    offsets, index, value, empty = build_grids(rec, spec)
+    offsets, index, _, empty = build_grids(rec, spec)
     cell = lambda p: np.ravel_multi_index(
         tuple(np.argwhere(voxelize(p[None], camera(), "ptc"))[0]), spec.shape)
     grid_of = lambda i: set(index[offsets[i]:offsets[i + 1]].tolist())
