@@ -90,7 +90,7 @@ def test_evaluate_end_to_end(dataset, tmp_path):
     run = _make_run(tmp_path / "run", open_dataset(root))
     run2 = _make_run(tmp_path / "run2", open_dataset(root), modality="composite")
     out = tmp_path / "report"
-    m = evaluate_main({"runs": [str(tmp_path)],          # a folder of runs "data": str(root), "out": str(out),
+    m = evaluate_main({"runs": [str(tmp_path)], "data": str(root), "out": str(out),   # a folder of runs
                        "baselines": ["seqslam", "densevlad"], "seqslam_lengths": [6],
                        "densevlad": {"vocabulary": 16, "pca_dim": 8, "step": 3, "halve": False},
                        "train_frames": 15, "dims": [4, 8], "timing_repeats": 1}, log=lambda *a: None)
