@@ -5,7 +5,8 @@ the same image; training samples per second and the share of training time spent
     .venv/bin/python bench/bench_learning.py [--quick] [--grids GRIDFILE.npz]
 
 Variants: fp32 (plain), fp32 channels-last, bf16 autocast + channels-last (oneDNN uses AMX where
-the CPU has it), and torch.compile of the bf16 variant when --compile is given. Grids are
+the CPU has it), "sparse" (learning.sparse: the structure branch's first two layers on the
+occupied voxels only, exact), and torch.compile of the bf16 variant when --compile is given. Grids are
 synthetic streets (ground, two facades, poles; ~1 % occupied like the recon grids) unless
 --grids points at a real grid file (the first frame with points is used); dense convolution
 time does not depend on the content.
@@ -26,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning import build_model  # noqa: E402
 from learning.config import load_config  # noqa: E402
+from learning.sparse import SparseStructure  # noqa: E402
 
 SIZES = {  # (W, H) image after the hood crop and downscaling, grid (X, Y, Z)
     "paper": ((640, 400), (96, 96, 48)),
@@ -58,8 +60,11 @@ def ms(fn, items, repeats):
 
 
 def variants(compile_):
-    out = [("fp32", False, False), ("fp32 channels-last", True, False), ("bf16 channels-last", True, True)]
-    return out + ([("bf16 channels-last compiled", True, True)] if compile_ else [])
+    """(name, channels-last, bf16 autocast, sparse structure layers 1-2)"""
+    out = [("fp32", False, False, False), ("fp32 channels-last", True, False, False),
+           ("bf16 channels-last", True, True, False), ("fp32 sparse", False, False, True),
+           ("bf16 channels-last sparse", True, True, True)]
+    return out + ([("bf16 channels-last compiled", True, True, False)] if compile_ else [])
 
 
 def prepare(model, channels_last, compiled):
@@ -84,16 +89,20 @@ def descriptor_rows(size, batch, repeats, compile_, grid_example):
     nets = {"appearance": lambda: build_model("appearance"), "structure": lambda: build_model("structure"),
             "composite (concat)": lambda: build_model("composite"), "VGG16 + NetVLAD": lambda: NetVLADNet()}
     for name, make in nets.items():
-        for vname, cl, bf16 in variants(compile_):
+        for vname, cl, bf16, sparse in variants(compile_):
+            netvlad = name.startswith("VGG")
+            if sparse and (netvlad or name == "appearance"):
+                continue
             torch.manual_seed(0)
             model = prepare(make().eval(), cl, "compiled" in vname)
-            netvlad = name.startswith("VGG")
+            structure = SparseStructure(model.structure) if sparse else getattr(model, "structure", None)
 
             def run(n):
                 x = img[n].contiguous(memory_format=torch.channels_last) if cl else img[n]
                 if netvlad:
                     return model(x)
-                return model(x if name != "structure" else None, grid[n] if name != "appearance" else None)
+                return model.fuse(model.appearance(x) if name != "structure" else None,
+                                  structure(grid[n]) if name != "appearance" else None)
             amp = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
             with torch.inference_mode(), amp:
                 b1 = ms(lambda: run(1), 1, repeats)
@@ -162,8 +171,10 @@ def main():
         co = {r[2]: r[3] for r in rows if r[0] == size and r[1].startswith("composite")}
         best_nv = min(nv.values())
         for v in co:
+            same = nv.get(v.removesuffix(" sparse"))
             print(f"  {size}: composite {v} {co[v]:.1f} ms: {nv['fp32'] / co[v]:.1f}x NetVLAD fp32, "
-                  f"{nv[v] / co[v]:.1f}x NetVLAD {v}, {best_nv / co[v]:.1f}x the fastest NetVLAD")
+                  f"{same / co[v]:.1f}x NetVLAD {v.removesuffix(' sparse')}, "
+                  f"{best_nv / co[v]:.1f}x the fastest NetVLAD")
     print(f"\ntraining (cpu-small preset, {args.train_iterations} iterations a stage, toy data):")
     print("| stage | s / iteration | samples / s | mining share |")
     print("| --- | ---: | ---: | ---: |")

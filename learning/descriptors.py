@@ -12,6 +12,7 @@ from structvpr.files import atomic_path
 from . import checkpoint
 from .config import DataConfig
 from .networks import build_model
+from .sparse import SparseStructure
 
 STAGES = ("appearance", "structure", "composite")
 
@@ -29,13 +30,15 @@ def load_model(run, stage=None, device="cpu"):
     return model.to(device).eval(), {**final, **ck}
 
 
-def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32", log=print):
+def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32",
+             sparse=None, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
     (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
     channels-last images (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
-    still float32, within about 1 % of fp32)."""
+    still float32, within about 1 % of fp32). sparse (default: on a CPU) computes the structure
+    branch's first layers on the occupied voxels only (learning.sparse; exact)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -53,13 +56,18 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
     if fast and model.appearance is not None:
         model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
+    if sparse is None:
+        sparse = device.type == "cpu"
+    structure = (SparseStructure(model.structure) if sparse and model.structure is not None
+                 else model.structure)
     out_list = []
     with torch.inference_mode(), amp:
         for s in range(0, len(t), batch):
             images, grids = samples.load(np.arange(s, min(s + batch, len(t))))
             if images is not None:
                 images = images.to(device, memory_format=torch.channels_last if fast else torch.preserve_format)
-            d = model(images, None if grids is None else grids.to(device))
+            d = model.fuse(model.appearance(images) if model.appearance is not None else None,
+                           structure(grids.to(device)) if structure is not None else None)
             out_list.append(d.float().cpu().numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if not np.isfinite(desc).all():

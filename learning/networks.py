@@ -107,11 +107,15 @@ class PlaceNet(nn.Module):
         return self.structure is not None
 
     def forward(self, images=None, grids=None):
+        return self.fuse(self.appearance(images) if self.appearance is not None else None,
+                         self.structure(grids) if self.structure is not None else None)
+
+    def fuse(self, g_a, g_s):
+        """The descriptor from the branch outputs g_A, g_S (the one a modality lacks is None)."""
         if self.modality == "appearance":
-            return self.appearance(images)
+            return g_a
         if self.modality == "structure":
-            return self.structure(grids)
-        g_a, g_s = self.appearance(images), self.structure(grids)
+            return g_s
         if self.w is not None:
             g_a, g_s = self.w[0] * g_a, self.w[1] * g_s
         f = torch.cat([g_a, g_s], dim=1)
