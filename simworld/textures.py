@@ -11,13 +11,17 @@ BAY_M = (3.0, 3.2)  # one atlas tile = one bay: width x storey height in metres
 
 
 def value_noise(rng, h, w, cells, octaves=4):
-    """Fractal value noise in [0, 1]: random grids of growing resolution, upsampled and summed."""
+    """Fractal value noise in [0, 1]: random grids of growing resolution, upsampled and summed.
+    Periodic (the grids wrap round), so repeating textures show no seams."""
     out = np.zeros((h, w), np.float32)
     amp, total = 1.0, 0.0
     for o in range(octaves):
-        c = max(2, int(cells * 2 ** o))
-        grid = rng.random((c, c), dtype=np.float32)
-        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        c = int(2 ** round(np.log2(max(2.0, cells * 2 ** o))))  # a power of two divides the texture size
+        grid = np.pad(rng.random((c, c), dtype=np.float32), 2, mode="wrap")
+        sy, sx = h / c, w / c
+        big = cv2.resize(grid, (int(round(sx * (c + 4))), int(round(sy * (c + 4)))), interpolation=cv2.INTER_CUBIC)
+        oy, ox = int(round(2 * sy)), int(round(2 * sx))
+        out += amp * big[oy:oy + h, ox:ox + w]
         total += amp
         amp *= 0.5
     return np.clip(out / total, 0.0, 1.0)
@@ -34,12 +38,15 @@ def _speckle(rng, h, w, density, size=1):
     return cv2.resize(s, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def asphalt(rng, px=512):
-    n = value_noise(rng, px, px, 6)
+ASPHALT_TILE_M = 8.0  # metres one asphalt texture covers: long enough that its cracks do not look tiled
+
+
+def asphalt(rng, px=1024):
+    n = value_noise(rng, px, px, 12)
     g = 70 + 35 * n + 40 * _speckle(rng, px, px, 0.06) + rng.normal(0, 6, (px, px))
     # a few tar-sealed cracks
     img = np.repeat(g[..., None], 3, 2)
-    for _ in range(6):
+    for _ in range(10):
         pts = np.cumsum(rng.normal(0, 6, (12, 2)), 0) + rng.random(2) * px
         cv2.polylines(img, [pts.astype(np.int32)], False, (35, 35, 38), 2)
     return _finish(img * np.array([1.0, 1.0, 1.04]))

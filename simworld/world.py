@@ -70,7 +70,7 @@ def build(recipe):
     # the road: one asphalt plane under everything (blocks stand on it)
     x0, x1, y0, y1 = ext
     G.quad(static, "asphalt", (x0, y0, 0), (x1, y0, 0), (x1, y1, 0), (x0, y1, 0),
-           uv=[(x0 / 4, y0 / 4), (x1 / 4, y0 / 4), (x1 / 4, y1 / 4), (x0 / 4, y1 / 4)], outward=G.UP)
+           uv=np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]) / T.ASPHALT_TILE_M, outward=G.UP)
 
     # blocks: every grid cell, plus four outer blocks round the grid that close its streets
     X, Y = nx * bx, ny * by

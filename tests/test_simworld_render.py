@@ -44,7 +44,7 @@ def test_same_seed_same_pixels_other_seed_other_noise(tiny):
 def test_conditions_change_images_in_the_expected_direction(tiny):
     T = [pose_at(tiny, 12.0), pose_at(tiny, 70.0)]
     names = ["summer-sun", "night", "winter-snow", "autumn-sun", "rain", "summer-overcast", "fog",
-             "summer-overcast+overexposed", "summer-overcast+underexposed"]
+             "summer-overcast+overexposed", "summer-overcast+underexposed", "winter"]
     out = {n: render(tiny, n, T) for n in names}
     mean = lambda n, k="left": np.mean([o[k].astype(float).mean() for o in out[n]])
     assert mean("night") < 0.5 * mean("summer-sun")
@@ -60,7 +60,7 @@ def test_conditions_change_images_in_the_expected_direction(tiny):
     redness = []
     for n in ("summer-sun", "autumn-sun"):
         r = []
-        for o, w, a in zip(out[n], out["winter-snow"], out["autumn-sun"]):
+        for o, w, a in zip(out[n], out["winter"], out["autumn-sun"]):
             leaves = w["mask_left"] & ~a["mask_left"]
             rgb = o["left"][leaves].astype(float)
             r.append(np.mean(rgb[:, 0] / (rgb[:, 1] + 1)))
