@@ -149,6 +149,7 @@ def main(config=None, **overrides):
     traversals and `<out>/contact_sheet.png`."""
     cfg = config if isinstance(config, GenerateConfig) else _config.load(GenerateConfig, config)
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    _check(cfg)
     recipe_path = Rc.resolve(cfg.world)
     recipe = Rc.load(recipe_path)
     out = Path(cfg.out)
@@ -203,6 +204,20 @@ def main(config=None, **overrides):
     if cfg.contact_sheet:
         log(f"  contact sheet: {summary['contact_sheet']}")
     return summary
+
+
+def _check(cfg):
+    w, h = cfg.resolution
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise ConfigError(f"resolution {w}x{h}: width and height must be even (Bayer mosaic) and at least 16")
+    for key in ("frames", "spacing", "distance"):
+        v = getattr(cfg, key)
+        if v is not None and v <= 0:
+            raise ConfigError(f"{key} must be positive, got {v}")
+    if cfg.frames is not None and cfg.spacing is not None:
+        raise ConfigError("give frames or spacing, not both")
+    if not cfg.conditions:
+        raise ConfigError("no conditions given")
 
 
 def _write_world(out, recipe):

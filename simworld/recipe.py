@@ -93,6 +93,9 @@ def load(world, overrides=None):
         a2, b2 = route[(k + 1) % len(route)]
         if (a != a2) == (b != b2):
             raise ConfigError(f"{path}: roads.route[{k}] -> [{k + 1}] must move along one street (row or column)")
+    if not 2.0 < r.roads.turn_radius < min(r.roads.block_size) / 2 - r.roads.lane_width:
+        raise ConfigError(f"{path}: roads.turn_radius {r.roads.turn_radius} m does not fit blocks of "
+                          f"{list(r.roads.block_size)} m")
     if len(route) < 4:
         raise ConfigError(f"{path}: roads.route needs at least 4 nodes (a closed loop)")
     return r
