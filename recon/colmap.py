@@ -47,15 +47,16 @@ def _step(work, name, fn):
         marker.touch()
 
 
-def run_colmap(t, n, backend, cfg, folder, log):
+def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
     import pycolmap  # imported here: the other backends must not need it
     pycolmap.logging.minloglevel = 2
     work = Path(folder) / "work"
     images, db = work / "images", work / "database.db"
     # the finished steps of an earlier run are reused only for the same frames and options
     settings = json.dumps(dict(frames=n, traversal=str(t.path), **dataclasses.asdict(cfg)), sort_keys=True)
-    if (work / "settings.json").exists() and (work / "settings.json").read_text() != settings:
-        shutil.rmtree(work)
+    marker = work / "settings.json"
+    if fresh or (work.exists() and (not marker.exists() or marker.read_text() != settings)):
+        shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True, exist_ok=True)
     write_text(work / "settings.json", settings)
 

@@ -83,7 +83,8 @@ def main(config):
         rec, events = run_dso_external(t, n, config.dso_binary, folder, lambda m: _log(config, m))
         seconds = time.perf_counter() - start
     else:
-        rec, events = run_colmap(t, n, config.backend, config.colmap, folder, lambda m: _log(config, m))
+        rec, events = run_colmap(t, n, config.backend, config.colmap, folder, lambda m: _log(config, m),
+                                 fresh=config.overwrite)
         seconds = time.perf_counter() - start
     report = make_report(t, rec, config.backend, events, seconds)
     report["settings"] = settings
