@@ -6,10 +6,12 @@ et al.), in numpy/OpenCV.
   while the keyframe is in the window (recon.depth_refine).
 - Tracking: direct photometric alignment, coarse to fine over an image pyramid, of the current
   frame against the points of a sliding window of keyframes, with an affine brightness model and
-  Huber weights (Gauss-Newton on SE(3) x (a, b)); constant-velocity prediction.
+  Huber weights (Levenberg-Marquardt on SE(3) x (a, b)); two motion hypotheses (constant
+  velocity and none) are aligned on the coarse levels and the better one refined.
 - A new keyframe when the camera moved or turned enough since the last one, or too few window
   points remain in view.
-- Tracking loss (too few inliers, too large residuals, an implausible jump) and frames where no
+- Tracking loss (too few inliers, too large residuals, an implausible jump, or a motion that
+  disagrees grossly with the traversal's INS/odometry, as an IMU-aided VO checks) and frames where no
   keyframe can be made (black or textureless images) are detected, warned about by frame, and
   recorded in the report; tracking re-initialises from stereo at the next usable frame, placed by
   the traversal's own relative motion (INS/odometry) since the last tracked frame.
@@ -18,7 +20,6 @@ The trajectory starts at the traversal's first pose, so points are in (drifting)
 """
 import dataclasses
 import json
-import time
 import warnings
 
 import cv2
@@ -44,7 +45,7 @@ class StereoDSOConfig:
     max_points: int = 3000          # tracking points drawn from the window
     max_depth: float = 40.0         # metres; farther stereo points are dropped
     huber: float = 8.0              # grey levels
-    affine_prior: float = 100.0      # pull of (a, b) to the previous frame's, relative to the data
+    affine_prior: float = 100.0     # pull of (a, b) to the previous frame's, relative to the data
     max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
     min_inliers: float = 0.4        # fraction of visible points with residual under 2 huber
     max_jump: float = 3.0           # metres of disagreement with the motion prediction
@@ -53,7 +54,7 @@ class StereoDSOConfig:
     # plus `check_fraction` of the distance; 0 turns the check off
     check_distance: float = 0.3
     check_fraction: float = 0.2
-    cell: int = 0                   # pixel selection: one candidate per cell x cell square (0: 6 px at 640 wide)
+    cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
     refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
@@ -68,7 +69,6 @@ class Keyframe:
     xy: np.ndarray          # (N, 2) pixel index coordinates in the keyframe
     depth: np.ndarray       # (N,) metres along the optical axis
     image: np.ndarray       # grey float32, full resolution
-    right: np.ndarray       # the right image, grey float32
     refs: list              # per pyramid level: reference intensities (N,)
     K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
     followers: list = dataclasses.field(default_factory=list)  # (index, image, T_cw) tracked after it
@@ -82,6 +82,12 @@ class Keyframe:
 
 def _to_level(xy, level):
     return (xy + 0.5) / 2.0 ** level - 0.5
+
+
+def _references(pyr, xy):
+    """Intensities of full-resolution pixels xy at every pyramid level."""
+    return [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
+            for lv, p in enumerate(pyr)]
 
 
 def _gradients(img):
@@ -237,18 +243,15 @@ class StereoDSO:
         self.events = []           # tracking losses, re-initialisations, unusable frames
         self.affine = (1.0, 0.0)
         self.last_valid = None
-        self.frame_times = []
 
     # -- public ----------------------------------------------------------------------------------
     def process(self, i):
-        start = time.perf_counter()
         left = grey(self.t.image(i, "left"))
         pyr = pyramid(left, self.cfg.levels)
         if not self.keyframes:
             self._initialise(i, left, pyr, reason="start" if self.last_valid is None else "lost")
         else:
             self._track(i, left, pyr)
-        self.frame_times.append(time.perf_counter() - start)
 
     def finish(self):
         for kf in self.keyframes:
@@ -280,7 +283,7 @@ class StereoDSO:
             window_followers=np.array(json.dumps([[f[0] for f in k.followers] for k in win])),
             window_refined=np.array([k.refined for k in win], bool),
             affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
-            frame_times=np.array(self.frame_times), events=np.array(json.dumps(self.events)))
+            events=np.array(json.dumps(self.events)))
 
     def restore(self, st):
         done = int(st["done"])
@@ -295,18 +298,14 @@ class StereoDSO:
             left = grey(self.t.image(k, "left"))
             pyr = pyramid(left, self.cfg.levels)
             xy = st["window_xy"][off[j]:off[j + 1]]
-            refs = [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
-                    for lv, p in enumerate(pyr)]
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
-                                           left, grey(self.t.image(k, "right")), refs,
-                                           index_intrinsics(self.K)))
+                                           left, _references(pyr, xy), index_intrinsics(self.K)))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
             kf.followers = [(j, grey(self.t.image(j, "left")), invert_se3(self.poses[j])) for j in followers]
             kf.refined = bool(refined)
         self.affine = tuple(float(v) for v in st["affine"])
         self.last_valid = None if int(st["last_valid"]) < 0 else int(st["last_valid"])
-        self.frame_times = list(st["frame_times"])
         self.events = json.loads(str(st["events"]))
         return done
 
@@ -346,9 +345,7 @@ class StereoDSO:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
         xy, z = xy[ok], z[ok]
-        refs = [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
-                for lv, p in enumerate(pyr)]
-        return Keyframe(i, pose.copy(), xy, z, left, right, refs, index_intrinsics(self.K))
+        return Keyframe(i, pose.copy(), xy, z, left, _references(pyr, xy), index_intrinsics(self.K))
 
     def _window_points(self):
         pts = np.concatenate([kf.world.T for kf in self.keyframes])
