@@ -282,9 +282,12 @@ class Post:
         E = cv2.resize(E, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
         lamp = tag == round(255 * TAG_LAMP)
         out = img * E
-        if lamp.any():  # glowing lamp heads with a halo
-            glow = cv2.GaussianBlur(np.where(lamp[..., None], img, 0.0), (0, 0), 4.0)
-            out = np.where(lamp[..., None], img, out) + 1.5 * glow
+        if lamp.any():  # glowing lamp heads with a halo (blurred at quarter resolution)
+            out[lamp] = img[lamp]
+            small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) * \
+                cv2.resize(lamp.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)[..., None]
+            out += 1.5 * cv2.resize(cv2.GaussianBlur(small, (0, 0), 1.0), (self.W, self.H),
+                                    interpolation=cv2.INTER_LINEAR)
         return out
 
     def _shadowed(self, depth, T, shadow):
@@ -367,7 +370,7 @@ class Post:
     def _blur(self, img, metres, radians):
         """Forward motion as a zoom blur about the centre, turning as a horizontal smear."""
         acc = np.zeros_like(img)
-        steps = 4
+        steps = 3
         for i in range(steps):
             f = i / (steps - 1) - 0.5
             zoom = 1.0 + metres * f / 12.0
