@@ -38,6 +38,7 @@ MATERIALS = ("asphalt", "paving", "concrete", "grass", "bark", "foliage", "roof"
 TAG_WET, TAG_LAMP = 0.8, 0.4
 TAGS = {"asphalt": TAG_WET, "paving": TAG_WET, "lamp": TAG_LAMP}
 FLAGS = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
+SNOW_ON_TOP = ("foliage", "car", "metal", "paint", "glass", "bark")  # the others get snowy textures
 
 
 def intrinsics(width, height, hfov_deg=HFOV_DEG):
@@ -91,6 +92,9 @@ class StereoRenderer:
     def _add(self, material, buf):
         pos, nrm, uv, col, tri = buf.merged()
         col = col.copy()
+        if self.condition.snow_cover > 0 and material in SNOW_ON_TOP:  # snow on what faces up
+            k = self.condition.snow_cover * np.clip((-nrm[:, 2:3] - 0.5) / 0.3, 0, 1)
+            col[:, :3] = col[:, :3] * (1 - k) + 0.95 * k
         if material == "lamp":
             col[:, :3] *= self.look.lamp_light
             col[:, 3] = TAGS[material]
