@@ -1,5 +1,8 @@
 """The renderer on the tiny world: determinism, what each condition does to the images, the
 permanent world under every condition, stereo geometry."""
+import dataclasses
+
+import cv2
 import numpy as np
 import pytest
 
@@ -24,7 +27,8 @@ def pose_at(world, s, offset=0.0):
 
 def render(world, condition, poses, seed=0, size=SIZE):
     from simworld.render import StereoRenderer
-    r = StereoRenderer(world, C.get(condition), *size, seed=seed)
+    cond = C.get(condition) if isinstance(condition, str) else condition
+    r = StereoRenderer(world, cond, *size, seed=seed)
     try:
         return [r.render(T, frame=i, speed=8.0) for i, T in enumerate(poses)]
     finally:
@@ -126,3 +130,19 @@ def test_vehicle_poses_continuous_and_on_the_road(tiny):
     assert np.ptp(P[:, 2]) < 0.05
     ts = np.array([o[0] for o in out])
     assert np.all(np.diff(ts) > 0) and ts[-1] > route.length / 9.0 + 2.0  # the stop took time
+
+
+def test_camera_effects_flare_and_motion_blur(tiny):
+    low = C.get("low-sun")
+    az, el = low.sun()
+    # a camera on the route looking towards the sun (turned on the spot), with and without flare
+    xy, _ = tiny.route().at(30.0)
+    T = [frames.build_se3([xy[0], xy[1], -1.5, 0.0, 0.0, az]) @ frames.T_VEHICLE_CAMERA]
+    glare = render(tiny, low, T)[0]["left"].astype(float)
+    plain = render(tiny, dataclasses.replace(low, flare=False), T)[0]["left"].astype(float)
+    assert glare.mean() > plain.mean() + 5
+    over = C.get("summer-overcast")
+    sharp = render(tiny, over, T)[0]["left"]
+    blurred = render(tiny, dataclasses.replace(over, motion_blur=0.08), T)[0]["left"]
+    lap = lambda im: cv2.Laplacian(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY), cv2.CV_64F).var()
+    assert lap(blurred) < 0.7 * lap(sharp)
