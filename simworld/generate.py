@@ -165,11 +165,10 @@ def main(config=None, **overrides):
             last[name] = i
             log(f"  {name}: {i}/{n} frames, {i / max(secs, 1e-9):.1f} pairs/s")
 
-    from .traversal import JOURNAL, Traversal
+    from .traversal import JOURNAL
     done = [j for j in jobs if (out / j.name / "stereo.timestamps").exists() and not (out / j.name / JOURNAL).exists()]
     todo = [j for j in jobs if j not in done]
-    results = [dict(name=j.name, condition=j.condition, frames=len(Traversal.open(out / j.name)), resumed_at=-1,
-                    seconds=0.0) for j in done]
+    results = [_complete(out / j.name, cfg, j) for j in done]
     workers = max(1, min(cfg.workers, len(todo)))
     if not todo:
         pass  # all complete: nothing to start
@@ -204,6 +203,19 @@ def main(config=None, **overrides):
     if cfg.contact_sheet:
         log(f"  contact sheet: {summary['contact_sheet']}")
     return summary
+
+
+def _complete(path, cfg, job):
+    """Summary of a traversal finished by an earlier run, after checking it has these settings."""
+    from .traversal import Traversal
+    t = Traversal.open(path)
+    meta = t.sim_meta
+    same = (meta.get("traversal_seed") == job.seed and meta.get("condition", {}).get("name") == job.condition
+            and tuple(t.image_size) == tuple(cfg.resolution) and (cfg.frames is None or len(t) == cfg.frames))
+    if not same:
+        raise DataError(path / "sim" / "meta.json", "this traversal was generated with other settings (seed, "
+                                                     "condition, resolution or frames); use another --out")
+    return dict(name=job.name, condition=job.condition, frames=len(t), resumed_at=-1, seconds=0.0)
 
 
 def _check(cfg):
