@@ -43,7 +43,7 @@ def refine_keyframe(kf, frames, baseline, config, iterations=6):
         step = -g / H
         rho = np.clip(rho + np.clip(step, -0.5 * rho, 0.5 * rho), 1.0 / config.max_depth, 10.0)
     rms = np.sqrt(cost / np.maximum(count, 1))
-    keep = (count >= 1) & (rms < config.max_rmse) & np.isfinite(rho)
+    keep = (count >= 1) & (rms < config.max_point_rmse) & np.isfinite(rho)
     kf.xy, kf.depth = kf.xy[keep], 1.0 / rho[keep]
     kf.refs = [r[keep] for r in kf.refs]
 

@@ -60,6 +60,7 @@ class StereoDSOConfig:
     refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
     stereo_sigma_px: float = 0.3    # disparity accuracy of static stereo (the refinement's prior)
     photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
+    max_point_rmse: float = 10.0    # refined points with a larger photometric error are dropped
 
 
 @dataclasses.dataclass
@@ -392,7 +393,7 @@ class StereoDSO:
         if reason is not None:
             self._event(i, "tracking lost", reason)
             for kf in self.keyframes:
-                self._retire(kf)
+                self._retire(kf, lost=True)
             self.keyframes = []
             self.affine = (1.0, 0.0)
             self._initialise(i, left, pyr, reason="lost")
@@ -432,7 +433,12 @@ class StereoDSO:
             refine_keyframe(kf, kf.followers, self.baseline, self.cfg)
         kf.refined, kf.followers = True, []
 
-    def _retire(self, kf):
+    def _retire(self, kf, lost=False):
+        """Moves a keyframe's points to the map. When tracking was lost, a keyframe that no later
+        frame was tracked against is unverified and its points are dropped."""
+        if lost and not kf.refined and not kf.followers:
+            self._event(kf.index, "points dropped", f"{len(kf.xy)} points of an unverified keyframe")
+            return
         if self.cfg.refine_depth:
             self._refine(kf)
         self.points[kf.index] = kf.world.T.astype(np.float32)
