@@ -66,8 +66,8 @@ class StereoRenderer:
         self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0))
         common, base_only, added = S.compose(world, condition, seed)
         tex = S.textures(world, condition)
-        self.materials = {m: pyrender.MetallicRoughnessMaterial(
-            baseColorTexture=pyrender.Texture(source=tex[m], source_channels="RGB") if m in tex else None)
+        self.materials = {m: pyrender.MetallicRoughnessMaterial(baseColorTexture=pyrender.Texture(
+            source=tex[m], source_channels="RGBA" if tex[m].shape[2] == 4 else "RGB") if m in tex else None)
             for m in MATERIALS}
         self.common = [self._add(m, b) for m, b in common.items() if b]
         self.base_only = [self._add(m, b) for m, b in base_only.items() if b]

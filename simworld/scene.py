@@ -142,6 +142,8 @@ def textures(world, condition):
         w = 1.0 - 0.45 * condition.rain
         tex["asphalt"] = (tex["asphalt"].astype(np.float32) * w).astype(np.uint8)
         tex["paving"] = (tex["paving"].astype(np.float32) * (1.0 - 0.25 * condition.rain)).astype(np.uint8)
+    if condition.lamps_on() and condition.sun()[1] < 0:  # after sunset some windows are lit
+        tex["facade"] = T.lit_windows(rng, tex["facade"], world.facade_windows, 0.3)
     if condition.snow_cover > 0:
         for m, k in (("asphalt", 0.75), ("paving", 0.95), ("grass", 1.0), ("roof", 1.0), ("concrete", 0.6)):
             tex[m] = _snow(rng, tex[m], condition.snow_cover * k, tracks=m == "asphalt")

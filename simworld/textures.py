@@ -175,16 +175,19 @@ def _window(rng, img, x0, y0, x1, y1, frame):
 
 
 def _tile(rng, px, kind, colour, ground, style):
-    """One bay: wall, and a window (upper storeys) or a door / shop front (ground floor)."""
+    """One bay: wall, and a window (upper storeys) or a door / shop front (ground floor).
+    Returns the image and its window rectangles (x0, y0, x1, y1), which may light up at night."""
     h, w = px, int(px * BAY_M[0] / BAY_M[1])
     img = _wall(rng, kind, h, w, colour).astype(np.float32)
+    windows = []
     frame = tuple(float(v) for v in style["frame"])
     if ground and style["shop"]:
         cv2.rectangle(img, (0, int(h * 0.05)), (w, int(h * 0.22)), tuple(float(v) for v in style["sign"]), -1)
         for _ in range(int(rng.integers(3, 8))):  # lettering
             x = int(rng.integers(4, w - 12))
             cv2.rectangle(img, (x, int(h * 0.09)), (x + int(rng.integers(4, 12)), int(h * 0.18)), (250, 250, 240), -1)
-        _window(rng, img, int(w * 0.06), int(h * 0.3), int(w * 0.94), int(h * 0.97), frame)
+        windows.append((int(w * 0.06), int(h * 0.3), int(w * 0.94), int(h * 0.97)))
+        _window(rng, img, *windows[-1], frame)
     elif ground and rng.random() < 0.5:  # door
         x0, x1 = int(w * 0.3), int(w * 0.7)
         cv2.rectangle(img, (x0 - 4, int(h * 0.25) - 4), (x1 + 4, h), frame, -1)
@@ -195,23 +198,25 @@ def _tile(rng, px, kind, colour, ground, style):
         ww, wh = style["window"]
         x0, x1 = int(w * (0.5 - ww / 2)), int(w * (0.5 + ww / 2))
         y0 = int(h * (0.55 - wh / 2))
-        _window(rng, img, x0, y0, x1, int(h * (0.55 + wh / 2)), frame)
+        windows.append((x0, y0, x1, int(h * (0.55 + wh / 2))))
+        _window(rng, img, *windows[-1], frame)
     # a storey band at the bottom edge and fine grime so no two bays are pixel-identical
     img[h - max(2, h // 40):, :] *= 0.8
     img += rng.normal(0, 4, img.shape)
-    return _finish(img)
+    return _finish(img), windows
 
 
 def facade_atlas(rng, designs, tile_px=256):
     """An atlas of `designs` facade designs; each design is a (ground, upper, upper-variant) tile
-    triple. Returns (atlas image, tile rects) with rects[d] = 3 x (u_left, v_top, u_right, v_bottom)."""
+    triple. Returns (atlas image, tile rects, windows) with rects[d] = 3 x (u_left, v_top, u_right,
+    v_bottom) and windows an (n, 4) array of window rectangles x0, y0, x1, y1 in atlas pixels."""
     tw = int(tile_px * BAY_M[0] / BAY_M[1])
     n = designs * 3
     cols = int(np.ceil(np.sqrt(n * tile_px / tw)))
     rows = int(np.ceil(n / cols))
     W, H = cols * tw, rows * tile_px
     atlas = np.zeros((H, W, 3), np.uint8)
-    rects = []
+    rects, windows = [], []
     for d in range(designs):
         kind = WALLS[int(rng.integers(0, len(WALLS)))]
         colour = (_BRICK_COLOURS if kind in ("brick", "stone") else _PLASTER_COLOURS)[int(rng.integers(0, 5))]
@@ -224,10 +229,24 @@ def facade_atlas(rng, designs, tile_px=256):
         for k in range(3):
             i = d * 3 + k
             r, c = divmod(i, cols)
-            atlas[r * tile_px:(r + 1) * tile_px, c * tw:(c + 1) * tw] = _tile(rng, tile_px, kind, colour, k == 0, style)
+            img, wins = _tile(rng, tile_px, kind, colour, k == 0, style)
+            atlas[r * tile_px:(r + 1) * tile_px, c * tw:(c + 1) * tw] = img
+            windows += [(x0 + c * tw, y0 + r * tile_px, x1 + c * tw, y1 + r * tile_px) for x0, y0, x1, y1 in wins]
             inset = 2.0  # keep bilinear filtering inside the tile
             # (u_left, v_top, u_right, v_bottom); v = image row / H (pyrender uploads rows as-is)
             trio.append(((c * tw + inset) / W, (r * tile_px + inset) / H,
                          ((c + 1) * tw - inset) / W, ((r + 1) * tile_px - inset) / H))
         rects.append(trio)
-    return atlas, rects
+    return atlas, rects, np.array(windows, np.int32).reshape(-1, 4)
+
+
+def lit_windows(rng, atlas, windows, fraction):
+    """The atlas at night: RGBA, with `fraction` of the windows lit from inside (warm light
+    through the curtains) and tagged emissive in alpha (see render.TAG_LAMP)."""
+    out = np.dstack([atlas, np.full(atlas.shape[:2], 255, np.uint8)])
+    for x0, y0, x1, y1 in windows[rng.random(len(windows)) < fraction]:
+        inner = out[y0:y1, x0:x1, :3].astype(np.float32)
+        warm = np.array([255, 205, 130], np.float32) * rng.uniform(0.75, 1.0)
+        out[y0:y1, x0:x1, :3] = _finish(0.35 * inner + 0.75 * warm)
+        out[y0:y1, x0:x1, 3] = 102  # 0.4 * 255
+    return out

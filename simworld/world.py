@@ -38,6 +38,7 @@ class World:
     road_half_width: float
     extent: tuple                  # (xmin, xmax, ymin, ymax) of the built area
     facade_rects: list             # atlas uv rects per facade design (textures.facade_atlas)
+    facade_windows: np.ndarray     # window rectangles in the atlas (lit at night)
 
     def route(self, offset=0.0):
         """The drive's path: the left lane's centre plus `offset` metres to the left."""
@@ -59,7 +60,7 @@ def build(recipe):
         "asphalt": T.asphalt(rng), "paving": T.paving(rng), "concrete": T.concrete(rng),
         "grass": T.grass(rng), "bark": T.bark(rng), "foliage": T.foliage(rng), "roof": T.roof(rng),
     }
-    atlas, rects = T.facade_atlas(rng, rb.facade_designs, rb.tile_px)
+    atlas, rects, windows = T.facade_atlas(rng, rb.facade_designs, rb.tile_px)
     textures["facade"] = atlas
 
     static = G.MeshSet()
@@ -178,7 +179,7 @@ def build(recipe):
         p = mid + left_of(hd) * (R + 1.6)
         _bus_stop(static, p, hd, h0)
     parts.insert(0, Part("static", static))
-    return World(recipe, corners, parts, textures, np.array(lamps), slots, buildings, trees, R, ext, rects)
+    return World(recipe, corners, parts, textures, np.array(lamps), slots, buildings, trees, R, ext, rects, windows)
 
 
 # ---- components ------------------------------------------------------------------------------
