@@ -15,6 +15,9 @@
         RUN/descriptors/<traversal name>[.<stage>].npz (arrays "timestamps", "descriptors").
         stage="appearance" / "structure" gives the branch a staged run trained alone.
     learning.read_descriptors(path) -> (timestamps, descriptors)
+    learning.descriptor_fn(model, device="cpu", precision="fp32"|"bf16", sparse=None)
+        -> fn(images, grids) -> (B, D): the inference describe() uses (sparse structure layers
+        on a CPU, optionally bfloat16 + channels-last); for timing tables.
 
 A run folder holds config.toml, split.json (per traversal: timestamps and their part,
 train | val | test | gap; evaluation should use the "test" frames), <stage>/{last,best}.pt,
@@ -27,7 +30,8 @@ import importlib
 # Lazy, so that `structvpr --help` (which imports learning.cli) does not load torch.
 _WHERE = {"build_model": "networks", "train_main": "train", "train_samples": "train",
           "TrainingDiverged": "train", "describe": "descriptors", "load_model": "descriptors",
-          "read_descriptors": "descriptors", "TrainConfig": "config", "load_config": "config"}
+          "read_descriptors": "descriptors", "descriptor_fn": "descriptors",
+          "TrainConfig": "config", "load_config": "config"}
 __all__ = list(_WHERE)
 
 

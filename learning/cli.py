@@ -17,6 +17,8 @@ def register(sub):
                    help="continue an interrupted run in --out (same sampler, optimizer and RNG state)")
     p.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: the config's, auto = cuda if present)")
     p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--threads", type=int,
+                   help="torch CPU threads (default: the config's; 1 is fastest on a busy shared CPU)")
     p.set_defaults(func=_train)
 
     d = sub.add_parser(
@@ -37,7 +39,8 @@ def register(sub):
 def _train(args):
     from .config import load_config
     from .train import train_main
-    config = load_config(args.config, {"device": args.device, "seed": args.seed})
+    config = load_config(args.config, {"device": args.device, "seed": args.seed,
+                                       "threads": args.threads})
     train_main(config, args.data, args.out, resume=args.resume)
 
 

@@ -42,6 +42,8 @@ class StageConfig:
 class TrainConfig:
     seed: int = 0
     device: str = "auto"         # auto = cuda when available
+    threads: int = 0             # torch CPU threads; 0 = all cores. 1 is far faster on a CPU
+    #                              that other jobs keep busy (no spinning at OpenMP barriers)
     modality: str = "composite"  # composite | appearance | structure
     fusion: str = "concat"       # concat | weighted | linear | mlp
     dim_f: int = 0               # 0: the fusion's natural size

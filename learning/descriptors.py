@@ -50,25 +50,10 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         data.grid = ck["grid_spec"]
     samples = TraversalSamples([t], [np.arange(len(t))], data, images=model.uses_images,
                                grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
-    if precision not in ("fp32", "bf16"):
-        raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
-    fast = precision == "bf16"
-    amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
-    if fast and model.appearance is not None:
-        model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
-    if sparse is None:
-        sparse = device.type == "cpu"
-    structure = (SparseStructure(model.structure) if sparse and model.structure is not None
-                 else model.structure)
+    fn = descriptor_fn(model, device, precision, sparse)
     out_list = []
-    with torch.inference_mode(), amp:
-        for s in range(0, len(t), batch):
-            images, grids = samples.load(np.arange(s, min(s + batch, len(t))))
-            if images is not None:
-                images = images.to(device, memory_format=torch.channels_last if fast else torch.preserve_format)
-            d = model.fuse(model.appearance(images) if model.appearance is not None else None,
-                           structure(grids.to(device)) if structure is not None else None)
-            out_list.append(d.float().cpu().numpy())
+    for s in range(0, len(t), batch):
+        out_list.append(fn(*samples.load(np.arange(s, min(s + batch, len(t))))).numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if not np.isfinite(desc).all():
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
@@ -78,6 +63,31 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         np.savez(tmp, timestamps=ts, descriptors=desc.astype(np.float32))
     log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
     return ts, desc.astype(np.float32)
+
+
+def descriptor_fn(model, device="cpu", precision="fp32", sparse=None):
+    """fn(images | None, grids | None) -> (B, D) float32 CPU tensor: the model's fastest exact
+    (fp32) or bfloat16 inference. For timing and describing; `model` is changed in place
+    (channels-last appearance branch for bf16)."""
+    device = torch.device(device)
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
+    fast = precision == "bf16"
+    if fast and model.appearance is not None:
+        model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
+    if sparse is None:
+        sparse = device.type == "cpu"
+    structure = (SparseStructure(model.structure) if sparse and model.structure is not None
+                 else model.structure)
+    layout = torch.channels_last if fast else torch.preserve_format
+
+    def fn(images, grids):
+        amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
+        with torch.inference_mode(), amp:
+            g_a = model.appearance(images.to(device, memory_format=layout)) if model.appearance is not None else None
+            g_s = structure(grids.to(device)) if structure is not None else None
+            return model.fuse(g_a, g_s).float().cpu()
+    return fn
 
 
 def read_descriptors(path):

@@ -283,7 +283,10 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     run_dir.mkdir(parents=True, exist_ok=True)
     write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
     device = device_of(config)
-    log(f"training on {device}: {len(train)} train samples, {0 if val is None else len(val)} val")
+    if config.threads > 0:
+        torch.set_num_threads(config.threads)
+    log(f"training on {device} ({torch.get_num_threads()} CPU threads): {len(train)} train "
+        f"samples, {0 if val is None else len(val)} val")
     best = {}
     for stage in stages_of(config):
         init = None
