@@ -21,6 +21,7 @@ def register(sub):
                         "Sim(3)-aligned) | dso-external (an installed stereo DSO binary)")
     p.add_argument("--config", help="TOML file with ReconstructConfig keys ([stereo_dso], [colmap] tables)")
     p.add_argument("--frames", type=int, help="use only the first N frames")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--dso-binary", help="dso-external: the executable (default $DSO_BINARY)")
     p.add_argument("--overwrite", action="store_true", default=None, help="redo a finished reconstruction")
     p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
@@ -41,6 +42,7 @@ def register(sub):
     p.add_argument("--keyframes", type=int, help="N: keyframes per submap (default 10)")
     p.add_argument("--source", help="reconstruction backend to read (default stereo-dso) or 'gt' for "
                                     "the simulator's ground-truth structure")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--config", help="TOML file with VoxelizeConfig keys")
     p.add_argument("--overwrite", action="store_true", default=None, help="redo existing grids")
     p.add_argument("--no-preview", dest="preview", action="store_false", default=None,
@@ -51,14 +53,14 @@ def register(sub):
 
 def _reconstruct(args):
     cfg = load(ReconstructConfig, args.config, dict(
-        traversal=args.traversal, backend=args.backend, frames=args.frames,
+        traversal=args.traversal, models=args.models, backend=args.backend, frames=args.frames,
         dso_binary=args.dso_binary, overwrite=args.overwrite, quiet=args.quiet))
     reconstruct_main(cfg)
 
 
 def _voxelize(args):
     cfg = load(VoxelizeConfig, args.config, dict(
-        traversal=args.traversal, kind=args.grid, box=args.box, shape=args.shape,
+        traversal=args.traversal, models=args.models, kind=args.grid, box=args.box, shape=args.shape,
         keyframes=args.keyframes, source=args.source, overwrite=args.overwrite,
         preview=args.preview, quiet=args.quiet))
     path = voxelize_main(cfg)

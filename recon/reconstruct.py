@@ -27,6 +27,7 @@ MIN_FRAMES = 2
 @dataclasses.dataclass
 class ReconstructConfig:
     traversal: str = ""
+    models: str = ""                # real RobotCar: the SDK's models/ folder
     backend: str = "stereo-dso"
     frames: int = 0                 # use only the first N frames (0: all)
     overwrite: bool = False         # redo a finished reconstruction
@@ -62,7 +63,7 @@ def main(config):
         raise ConfigError(f"unknown backend {config.backend!r}; choose one of {', '.join(BACKENDS)}")
     if not config.traversal:
         raise ConfigError("no traversal given")
-    t = Traversal.open(config.traversal)
+    t = Traversal.open(config.traversal, models=config.models or None)
     n = len(t) if config.frames <= 0 else min(config.frames, len(t))
     if n < MIN_FRAMES:
         raise DataError(t.path / "stereo.timestamps",

@@ -18,6 +18,7 @@ from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE
 @dataclasses.dataclass
 class VoxelizeConfig:
     traversal: str = ""
+    models: str = ""                # real RobotCar: the SDK's models/ folder
     kind: str = "bo"
     box: tuple[float, float, float] = DEFAULT_BOX
     shape: tuple[int, int, int] = DEFAULT_SHAPE
@@ -41,7 +42,7 @@ def main(config):
     if not config.traversal:
         raise ConfigError("no traversal given")
     spec = config.spec()
-    t = Traversal.open(config.traversal)
+    t = Traversal.open(config.traversal, models=config.models or None)
     path = grid_path(t.path, spec)
     log = (lambda m: None) if config.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if config.source == "gt":

@@ -218,3 +218,13 @@ def test_dso_external_adapter(tiny_dataset, tmp_path, monkeypatch):
     bad = copy_traversal(tiny_dataset, "summer-sun", tmp_path / "malformed")
     with pytest.raises(DataError, match=r"points.txt:4: malformed"):
         reconstruct_main(quiet(traversal=str(bad), backend="dso-external", frames=6))
+
+
+def test_voxelize_command_line_options(summer, capsys):
+    path, _ = summer
+    assert cli(["voxelize", str(path), "--grid", "so", "--box", "30", "30", "10", "--shape", "48", "48", "16",
+                "--keyframes", "3", "--no-preview", "--quiet"]) == 0
+    out = capsys.readouterr().out.strip()
+    assert out.endswith("so_b30x30x10_s48x48x16_n3_stereo-dso.npz")
+    g = load_grids(path, "so_b30x30x10_s48x48x16_n3_stereo-dso")
+    assert g.dense([20]).shape == (1, 48, 48, 16) and not (path / "grids" / (g.spec.name + ".png")).exists()
