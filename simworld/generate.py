@@ -88,9 +88,9 @@ def render_traversal(recipe_path, cfg, job, world=None, progress=None):
     """Drives and renders one traversal; resumes a partial one. Returns its summary."""
     from . import frames
     from . import world as W
-    from .render import StereoRenderer, intrinsics
+    from .render import BASELINE, HFOV_DEG, StereoRenderer, intrinsics
     from .traversal import Traversal
-    from .vehicle import Vehicle
+    from .vehicle import CAMERA_HEIGHT, Vehicle
 
     recipe = Rc.load(recipe_path)
     world = world or W.build(recipe)
@@ -99,9 +99,9 @@ def render_traversal(recipe_path, cfg, job, world=None, progress=None):
     width, height = cfg.resolution
     path = Path(cfg.out) / job.name
     meta = dict(generator=f"simworld {__version__}", world=recipe.name, world_seed=recipe.seed,
-                traversal_seed=job.seed, condition=dataclasses.asdict(cond), drive=dp, hfov_deg=66.0,
-                camera_height=1.5)
-    w = Traversal.create(path, K=intrinsics(width, height), image_size=(width, height), baseline=0.24,
+                traversal_seed=job.seed, condition=dataclasses.asdict(cond), drive=dp, hfov_deg=HFOV_DEG,
+                camera_height=CAMERA_HEIGHT)
+    w = Traversal.create(path, K=intrinsics(width, height), image_size=(width, height), baseline=BASELINE,
                          tags=cond.tags, origin=recipe.origin, utm_zone=recipe.utm_zone, sim_meta=meta, resume=True)
     done = w.num_frames
     t0_us = int(C.start_time(cond, job.repeat).timestamp()) * frames.US_PER_S
