@@ -1,8 +1,9 @@
 """What every backend writes to `<traversal>/recon/<backend>/`: points with their observing keyframe,
 estimated poses per frame, and a quality report.
 
-    points.npz   xyz (P, 3) float32 world metres; keyframe (P,) int32 frame index of the keyframe
-                 that observed each point, ascending
+    points.npz   xyz (P, 3) float64 world metres (float32 would lose millimetres 100 km from
+                 the origin); keyframe (P,) int32 frame index of the keyframe that observed
+                 each point, ascending
     poses.npz    timestamps (F,) int64 us; poses (F, 4, 4) float64 camera-to-world; valid (F,) bool
                  (False where tracking was lost); keyframes (K,) int32 frame indices, ascending
     report.json  quality report (recon.quality)
@@ -27,7 +28,7 @@ class Reconstruction:
     keyframes: np.ndarray
 
     def __post_init__(self):
-        self.xyz = np.asarray(self.xyz, np.float32).reshape(-1, 3)
+        self.xyz = np.asarray(self.xyz, np.float64).reshape(-1, 3)
         self.keyframe = np.asarray(self.keyframe, np.int32).ravel()
         order = np.argsort(self.keyframe, kind="stable")
         self.xyz, self.keyframe = self.xyz[order], self.keyframe[order]

@@ -21,7 +21,7 @@ def point_accuracy(traversal, rec, near=20.0):
     errors, depths = [], []
     no_gt = 0
     for k in rec.keyframes:
-        X = rec.points_between(k, k).astype(np.float64)
+        X = rec.points_between(k, k)
         if len(X) == 0:
             continue
         Xc = (X - rec.poses[k][:3, 3]) @ rec.poses[k][:3, :3]

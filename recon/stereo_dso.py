@@ -276,7 +276,7 @@ class StereoDSO:
             kf_indices=np.array(self.kf_indices, np.int64),
             retired_index=np.array(kfs, np.int64),
             retired_count=np.array([len(self.points[k]) for k in kfs], np.int64),
-            retired_xyz=np.concatenate([self.points[k] for k in kfs]) if kfs else np.zeros((0, 3), np.float32),
+            retired_xyz=np.concatenate([self.points[k] for k in kfs]) if kfs else np.zeros((0, 3)),
             window_index=np.array([k.index for k in win], np.int64),
             window_count=np.array([len(k.xy) for k in win], np.int64),
             window_xy=np.concatenate([k.xy for k in win]) if win else np.zeros((0, 2)),
@@ -441,4 +441,4 @@ class StereoDSO:
             return
         if self.cfg.refine_depth:
             self._refine(kf)
-        self.points[kf.index] = kf.world.T.astype(np.float32)
+        self.points[kf.index] = kf.world.T

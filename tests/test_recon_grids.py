@@ -80,7 +80,7 @@ def test_saved_grids_load_back_dense(tmp_path):
     dense = g.dense([4, 1])
     assert dense.shape == (2, 96, 96, 48) and dense.dtype == np.float32
     # frame 4: keyframes 2, 3, 4
-    expected = voxelize(rec.xyz[(rec.keyframe >= 2) & (rec.keyframe <= 4)], poses[4], "so")
+    expected = voxelize(pts[(owner >= 2) & (owner <= 4)], poses[4], "so")
     assert np.allclose(dense[0], expected, atol=1e-6)
     with pytest.raises(IndexError):
         g.dense([n])
