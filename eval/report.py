@@ -179,8 +179,11 @@ def _plot_dims(study, path):
         d = sorted(s)
         axes[0].plot(d, [s[k]["ap"] for k in d], "o-", label=v)
         axes[1].plot(d, [100 * s[k]["recall@1"] for k in d], "o-", label=v)
-    axes[0].set(xlabel="dim_f", ylabel="mAP", xscale="log")
-    axes[1].set(xlabel="dim_f", ylabel="Recall@1 [%]", xscale="log")
+    dims = sorted({d for s in pts.values() for d in s})
+    for ax, label in zip(axes, ("mAP", "Recall@1 [%]")):
+        ax.set(xlabel="dim_f", ylabel=label, xscale="log")
+        ax.set_xticks(dims, [str(d) for d in dims])
+        ax.minorticks_off()
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     _save(fig, path)
