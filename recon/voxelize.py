@@ -42,17 +42,21 @@ def _contributions(points, camera_pose, kind, box, shape):
         return _flat(g.astype(np.int64), shape), None
     # Soft occupancy: weight 1.0 per point, split trilinearly over the 8 surrounding voxel centres;
     # the share of a centre outside the grid (points in the outer half-voxel) is dropped.
-    c = np.ascontiguousarray((g - 0.5).T)                           # (3, N)
+    c = (g.astype(np.float32) - np.float32(0.5)).T  # (3, N); box-local, so float32 is exact enough
     base = np.floor(c)
     frac = c - base
-    size = np.array(shape)[:, None]
-    lower, upper = base.astype(np.int64), base.astype(np.int64) + 1
+    lower = base.astype(np.int32)
+    size = np.array(shape, np.int32)[:, None]
     # per axis: the two neighbouring centres and their weights (0 where outside the grid)
-    w0 = np.where(lower >= 0, 1.0 - frac, 0.0)
-    w1 = np.where(upper < size, frac, 0.0)
-    i0, i1 = np.maximum(lower, 0), np.minimum(upper, size - 1)
-    ix, iy, iz = (np.stack([i0[a], i1[a]]) for a in range(3))
-    wx, wy, wz = (np.stack([w0[a], w1[a]]) for a in range(3))
+    w = np.empty((3, 2, c.shape[1]), np.float32)
+    np.subtract(1, frac, out=w[:, 0])
+    w[:, 1] = frac
+    w[:, 0][lower < 0] = 0
+    w[:, 1][lower + 1 >= size] = 0
+    idx = np.empty((3, 2, c.shape[1]), np.int32)
+    np.maximum(lower, 0, out=idx[:, 0])
+    np.minimum(lower + 1, size - 1, out=idx[:, 1])
+    (ix, iy, iz), (wx, wy, wz) = idx, w
     flat = (ix[:, None, None] * shape[1] + iy[None, :, None]) * shape[2] + iz[None, None, :]
     w = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
     return flat.ravel(), w.ravel()  # zero weights included: harmless to a sum
