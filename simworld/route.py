@@ -71,9 +71,10 @@ class Route:
         """Arc length and signed lateral offset (left positive) of point xy; searched near s_hint."""
         if s_hint is None:
             idx = np.arange(len(self.xy))
-        else:
-            ds = np.mod(self.s - s_hint + window, self.length)
-            idx = np.nonzero(ds < 2 * window)[0]
+        else:  # points within `window` metres of arc length either side of the hint
+            i0 = int(np.searchsorted(self.s, np.mod(s_hint, self.length)))
+            k = int(window / max(self.length / len(self.xy), 1e-6)) + 1
+            idx = np.arange(i0 - k, i0 + k) % len(self.xy)
         d = np.linalg.norm(self.xy[idx] - xy, axis=1)
         i = idx[np.argmin(d)]
         lat = np.dot(np.asarray(xy) - self.xy[i], left_of(self.heading[i]))
