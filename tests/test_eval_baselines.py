@@ -49,6 +49,10 @@ def test_baseline_recognises_places(name, drives):
     q, db = drives["positions"]
     err = np.linalg.norm(q - db[np.argmin(d, axis=1)], axis=1)
     assert np.mean(err[scorable] < 2.5) > 0.5, (name, np.round(err, 1))
+    if name in ("seqslam", "mpf"):        # their own match output agrees with the matrix
+        out = b.match(drives["query"], drives["db"])
+        ids = out[:, 0] if name == "seqslam" else out[0]      # (matches, ratios) / (ids, qualities)
+        np.testing.assert_array_equal(ids[scorable], np.argmin(d, axis=1)[scorable])
 
 
 def test_registry_and_bad_input():
@@ -61,6 +65,17 @@ def test_registry_and_bad_input():
         baselines.get("seqslam").distances([np.zeros((4, 4))], [np.zeros((4, 4, 3), np.uint8)])
     with pytest.raises(EvalError, match="fit"):
         baselines.get("densevlad").distances([np.zeros((64, 64, 3), np.uint8)], [np.zeros((64, 64, 3), np.uint8)])
+
+
+def test_vlad_and_rootsift_hand_computed():
+    from eval.baselines.densevlad import rootsift, vlad
+    np.testing.assert_allclose(rootsift(np.array([[1.0, 3.0, 0.0]])), [[0.5, np.sqrt(0.75), 0.0]])
+    centres = np.array([[1.0, 0.0], [0.0, 1.0]])
+    desc = np.array([[0.8, 0.6], [1.0, 0.0], [0.0, 1.0]])   # two near centre 0, one on centre 1
+    v = vlad(desc, centres)
+    # cluster 0: residuals (-0.2, 0.6) + (0, 0) -> unit (-0.316, 0.949); cluster 1: zero residual
+    r0 = np.array([-0.2, 0.6]) / np.hypot(0.2, 0.6)
+    np.testing.assert_allclose(v, np.r_[r0, 0, 0], atol=1e-6)
 
 
 def test_netvlad_layer_properties():
