@@ -200,18 +200,23 @@ def _images(traversal, frames):
 def baseline_sources(config, traversals, train_frames, test_frames, log=print):
     """Fit the configured baselines on the training frames and describe the test frames (for
     the sequence baselines: keep the 0.5 m-spaced test images; they score per pair)."""
-    out = []
+    unknown = [n for n in config.baselines if n not in baseline_registry.names()]
+    if unknown:
+        raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; known: {', '.join(baseline_registry.names())}")
+    out, cached = [], []
     train = [(t, f) for t, f in zip(traversals, train_frames) if len(f)]
-    rng = np.random.default_rng(0)
 
-    def train_set():
-        ims, poses = [], []
-        for t, f in train:
-            if len(f) > config.train_frames:
-                f = np.sort(rng.choice(f, config.train_frames, replace=False))
-            ims.append(_images(t, f))
-            poses.append(t.poses[f])
-        return ims, poses
+    def train_set():    # the same (sub)sample of training frames for every baseline, loaded once
+        if not cached:
+            rng = np.random.default_rng(0)
+            ims, poses = [], []
+            for t, f in train:
+                if len(f) > config.train_frames:
+                    f = np.sort(rng.choice(f, config.train_frames, replace=False))
+                ims.append(_images(t, f))
+                poses.append(t.poses[f])
+            cached.append((ims, poses))
+        return cached[0]
 
     for name in config.baselines:
         params = dict(getattr(config, name, {}) or {})
@@ -236,7 +241,7 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
                 if name == "netvlad":
                     src.meta["raw"][t.name] = raw
             out.append(src)
-        elif name in ("seqslam", "mpf"):
+        else:       # the sequence methods: seqslam, mpf
             lengths = config.seqslam_lengths if name == "seqslam" else [None]
             for ds in lengths:
                 p = {**params, **({"ds": ds} if ds else {})}
@@ -244,8 +249,6 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
                 src = Source(label, "sequence", name, {"params": p})
                 src.meta["baseline"] = baseline_registry.get(name, **p)
                 out.append(src)
-        else:
-            raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(baseline_registry.names())}")
     for src in out:
         if src.kind == "sequence":
             for t, f in zip(traversals, test_frames):
