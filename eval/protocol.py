@@ -156,7 +156,8 @@ def run_sources(run, traversals, log=print):
     out = []
     for stage in stages:
         modality = stage or cfg.modality
-        meta = {"run": str(run), "stage": stage, "modality": modality, "fusion": cfg.fusion if modality == "composite" else None,
+        meta = {"run": str(run), "stage": stage, "modality": modality,
+                "fusion": cfg.fusion if modality == "composite" else None,
                 "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
                 "depth_s": cfg.depth_s if modality != "appearance" else None}
         src = Source(_run_label(cfg, stage), "ours", "l1", meta)
@@ -202,7 +203,8 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
     the sequence baselines: keep the 0.5 m-spaced test images; they score per pair)."""
     unknown = [n for n in config.baselines if n not in baseline_registry.names()]
     if unknown:
-        raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; known: {', '.join(baseline_registry.names())}")
+        raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(baseline_registry.names())}")
     out, cached = [], []
     train = [(t, f) for t, f in zip(traversals, train_frames) if len(f)]
 
@@ -453,7 +455,8 @@ def dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log
     if concat is not None:
         tr = np.concatenate([concat.descriptors[t.name][f] for t, f in zip(traversals, train) if len(f)])
         for dim in config.dims:
-            study["ours PCA"][str(dim)] = _pca_point(dim, tr, lambda n, f: concat.descriptors[n][f], "l1", evaluate)
+            study["ours PCA"][str(dim)] = _pca_point(dim, tr, lambda n, f: concat.descriptors[n][f], "l1",
+                                                     evaluate)
     netvlad = next((s for s in sources if s.name == "NetVLAD"), None)
     if netvlad is not None:
         raw = netvlad.meta["raw"]      # of the test frames, which are all that `evaluate` asks for

@@ -98,7 +98,8 @@ def write(config, metrics, curves, traversals, log=print):
     for variant, pts in ds.items():
         for d in sorted(pts, key=int):
             p = pts[d]
-            rows.append([variant, d, p.get("skipped") or _num(p.get("ap")), "" if "skipped" in p else _pct(p.get("recall@1"))])
+            rows.append([variant, d, p.get("skipped") or _num(p.get("ap")),
+                         "" if "skipped" in p else _pct(p.get("recall@1"))])
     md.append(_table(["variant", "dim_f", "mAP", "R@1 %"], rows) if rows else "No variant to compare.\n")
     if _plot_dims(ds, figs / "dim_study.png"):
         md.append("![mAP and Recall@1 against dim_f](figures/dim_study.png)\n")

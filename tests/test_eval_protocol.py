@@ -72,7 +72,8 @@ def _make_run(run, travs, modality="appearance", drop=0):
 def test_preset():
     from eval.protocol import load_config
     c = load_config("cpu-small", {"data": "d"})
-    assert c.netvlad["iterations"] == 10 and c.data == "d" and c.baselines == ["netvlad", "densevlad", "seqslam", "mpf"]
+    assert c.netvlad["iterations"] == 10 and c.data == "d"
+    assert c.baselines == ["netvlad", "densevlad", "seqslam", "mpf"]
 
 
 def test_unique_pairs_and_spacing():
