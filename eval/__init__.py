@@ -2,6 +2,9 @@
 
     eval.evaluate_main(config) -> metrics dict; writes REPORT/report.md, metrics.json, figures/
         config: eval.EvalConfig, a TOML path, or a dict (keys as EvalConfig: runs, data, out, ...)
+    eval.load_config(path_or_preset=None, overrides=None) -> EvalConfig; presets in eval/presets/
+        ("cpu-small": every baseline, small enough for 2 CPU cores on a tiny dataset); the
+        defaults are the paper's settings.
     eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest
     eval.baselines.get(name, **params): netvlad | densevlad | seqslam | mpf, each with
         fit(train_images, poses=None) and distances(query_images, database_images)
