@@ -309,6 +309,7 @@ def evaluate_main(config, log=print):
         config = load_config(config)
     if not config.data or not config.out:
         raise ConfigError("evaluate: data and out are required")
+    config.recall_ns = sorted(set(config.recall_ns) | {1})     # Recall@1 is the paper's headline
     t_start = time.perf_counter()
     runs = find_runs(config.runs)
     traversals = open_dataset(config.data)
