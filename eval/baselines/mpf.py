@@ -9,7 +9,9 @@ are decoded by Viterbi with forward-only transitions (0..5 states per step, else
 
 Deviations: the CNN is this project's VGG16 conv5_3 (Kaiming-initialised, or the encoder of a
 user-supplied pytorch-NetVlad checkpoint via `weights`): HybridNet / VGG16-Places365 weights
-cannot be downloaded here. Viterbi runs in float64 instead of int16 x 1000.
+cannot be downloaded here. Viterbi runs in float64 instead of int16 x 1000. HOG is written
+here (OpenCV 5 has none) with orientation but no spatial interpolation of the votes. The optional
+running z-score of the CNN features is not implemented.
 `distances` returns, per query, minus the final Viterbi log-score of every database state
 divided by the decoded length (smaller is closer; its row minimum is MPF's match); `match`
 gives MPF's own (match id, quality) with quality smaller = more confident.
