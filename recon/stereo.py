@@ -14,8 +14,10 @@ def disparity_map(left, right, max_disparity=128):
     sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=5, P1=8 * 25,
                                  P2=32 * 25, disp12MaxDiff=1, uniquenessRatio=10,
                                  speckleWindowSize=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = sgbm.compute(left.astype(np.uint8), right.astype(np.uint8)).astype(np.float32) / 16
-    return d
+    # SGBM leaves the `num` leftmost columns without disparity: pad them on, then cut them off
+    pad = lambda img: cv2.copyMakeBorder(img.astype(np.uint8), 0, 0, num, 0, cv2.BORDER_REPLICATE)
+    d = sgbm.compute(pad(left), pad(right)).astype(np.float32) / 16
+    return d[:, num:]
 
 
 def refine_disparity(left, right, xy, disparity, iterations=6):
@@ -43,11 +45,11 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
     return d
 
 
-def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=0.5, max_jump=1.0):
+def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_jump=1.0):
     """Depth (N,) at integer pixels xy of the left image from a rectified pair; NaN where the
     pair gives none or it falls outside [min_depth, max_depth]."""
     xi = xy.astype(np.intp)
-    dmap = disparity_map(left, right)
+    dmap = disparity_map(left, right, K[0, 0] * baseline / min_depth)
     disp = dmap[xi[:, 1], xi[:, 0]]
     # drop occlusion boundaries: where the disparity jumps within the 3x3 neighbourhood the
     # patch straddles two surfaces and neither depth is reliable
