@@ -326,7 +326,7 @@ def evaluate_main(config, log=print):
                                                   "runs compared side by side must share one split")
     else:
         from learning.config import SplitConfig
-        from learning.split import assign, dataset_split_config, split_table
+        from learning.split import assign, dataset_split_config
         split_cfg, source = dataset_split_config(config.data, SplitConfig())
         labels = assign([t.poses[:, :3, 3] for t in traversals], split_cfg)
         split = {t.name: (t.timestamps, l) for t, l in zip(traversals, labels)}

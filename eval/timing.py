@@ -3,8 +3,6 @@ run and stage, on inputs of the run's shapes) and the descriptor baselines (on t
 import time
 from pathlib import Path
 
-import numpy as np
-
 
 def _ms_per_item(fn, items, repeats):
     fn()                                       # warm-up (allocations, oneDNN kernels)
