@@ -53,13 +53,13 @@ def test_stereo_dso_meets_its_accuracy_bounds(summer):
     path, report = summer
     assert report["frames"] == 40 and report["tracked_frames"] >= 36
     acc, traj = report["accuracy"], report["trajectory"]
-    # measured on this dataset (320x240, 1 m between frames): ~3 % of depth, 2-4 % drift; at
-    # 640x480 and 0.5 m (bench/bench_recon.py) it is under 1 % and 0.5 %
-    assert acc["median_relative_error_within_20m"] < 0.05
-    assert acc["p90_relative_error_within_20m"] < 0.3
-    assert traj["relative_drift"] < 0.06
-    assert traj["ate_aligned_m"] < 1.0
-    assert report["points_per_frame"] > 100
+    # measured on this dataset (320x240, 1 m between frames): 1.5 % of depth, 1.1 % drift; at
+    # 640x480 and 0.5 m (bench/bench_recon.py) under 1 % and 0.5 %
+    assert acc["median_relative_error_within_20m"] < 0.03
+    assert acc["p90_relative_error_within_20m"] < 0.25
+    assert traj["relative_drift"] < 0.03
+    assert traj["ate_aligned_m"] < 0.5
+    assert report["points_per_frame"] > 300
     rec = Reconstruction.load(output_dir(path, "stereo-dso"))
     assert len(rec.xyz) == report["points"] and np.all(np.isin(rec.keyframe, rec.keyframes))
     assert rec.timestamps.tolist() == Traversal.open(path).timestamps.tolist()
