@@ -12,7 +12,7 @@ from .pixels import sample
 PATTERN = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), axis=-1).reshape(-1, 2)
 
 
-def refine_keyframe(kf, frames, baseline, config, iterations=6):
+def refine_keyframe(kf, frames, baseline, config, iterations=4):
     views = [(image, T_cw @ kf.pose) for index, image, T_cw in frames if index != kf.index]
     K = kf.K
     n = len(kf.xy)
@@ -27,15 +27,16 @@ def refine_keyframe(kf, frames, baseline, config, iterations=6):
     rho = rho0 = 1.0 / kf.depth
     # prior weight in squared grey levels per unit inverse depth^2: sigma_rho = sigma_d / (f b)
     prior = (config.photometric_sigma * K[0, 0] * baseline / config.stereo_sigma_px) ** 2
-    smooth = [cv2.GaussianBlur(img, (5, 5), 1.0) for img, _ in views]
+    # (image, x gradient, y gradient): smoothed for the first iterations (a wider basin), then sharp
+    smooth = [_with_gradients(cv2.GaussianBlur(img, (5, 5), 1.0)) for img, _ in views]
+    sharp = [_with_gradients(img) for img, _ in views]
     for it in range(iterations):
         H = np.full(n, prior)
         g = prior * (rho - rho0)
         cost = np.zeros(n)
         count = np.zeros(n)
-        for v, (img, T) in enumerate(views):
-            image = smooth[v] if it < iterations // 2 else img
-            r, J, ok = _residuals(image, T, K, rays, rho, ref)
+        for v, (_, T) in enumerate(views):
+            r, J, ok = _residuals(smooth[v] if it < iterations // 2 else sharp[v], T, K, rays, rho, ref)
             H += np.where(ok, (J * J).mean(1), 0)
             g += np.where(ok, (J * r).mean(1), 0)
             cost += np.where(ok, (r * r).mean(1), 0)
@@ -48,9 +49,14 @@ def refine_keyframe(kf, frames, baseline, config, iterations=6):
     kf.refs = [r[keep] for r in kf.refs]
 
 
-def _residuals(image, T, K, rays, rho, ref):
+def _with_gradients(img):
+    return (img, cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5, cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5)
+
+
+def _residuals(view, T, K, rays, rho, ref):
     """Mean-free pattern residuals (N, 9), their derivative by inverse depth, and which points
-    land inside the image in this view."""
+    land inside the image in this view (image, x and y gradient images)."""
+    image, grad_x, grad_y = view
     R, t = T[:3, :3], T[:3, 3]
     X = (rays @ R.T) / rho[:, None, None] + t                       # (N, 9, 3)
     z = X[..., 2]
@@ -63,8 +69,8 @@ def _residuals(image, T, K, rays, rho, ref):
     v = np.where(ok[:, None], v, 2.0)
     uv = np.stack([u, v], -1).reshape(-1, 2)
     I = sample(image, uv).reshape(u.shape)
-    gx = (sample(image, uv + [0.5, 0]) - sample(image, uv - [0.5, 0])).reshape(u.shape)
-    gy = (sample(image, uv + [0, 0.5]) - sample(image, uv - [0, 0.5])).reshape(u.shape)
+    gx = sample(grad_x, uv).reshape(u.shape)
+    gy = sample(grad_y, uv).reshape(u.shape)
     r = (I - I.mean(1, keepdims=True)) - ref
     # d X / d rho = -R ray / rho^2; chain through the projection
     dX = -(rays @ R.T) / (rho[:, None, None] ** 2)

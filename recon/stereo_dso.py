@@ -44,6 +44,7 @@ class StereoDSOConfig:
     min_points: int = 100           # below this a keyframe cannot be made / tracking is lost
     max_points: int = 3000          # tracking points drawn from the window
     max_depth: float = 40.0         # metres; farther stereo points are dropped
+    min_depth: float = 2.0          # metres; sets the stereo disparity range (and its cost)
     huber: float = 8.0              # grey levels
     affine_prior: float = 100.0     # pull of (a, b) to the previous frame's, relative to the data
     max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
@@ -340,7 +341,7 @@ class StereoDSO:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
         right = grey(self.t.image(i, "right"))
-        z = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth)
+        z = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth)
         ok = np.isfinite(z)
         if ok.sum() < self.cfg.min_points:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
