@@ -117,7 +117,7 @@ def training_rows(iterations):
     from learning.toy import toy_samples
     from learning.train import train_samples
     from learning import checkpoint
-    cfg = load_config("cpu-small")
+    cfg = load_config("cpu-small", {"threads": torch.get_num_threads()})
     for stage in ("appearance", "structure", "composite"):
         getattr(cfg, stage).iterations = iterations
     cfg.checkpoint_every = cfg.val_every = 10 ** 9  # time training, not checkpoints
@@ -145,8 +145,10 @@ def main():
     ap.add_argument("--grids", help="a recon grid file (.npz) to take a real paper-size grid from")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--train-iterations", type=int, default=40)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
     args = ap.parse_args()
-    torch.set_num_threads(torch.get_num_threads())
+    if args.threads:
+        torch.set_num_threads(args.threads)
     example = None
     if args.grids:
         from recon.grids import GridSet
@@ -160,7 +162,8 @@ def main():
           f"batch-{args.batch}")
     rows = []
     for size in (["cpu-small"] if args.quick else ["cpu-small", "paper"]):
-        rows += descriptor_rows(size, args.batch, 2 if args.quick else 3, args.compile, example)
+        rows += descriptor_rows(size, args.batch, 2 if args.quick else 3, args.compile,
+                                example if size == "paper" else None)
     print("\n| size | network | variant | batch 1 (ms) | batch %d (ms/descriptor) |" % args.batch)
     print("| --- | --- | --- | ---: | ---: |")
     for r in rows:

@@ -76,6 +76,9 @@ class TraversalSamples:
                 if grid_shape is not None and tuple(gs.spec.shape) != tuple(grid_shape):
                     raise DataError(gs.path, f"grids are {gs.spec.shape}, the model was trained on "
                                              f"{tuple(grid_shape)}")
+                if self.grid_sets and gs.spec.shape != self.grid_sets[0].spec.shape:
+                    raise DataError(gs.path, f"grids are {gs.spec.shape}, those of "
+                                             f"{self.grid_sets[0].path} {self.grid_sets[0].spec.shape}")
                 row = {int(ts): r for r, ts in enumerate(gs.timestamps)}
                 missing = [int(ts) for ts in t.timestamps[f] if int(ts) not in row]
                 if missing:

@@ -95,3 +95,11 @@ def test_missing_grid_and_wrong_shape_are_errors(tmp_path):
     t = Traversal.open(sorted(data.iterdir())[0])
     with pytest.raises(DataError, match="the model was trained on"):
         TraversalSamples([t], [np.arange(len(t))], config().data, grid_shape=(32, 32, 16))
+
+
+def test_missing_image_is_an_error_naming_it(tmp_path):
+    data = write_dataset(tmp_path / "data", traversals=2, length_m=100)
+    t = Traversal.open(sorted(data.iterdir())[1])
+    t.image_path(0).unlink()
+    with pytest.raises(DataError, match=rf"stereo/left: 1 image.* missing, first {t.image_path(0).name}"):
+        train_main(config(), data, tmp_path / "run", log=lambda *a: None)
