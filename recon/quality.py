@@ -109,8 +109,13 @@ def summary_lines(report):
              f"({report['frames_per_second']:.2f} frames/s)"]
     tracked = report.get("tracked_frames")
     if tracked is not None:
-        lines.append(f"  tracked {tracked}/{report['frames']} frames; "
-                     f"{len(report.get('events', []))} events (losses, re-initialisations, unusable frames)")
+        counts = report.get("event_counts") or {}
+        lines.append(f"  tracked {tracked}/{report['frames']} frames; events: "
+                     + (", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none"))
+        lost = counts.get("tracking lost", 0) + counts.get("unusable", 0)
+        if lost > 0.1 * report["frames"]:
+            lines.append(f"  warning: tracking was lost or impossible at {lost} of {report['frames']} frames; "
+                         f"treat these points and poses with care (report.json lists the frames)")
     acc = report.get("accuracy")
     if acc and acc.get("median_error_m") is not None:
         line = (f"  points vs GT depth: median {acc['median_error_m']:.3f} m, p90 {acc['p90_error_m']:.3f} m, "

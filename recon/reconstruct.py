@@ -2,6 +2,7 @@
 to `<traversal>/recon/<backend>/` (recon.cloud), with a quality report against the simulator's
 ground truth when the traversal has one. A finished run is not repeated (unless `overwrite`);
 stereo-dso checkpoints as it goes and resumes where it stopped."""
+import collections
 import dataclasses
 import json
 import sys
@@ -105,6 +106,7 @@ def make_report(t, rec, backend, events, seconds):
                   tracked_frames=int(rec.valid.sum()), events=events, seconds=seconds,
                   frames_per_second=n / max(seconds, 1e-9), has_sim=t.has_sim,
                   reference_poses="traversal poses (ground truth in simulation)")
+    report["event_counts"] = dict(collections.Counter(e["event"] for e in events))
     report["trajectory"] = trajectory_errors(rec.poses, t.poses[:n], rec.valid)
     if t.has_sim:
         report["accuracy"] = point_accuracy(t, rec)
