@@ -78,6 +78,8 @@ def main(config):
             return report
         _log(config, f"{folder}: settings changed; reconstructing again")
     folder.mkdir(parents=True, exist_ok=True)
+    # report.json marks a finished run: gone until this one finishes
+    (folder / "report.json").unlink(missing_ok=True)
     start = time.perf_counter()
     if config.backend == "stereo-dso":
         rec, events, seconds = _run_stereo_dso(t, n, config, folder, settings)

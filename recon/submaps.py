@@ -26,8 +26,8 @@ class VoxelizeConfig:
     source: str = "stereo-dso"      # a backend's reconstruction, or "gt"
     overwrite: bool = False
     preview: bool = True            # write <spec>.png beside the grids
-    gt_stride: int = 8              # source gt: pixel lattice step
-    gt_keyframe_distance: float = 1.0
+    gt_stride: int = 8              # source gt: pixel lattice step (not in the spec name:
+    gt_keyframe_distance: float = 1.0  # overwrite=True after changing these two)
     quiet: bool = False
 
     def spec(self):
@@ -46,6 +46,8 @@ def main(config):
     path = grid_path(t.path, spec)
     log = (lambda m: None) if config.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if config.source == "gt":
+        if not t.has_sim:
+            raise DataError(t.path, "no sim/ folder: source 'gt' needs a simulated traversal")
         source_file = t.path / "sim" / "meta.json"
     else:
         source_file = output_dir(t.path, config.source) / "report.json"
