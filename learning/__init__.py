@@ -15,9 +15,9 @@
         RUN/descriptors/<traversal name>[.<stage>].npz (arrays "timestamps", "descriptors").
         stage="appearance" / "structure" gives the branch a staged run trained alone.
     learning.read_descriptors(path) -> (timestamps, descriptors)
-    learning.descriptor_fn(model, device="cpu", precision="fp32"|"bf16", sparse=None)
-        -> fn(images, grids) -> (B, D): the inference describe() uses (sparse structure layers
-        on a CPU, optionally bfloat16 + channels-last); for timing tables.
+    learning.descriptor_fn(model, device="cpu", precision="fp32"|"bf16", sparse=False)
+        -> fn(images, grids) -> (B, D): the inference describe() uses (optionally bfloat16 +
+        channels-last, optionally the sparse structure layers); for timing tables.
 
 A run folder holds config.toml, split.json (per traversal: timestamps and their part,
 train | val | test | gap; evaluation should use the "test" frames), <stage>/{last,best}.pt,

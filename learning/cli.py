@@ -33,9 +33,9 @@ def register(sub):
     d.add_argument("--device", help="cpu, cuda ... (default cuda when available)")
     d.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
                    help="bf16 runs the convolutions in bfloat16 (fast on CPUs with AMX)")
-    d.add_argument("--dense", action="store_true",
-                   help="run the structure branch densely (default on a CPU: its first layers on the "
-                        "occupied voxels only, the same numbers, faster)")
+    d.add_argument("--sparse", action="store_true",
+                   help="run the structure branch's first layers on the occupied voxels only (the "
+                        "same numbers; faster only for grids well under 1 %% occupied)")
     d.set_defaults(func=_describe)
 
 
@@ -51,4 +51,4 @@ def _describe(args):
     from .descriptors import describe
     for t in args.traversal:
         describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
-                 precision=args.precision, sparse=False if args.dense else None)
+                 precision=args.precision, sparse=args.sparse)

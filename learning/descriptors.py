@@ -31,14 +31,15 @@ def load_model(run, stage=None, device="cpu"):
 
 
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32",
-             sparse=None, log=print):
+             sparse=False, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
     (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
     channels-last images (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
-    still float32, within about 1 % of fp32). sparse (default: on a CPU) computes the structure
-    branch's first layers on the occupied voxels only (learning.sparse; exact)."""
+    still float32, within about 1 % of fp32). sparse=True computes the structure branch's first
+    layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
+    1 % occupied, see BENCHMARKS.md)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -65,7 +66,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     return ts, desc.astype(np.float32)
 
 
-def descriptor_fn(model, device="cpu", precision="fp32", sparse=None):
+def descriptor_fn(model, device="cpu", precision="fp32", sparse=False):
     """fn(images | None, grids | None) -> (B, D) float32 CPU tensor: the model's fastest exact
     (fp32) or bfloat16 inference. For timing and describing; `model` is changed in place
     (channels-last appearance branch for bf16)."""
@@ -75,8 +76,6 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=None):
     fast = precision == "bf16"
     if fast and model.appearance is not None:
         model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
-    if sparse is None:
-        sparse = device.type == "cpu"
     structure = (SparseStructure(model.structure) if sparse and model.structure is not None
                  else model.structure)
     layout = torch.channels_last if fast else torch.preserve_format

@@ -81,6 +81,8 @@ def test_train_from_disk_then_describe(tmp_path):
     with torch.no_grad():
         ref = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, ref, atol=1e-5)
+    _, sp = describe(run, trav, sparse=True, out=run / "sparse.npz", log=lambda *a: None)
+    assert np.allclose(sp, desc, atol=1e-5)
     _, fast = describe(run, trav, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
     rel = np.abs(fast - desc).sum(1) / np.abs(desc).sum(1)
     assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
