@@ -8,7 +8,6 @@ from simworld.traversal import Traversal
 from structvpr.errors import ConfigError, DataError
 
 from .cloud import Reconstruction
-from .figure import save_submaps_png
 from .grids import GridSpec, build_grids, grid_path, load_grids, save_grids
 from .gt import gt_reconstruction
 from .reconstruct import output_dir
@@ -74,6 +73,7 @@ def main(config):
             f"`empty`), e.g. frames {first}")
     log(f"wrote {path}: {n} grids, {len(index) / max(n, 1):.0f} non-zero voxels per grid")
     if config.preview:
+        from .figure import save_submaps_png  # matplotlib only when a picture is wanted
         png = save_submaps_png(t, load_grids(t.path, spec), path.with_suffix(".png"))
         log(f"wrote {png}")
     return path
