@@ -5,11 +5,9 @@ traversal is generated or the gymnasium environment is made.
 """
 __version__ = "0.1.0"
 
-try:  # gymnasium is a dependency; registering costs no simulator import (entry point string)
-    import gymnasium as _gym
+import gymnasium as _gym
 
-    if "simworld/StreetDrive-v0" not in _gym.registry:
-        _gym.register(id="simworld/StreetDrive-v0", entry_point="simworld.env:StreetDriveEnv",
-                      max_episode_steps=2000)
-except ImportError:  # pragma: no cover
-    pass
+# Registering costs no simulator import: the entry point is a string, loaded by gymnasium.make.
+if "simworld/StreetDrive-v0" not in _gym.registry:
+    _gym.register(id="simworld/StreetDrive-v0", entry_point="simworld.env:StreetDriveEnv",
+                  max_episode_steps=2000)

@@ -8,6 +8,8 @@ import numpy as np
 import pybullet
 import pybullet_data
 
+from structvpr.errors import StructVPRError
+
 from . import frames
 
 SCALE = 4.0                 # racecar.urdf is 1:10; x4 gives a 1.3 m wheelbase
@@ -129,7 +131,8 @@ class Vehicle:
             self.step()  # at least one step between frames: timestamps strictly increase
             steps += 1
             if steps > limit:
-                raise RuntimeError(f"vehicle made no progress at s = {self.s:.1f} m")
+                raise StructVPRError(f"the simulated vehicle made no progress at s = {self.s:.1f} m "
+                                     f"of the route (a turn too tight for the controller?)")
 
     def close(self):
         pybullet.disconnect(self.client)
