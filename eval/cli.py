@@ -19,6 +19,7 @@ def register(sub):
                                     "name: cpu-small (default: the paper's settings)")
     p.add_argument("--baselines", help="comma-separated subset of netvlad,densevlad,seqslam,mpf, "
                                        "or 'none' (default: all)")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--part", help="split part to evaluate (default test)")
     p.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs (0 = all)")
     p.set_defaults(func=main_cli)
@@ -30,6 +31,7 @@ def main_cli(args):
     if args.baselines is not None:
         baselines = [] if args.baselines == "none" else [b for b in args.baselines.split(",") if b]
     config = load_config(args.config, {"runs": args.run or None, "data": args.data, "out": args.out,
+                                       "models": args.models,
                                        "baselines": baselines, "part": args.part,
                                        "max_pairs": args.max_pairs})
     evaluate_main(config)

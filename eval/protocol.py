@@ -28,6 +28,7 @@ from .pca import PCA
 class EvalConfig:
     runs: list[str] = field(default_factory=list)      # run folders, or folders holding runs
     data: str = ""                                     # dataset folder
+    models: str = ""                                   # real RobotCar: the SDK's models/ folder
     out: str = ""                                      # report folder
     part: str = "test"                                 # split part evaluated
     baselines: list[str] = field(default_factory=lambda: ["netvlad", "densevlad", "seqslam", "mpf"])
@@ -312,7 +313,7 @@ def evaluate_main(config, log=print):
     config.recall_ns = sorted(set(config.recall_ns) | {1})     # Recall@1 is the paper's headline
     t_start = time.perf_counter()
     runs = find_runs(config.runs)
-    traversals = open_dataset(config.data)
+    traversals = open_dataset(config.data, config.models or None)
     if not traversals:
         raise DataError(config.data, "no traversals in the dataset")
     if runs:
