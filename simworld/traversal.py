@@ -153,9 +153,10 @@ def read_extrinsic(path):
         raise DataError(path, str(e), line=1) from None
 
 
-def _read_csv(path, columns, parse):
+def _read_csv(path, columns, parse, exact_header=True):
     """Rows of a RobotCar CSV with a header, each turned into a tuple by `parse(row)`; every
-    malformed line is an error naming the file and the line."""
+    malformed line is an error naming the file and the line. exact_header=False checks only
+    the first name and the number of columns (rtk.csv's names are not documented)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(path, "file missing")
@@ -165,7 +166,8 @@ def _read_csv(path, columns, parse):
         header = next(reader, None)
         if header is None:
             raise DataError(path, "empty file (no header)", line=1)
-        if [h.strip() for h in header[:len(columns)]] != columns[:len(header)] or len(header) < len(columns):
+        names = [h.strip() for h in header[:len(columns)]]
+        if len(header) < len(columns) or (names != columns if exact_header else names[0] != columns[0]):
             raise DataError(path, f"unexpected header; expected columns {','.join(columns)}", line=1)
         for row in reader:
             line = reader.line_num
@@ -418,7 +420,7 @@ class Traversal:
         else:
             path = next((p for p in (self.path / "rtk.csv", self.path / "gps" / "rtk.csv")
                          if p.is_file()), self.path / "rtk.csv")
-            rows = _read_csv(path, RTK_COLUMNS, _parse_rtk)
+            rows = _read_csv(path, RTK_COLUMNS, _parse_rtk, exact_header=False)
         rows = np.array(rows, dtype=object)
         t = rows[:, 0].astype(np.int64)
         v = rows[:, 1:].astype(np.float64)
@@ -436,7 +438,8 @@ class Traversal:
                                                      source=str(path))
         except ValueError as e:
             raise DataError(path, f"{e} (stereo.timestamps needs poses there)") from None
-        return G_world_sensor @ frames.invert_se3(self._extrinsic(source))
+        # RTK solutions are of the INS as well (the SDK chains both through extrinsics/ins.txt)
+        return G_world_sensor @ frames.invert_se3(self._extrinsic("ins"))
 
     def _vo_poses(self):
         """Relative VO poses chained (abs = abs_prev @ rel, indexed by source time), anchored at

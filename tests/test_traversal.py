@@ -201,6 +201,20 @@ def test_real_robotcar_reading(real):
     np.testing.assert_allclose(t.poses, Traversal.open(trav, models=sdk / "models", origin=t.origin).poses)
 
 
+def test_real_robotcar_rtk_poses(real):
+    trav, sdk, _ = real
+    # rtk.csv: 14 named columns (no ins_status) and 9 more; NED in 4:7, RPY in 11:14
+    lines = ["timestamp,latitude,longitude,altitude,northing,easting,down,utm_zone,v_n,v_e,v_d,"
+             "roll,pitch,yaw," + ",".join(f"x{k}" for k in range(9))]
+    for k in range(6):
+        lines.append(f"{T0 + k * 20_000},51.7,-1.25,110.0,{5735100.0 + k},620050.0,-110.0,30U,50,0,0,"
+                     f"0.0,0.0,{0.1 * k}," + ",".join("0" for _ in range(9)))
+    (trav / "rtk.csv").write_text("\n".join(lines) + "\n")
+    rtk = Traversal.open(trav, models=sdk / "models", pose_source="rtk")
+    ins = Traversal.open(trav, models=sdk / "models")
+    np.testing.assert_allclose(rtk.poses, ins.poses, atol=1e-9)
+
+
 def test_real_robotcar_undistortion_lut(real):
     trav, sdk, img = real
     h, w = img.shape[:2]
