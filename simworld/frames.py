@@ -167,15 +167,14 @@ def yaw_frame(pose):
 
 def position_distances(poses_a, poses_b):
     """(Na x Nb) metric distances between the centres of two stacks of poses."""
-    a = np.asarray(poses_a)[:, :3, 3]
-    b = np.asarray(poses_b)[:, :3, 3]
-    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+    from scipy.spatial.distance import cdist
+    return cdist(np.asarray(poses_a)[:, :3, 3], np.asarray(poses_b)[:, :3, 3])
 
 
 def heading_differences_deg(poses_a, poses_b):
     """(Na x Nb) absolute heading differences in degrees, in [0, 180]."""
-    d = camera_heading(poses_a)[:, None] - camera_heading(poses_b)[None, :]
-    return np.degrees(np.abs(np.angle(np.exp(1j * d))))
+    d = np.abs(camera_heading(poses_a)[:, None] - camera_heading(poses_b)[None, :])
+    return np.degrees(np.minimum(d, 2 * np.pi - d))  # both headings lie in (-pi, pi]
 
 
 # --- UTM (WGS84), for the latitude/longitude columns of ins.csv --------------------------------
