@@ -2,14 +2,16 @@
 structure and composite networks at the paper and cpu-small sizes, against VGG16 + NetVLAD on
 the same image; training samples per second and the share of training time spent mining.
 
-    .venv/bin/python bench/bench_learning.py [--quick] [--grids GRIDFILE.npz]
+    .venv/bin/python bench/bench_learning.py [--quick] [--grids GRIDFILE.npz] [--threads N]
 
-Variants: fp32 (plain), fp32 channels-last, bf16 autocast + channels-last (oneDNN uses AMX where
-the CPU has it), "sparse" (learning.sparse: the structure branch's first two layers on the
-occupied voxels only, exact), and torch.compile of the bf16 variant when --compile is given. Grids are
-synthetic streets (ground, two facades, poles; ~1 % occupied like the recon grids) unless
---grids points at a real grid file (the first frame with points is used); dense convolution
-time does not depend on the content.
+Our networks run through learning.descriptor_fn, what `structvpr describe` runs: fp32, or bf16
+(bfloat16 autocast + channels-last layouts; oneDNN uses AMX where the CPU has it), each dense or
+"sparse" (learning.sparse: the structure branch's first two layers on the occupied voxels only,
+exact); --compile wraps the dense models in torch.compile. NetVLAD (eval.baselines) runs fp32,
+fp32 channels-last and bf16 channels-last. Every variant runs once per round and the best round
+counts, so load from other jobs hits all alike. Grids are synthetic streets (ground, two
+facades, poles) unless --grids points at a real recon grid file (its middle non-empty frame is
+used at the paper size); dense convolution time does not depend on the content, sparse does.
 """
 import argparse
 import contextlib
@@ -27,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from learning import build_model  # noqa: E402
 from learning.config import load_config  # noqa: E402
-from learning.sparse import SparseStructure  # noqa: E402
+from learning.descriptors import descriptor_fn  # noqa: E402
 
 SIZES = {  # (W, H) image after the hood crop and downscaling, grid (X, Y, Z)
     "paper": ((640, 400), (96, 96, 48)),
@@ -49,66 +51,70 @@ def street_grid(shape, rng):
     return g
 
 
-def ms(fn, items, repeats):
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return 1000 * best / items
+def interleaved(fns, repeats):
+    """Best time of each callable (ms) over `repeats` rounds that run every callable once, so
+    that load from other jobs on a shared machine hits all of them alike (first round: warm-up)."""
+    best = {k: float("inf") for k in fns}
+    for r in range(repeats + 1):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            if r:
+                best[k] = min(best[k], 1000 * (time.perf_counter() - t0))
+    return best
 
 
-def variants(compile_):
-    """(name, channels-last, bf16 autocast, sparse structure layers 1-2)"""
-    out = [("fp32", False, False, False), ("fp32 channels-last", True, False, False),
-           ("bf16 channels-last", True, True, False), ("fp32 sparse", False, False, True),
-           ("bf16 channels-last sparse", True, True, True)]
-    return out + ([("bf16 channels-last compiled", True, True, False)] if compile_ else [])
+# Our variants go through learning.descriptor_fn (what `describe` runs): (precision, sparse).
+OURS = {"fp32": ("fp32", False), "fp32 sparse": ("fp32", True),
+        "bf16": ("bf16", False), "bf16 sparse": ("bf16", True)}
 
 
-def prepare(model, channels_last, compiled):
+def netvlad_fn(channels_last, bf16):
+    from eval.baselines.netvlad import NetVLADNet
+    torch.manual_seed(0)
+    net = NetVLADNet().eval()
     if channels_last:
-        for branch in (getattr(model, "appearance", None), getattr(model, "encoder", None)):
-            if branch is not None:
-                branch.to(memory_format=torch.channels_last)
-    return torch.compile(model) if compiled else model
+        net.to(memory_format=torch.channels_last)
+
+    def fn(images):
+        amp = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+        with torch.inference_mode(), amp:
+            x = images.contiguous(memory_format=torch.channels_last) if channels_last else images
+            return net(x).float()
+    return fn
 
 
-def descriptor_rows(size, batch, repeats, compile_, grid_example):
+def descriptor_rows(size, batch, repeats, grid_example, compile_):
     (w, h), gshape = SIZES[size]
     rng = np.random.default_rng(0)
     img = {n: torch.rand(n, 3, h, w) - 0.5 for n in (1, batch)}
-    if grid_example is not None and tuple(grid_example.shape) == gshape:
-        g1 = grid_example
-    else:
-        g1 = street_grid(gshape, rng)
+    g1 = grid_example if grid_example is not None and tuple(grid_example.shape) == gshape \
+        else street_grid(gshape, rng)
     grid = {n: torch.from_numpy(np.stack([g1] * n)) for n in (1, batch)}
-    rows = []
-    from eval.baselines.netvlad import NetVLADNet
-    nets = {"appearance": lambda: build_model("appearance"), "structure": lambda: build_model("structure"),
-            "composite (concat)": lambda: build_model("composite"), "VGG16 + NetVLAD": lambda: NetVLADNet()}
-    for name, make in nets.items():
-        for vname, cl, bf16, sparse in variants(compile_):
-            netvlad = name.startswith("VGG")
-            if sparse and (netvlad or name == "appearance"):
+    fns = {}
+    for name in ("appearance", "structure", "composite"):
+        for vname, (precision, sparse) in OURS.items():
+            if sparse and name == "appearance":
                 continue
             torch.manual_seed(0)
-            model = prepare(make().eval(), cl, "compiled" in vname)
-            structure = SparseStructure(model.structure) if sparse else getattr(model, "structure", None)
-
-            def run(n):
-                x = img[n].contiguous(memory_format=torch.channels_last) if cl else img[n]
-                if netvlad:
-                    return model(x)
-                return model.fuse(model.appearance(x) if name != "structure" else None,
-                                  structure(grid[n]) if name != "appearance" else None)
-            amp = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
-            with torch.inference_mode(), amp:
-                b1 = ms(lambda: run(1), 1, repeats)
-                bn = ms(lambda: run(batch), batch, max(1, repeats // 2))
-            rows.append((size, name, vname, b1, bn))
-            print(f"  {size:9s} {name:20s} {vname:28s} {b1:8.1f} {bn:8.1f}", flush=True)
+            model = build_model(name).eval()
+            if compile_ and not sparse:
+                model = torch.compile(model)
+            fn = descriptor_fn(model, "cpu", precision, sparse)
+            for n in (1, batch):
+                fns[(name, vname, n)] = (lambda fn=fn, n=n, name=name:
+                                         fn(img[n] if name != "structure" else None,
+                                            grid[n] if name != "appearance" else None))
+    for vname, cl, bf16 in (("fp32", False, False), ("fp32 channels-last", True, False),
+                            ("bf16 channels-last", True, True)):
+        fn = netvlad_fn(cl, bf16)
+        for n in (1, batch):
+            fns[("VGG16 + NetVLAD", vname, n)] = lambda fn=fn, n=n: fn(img[n])
+    best = interleaved(fns, repeats)
+    rows = []
+    for (name, vname, n), t in best.items():
+        if n == 1:
+            rows.append((size, name, vname, t, best[(name, vname, batch)] / batch))
     return rows
 
 
@@ -153,17 +159,16 @@ def main():
     if args.grids:
         from recon.grids import GridSet
         gs = GridSet(args.grids)
-        i = int(np.flatnonzero(~gs.empty)[len(np.flatnonzero(~gs.empty)) // 2])
+        full = np.flatnonzero(~gs.empty)
+        i = int(full[len(full) // 2])
         example = gs.dense([i])[0]
         print(f"grid from {args.grids} frame {i}: {100 * (example > 0).mean():.2f} % occupied")
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, "
           f"oneDNN {torch.backends.mkldnn.is_available()}")
-    print("ms per descriptor:  size      network              variant                      batch-1  "
-          f"batch-{args.batch}")
     rows = []
     for size in (["cpu-small"] if args.quick else ["cpu-small", "paper"]):
-        rows += descriptor_rows(size, args.batch, 2 if args.quick else 3, args.compile,
-                                example if size == "paper" else None)
+        rows += descriptor_rows(size, args.batch, 2 if args.quick else 3,
+                                example if size == "paper" else None, args.compile)
     print("\n| size | network | variant | batch 1 (ms) | batch %d (ms/descriptor) |" % args.batch)
     print("| --- | --- | --- | ---: | ---: |")
     for r in rows:
@@ -171,13 +176,12 @@ def main():
     print("\nspeed-up of the composite descriptor over VGG16 + NetVLAD (batch 1):")
     for size in sorted({r[0] for r in rows}):
         nv = {r[2]: r[3] for r in rows if r[0] == size and r[1].startswith("VGG")}
-        co = {r[2]: r[3] for r in rows if r[0] == size and r[1].startswith("composite")}
-        best_nv = min(nv.values())
+        co = {r[2]: r[3] for r in rows if r[0] == size and r[1] == "composite"}
         for v in co:
-            same = nv.get(v.removesuffix(" sparse"))
+            same = nv["bf16 channels-last" if v.startswith("bf16") else "fp32"]
             print(f"  {size}: composite {v} {co[v]:.1f} ms: {nv['fp32'] / co[v]:.1f}x NetVLAD fp32, "
-                  f"{same / co[v]:.1f}x NetVLAD {v.removesuffix(' sparse')}, "
-                  f"{best_nv / co[v]:.1f}x the fastest NetVLAD")
+                  f"{same / co[v]:.1f}x NetVLAD at the same precision, "
+                  f"{min(nv.values()) / co[v]:.1f}x the fastest NetVLAD")
     print(f"\ntraining (cpu-small preset, {args.train_iterations} iterations a stage, toy data):")
     print("| stage | s / iteration | samples / s | mining share |")
     print("| --- | ---: | ---: | ---: |")

@@ -36,7 +36,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
     (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
-    channels-last images (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
+    channels-last layouts (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
     still float32, within about 1 % of fp32). sparse=True computes the structure branch's first
     layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
     1 % occupied, see BENCHMARKS.md)."""
@@ -75,7 +75,9 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False):
         raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
     fast = precision == "bf16"
     if fast and model.appearance is not None:
-        model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layout
+        model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layouts
+    if fast and model.structure is not None:
+        model.structure.to(memory_format=torch.channels_last_3d)
     structure = (SparseStructure(model.structure) if sparse and model.structure is not None
                  else model.structure)
     layout = torch.channels_last if fast else torch.preserve_format
@@ -84,6 +86,8 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False):
         amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
         with torch.inference_mode(), amp:
             g_a = model.appearance(images.to(device, memory_format=layout)) if model.appearance is not None else None
+            if grids is not None and fast and not sparse:
+                grids = grids.unsqueeze(1).contiguous(memory_format=torch.channels_last_3d)
             g_s = structure(grids.to(device)) if structure is not None else None
             return model.fuse(g_a, g_s).float().cpu()
     return fn

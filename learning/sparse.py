@@ -28,6 +28,7 @@ class SparseStructure:
     def __init__(self, net, layers=2):
         self.net, self.layers = net, layers
         self._background = {}
+        self._lowp = False
 
     def _empty(self, shape):
         """Per sparse layer: pre-activation z and activation a of the empty grid (X, Y, Z, C),
@@ -44,10 +45,13 @@ class SparseStructure:
 
     def __call__(self, grids):
         with torch.no_grad():
-            # The gathers and products stay fp32 under a bfloat16 autocast: there they are
-            # memory-bound and casting the gathered columns costs more than it saves.
+            # Under a bfloat16 autocast the gathers and products run in bfloat16 (half the
+            # memory traffic; they are memory-bound), the empty-grid parts stay fp32.
+            self._lowp = torch.is_autocast_enabled(grids.device.type)
             with torch.autocast(grids.device.type, enabled=False):
                 x = torch.stack([self._one(g.float()) for g in grids])
+            if self._lowp:
+                x = x.contiguous(memory_format=torch.channels_last_3d)
             for i in range(self.layers, len(self.net.convs)):
                 x = F.relu(self.net.convs[i](x))
                 if i % 2 == 1:
@@ -79,7 +83,9 @@ class SparseStructure:
         nbr = index[tuple((out[:, None, :] + offs[None]).permute(2, 0, 1))]   # (m, 27)
         rows = torch.cat([delta, delta.new_zeros(1, delta.shape[1])])
         w = conv.weight.permute(2, 3, 4, 1, 0).reshape(27 * conv.in_channels, conv.out_channels)
-        z_delta = rows[nbr].reshape(len(out), 27 * conv.in_channels) @ w
+        if self._lowp:
+            rows, w = rows.bfloat16(), w.bfloat16()
+        z_delta = (rows[nbr].reshape(len(out), 27 * conv.in_channels) @ w).float()
         at = tuple(out.T)
         a = F.relu(bg_z[at] + z_delta)
         d = a - bg_a[at]
