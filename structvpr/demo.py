@@ -1,14 +1,92 @@
-"""`structvpr demo`: the whole pipeline on the embedded tiny world, small enough for a laptop."""
-from structvpr.errors import NotBuiltYet
+"""`structvpr demo`: the whole pipeline on the embedded tiny world, small enough for a laptop.
+
+generate (simworld) -> reconstruct + voxelize every traversal (recon) -> train (learning) ->
+evaluate (eval). Each step is the stage's own `main`, so the demo resumes where it stopped:
+run it again after an interruption and finished work is kept.
+"""
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from structvpr import config as _config
+
+
+@dataclasses.dataclass
+class DemoConfig:
+    out: str = "out/demo"
+    world: str = "tiny"                     # scenes/worlds/tiny.toml
+    # repeated drives of one route under changing appearance (and one structural change)
+    conditions: list[str] = dataclasses.field(default_factory=lambda: [
+        "summer-sun", "autumn", "winter-snow", "dusk", "summer-overcast+moved-cars"])
+    spacing: float = 2.0                    # metres between frames
+    resolution: tuple[int, int] = (320, 240)
+    workers: int = 2
+    seed: int = 0
+    backend: str = "stereo-dso"             # reconstruction behind the voxel grids
+    grid: str = "bo"
+    grid_shape: tuple[int, int, int] = (32, 32, 16)  # the cpu-small preset's grids
+    keyframes: int = 10
+    train_preset: str = "cpu-small"
+    eval_preset: str = "cpu-small"
 
 
 def register(sub):
     p = sub.add_parser("demo", help="run the whole pipeline on the embedded tiny world",
-                       description="generate -> reconstruct -> voxelize -> train -> evaluate "
-                                   "on scenes/worlds/tiny.toml")
+                       description="generate -> reconstruct -> voxelize -> train -> evaluate on "
+                                   "scenes/worlds/tiny.toml, with settings small enough for 2 CPU "
+                                   "cores (about 10 minutes). Run it again to resume.")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
+                                    "resolution, workers, backend, grid, ...)")
     p.set_defaults(func=main_cli)
 
 
+def main(config=None, log=None):
+    """Runs the demo; returns the path of the report."""
+    from eval import evaluate_main
+    from eval.protocol import load_config as load_eval_config
+    from learning import train_main
+    from learning.config import load_config as load_train_config
+    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_main
+    from simworld import generate
+    from simworld.traversal import open_dataset
+
+    cfg = config if isinstance(config, DemoConfig) else _config.load(DemoConfig, config)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    out = Path(cfg.out)
+    data, run, report = out / "data", out / "run", out / "report"
+    times = {}
+
+    def step(name, fn):
+        log(f"demo: --- {name} ---")
+        t0 = time.perf_counter()
+        result = fn()
+        times[name] = time.perf_counter() - t0
+        return result
+
+    step("generate", lambda: generate.main(generate.GenerateConfig(
+        world=cfg.world, conditions=list(cfg.conditions), out=str(data), spacing=cfg.spacing,
+        resolution=tuple(cfg.resolution), seed=cfg.seed, workers=cfg.workers)))
+    traversals = open_dataset(data)
+
+    def reconstruct_and_voxelize():
+        for t in traversals:
+            reconstruct_main(ReconstructConfig(traversal=str(t.path), backend=cfg.backend))
+            voxelize_main(VoxelizeConfig(traversal=str(t.path), kind=cfg.grid, source=cfg.backend,
+                                         shape=tuple(cfg.grid_shape), keyframes=cfg.keyframes))
+    step("reconstruct + voxelize", reconstruct_and_voxelize)
+
+    if not (run / "model.pt").exists():  # resume=True continues a cut run, or starts one
+        step("train", lambda: train_main(load_train_config(cfg.train_preset), data, run,
+                                         resume=True, log=log))
+
+    step("evaluate", lambda: evaluate_main(load_eval_config(
+        cfg.eval_preset, {"runs": [str(run)], "data": str(data), "out": str(report)}), log=log))
+    log("demo: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+    log(f"demo: dataset {data}, model {run}, report {report / 'report.md'}")
+    return report / "report.md"
+
+
 def main_cli(args):
-    raise NotBuiltYet("the demo needs every stage; see the README for what works now")
+    main(_config.load(DemoConfig, args.config, {"out": args.out}))
