@@ -7,8 +7,8 @@ the same image; training samples per second and the share of training time spent
 Our networks run through learning.descriptor_fn, what `structvpr describe` runs: fp32, or bf16
 (bfloat16 autocast + channels-last layouts; oneDNN uses AMX where the CPU has it), each dense or
 "sparse" (learning.sparse: the structure branch's first two layers on the occupied voxels only,
-exact); --compile wraps the dense models in torch.compile. NetVLAD (eval.baselines) runs fp32,
-fp32 channels-last and bf16 channels-last. Every variant runs once per round and the best round
+exact); --compile adds torch.compile'd bf16 variants of both. NetVLAD (eval.baselines) runs
+fp32, fp32 channels-last and bf16 channels-last. Every variant runs once per round and the best round
 counts, so load from other jobs hits all alike. Grids are synthetic streets (ground, two
 facades, poles) unless --grids points at a real recon grid file (its middle non-empty frame is
 used at the paper size); dense convolution time does not depend on the content, sparse does.
@@ -67,14 +67,17 @@ def interleaved(fns, repeats):
 # Our variants go through learning.descriptor_fn (what `describe` runs): (precision, sparse).
 OURS = {"fp32": ("fp32", False), "fp32 sparse": ("fp32", True),
         "bf16": ("bf16", False), "bf16 sparse": ("bf16", True)}
+COMPILED = {"bf16 compiled": ("bf16", False), "bf16 sparse compiled": ("bf16", True)}
 
 
-def netvlad_fn(channels_last, bf16):
+def netvlad_fn(channels_last, bf16, compiled=False):
     from eval.baselines.netvlad import NetVLADNet
     torch.manual_seed(0)
     net = NetVLADNet().eval()
     if channels_last:
         net.to(memory_format=torch.channels_last)
+    if compiled:
+        net = torch.compile(net)
 
     def fn(images):
         amp = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
@@ -93,21 +96,20 @@ def descriptor_rows(size, batch, repeats, grid_example, compile_):
     grid = {n: torch.from_numpy(np.stack([g1] * n)) for n in (1, batch)}
     fns = {}
     for name in ("appearance", "structure", "composite"):
-        for vname, (precision, sparse) in OURS.items():
+        for vname, (precision, sparse) in {**OURS, **(COMPILED if compile_ else {})}.items():
             if sparse and name == "appearance":
                 continue
             torch.manual_seed(0)
             model = build_model(name).eval()
-            if compile_ and not sparse:
-                model = torch.compile(model)
-            fn = descriptor_fn(model, "cpu", precision, sparse)
+            fn = descriptor_fn(model, "cpu", precision, sparse, compile="compiled" in vname)
             for n in (1, batch):
                 fns[(name, vname, n)] = (lambda fn=fn, n=n, name=name:
                                          fn(img[n] if name != "structure" else None,
                                             grid[n] if name != "appearance" else None))
-    for vname, cl, bf16 in (("fp32", False, False), ("fp32 channels-last", True, False),
-                            ("bf16 channels-last", True, True)):
-        fn = netvlad_fn(cl, bf16)
+    for vname, cl, bf16, comp in (("fp32", False, False, False), ("fp32 channels-last", True, False, False),
+                                  ("bf16 channels-last", True, True, False)) + \
+            ((("bf16 compiled", True, True, True),) if compile_ else ()):
+        fn = netvlad_fn(cl, bf16, comp)
         for n in (1, batch):
             fns[("VGG16 + NetVLAD", vname, n)] = lambda fn=fn, n=n: fn(img[n])
     best = interleaved(fns, repeats)
@@ -178,7 +180,8 @@ def main():
         nv = {r[2]: r[3] for r in rows if r[0] == size and r[1].startswith("VGG")}
         co = {r[2]: r[3] for r in rows if r[0] == size and r[1] == "composite"}
         for v in co:
-            same = nv["bf16 channels-last" if v.startswith("bf16") else "fp32"]
+            same = nv["bf16 compiled" if "compiled" in v else
+                      "bf16 channels-last" if v.startswith("bf16") else "fp32"]
             print(f"  {size}: composite {v} {co[v]:.1f} ms: {nv['fp32'] / co[v]:.1f}x NetVLAD fp32, "
                   f"{same / co[v]:.1f}x NetVLAD at the same precision, "
                   f"{min(nv.values()) / co[v]:.1f}x the fastest NetVLAD")

@@ -36,6 +36,8 @@ def register(sub):
     d.add_argument("--sparse", action="store_true",
                    help="run the structure branch's first layers on the occupied voxels only (the "
                         "same numbers; faster only for grids well under 1 %% occupied)")
+    d.add_argument("--compile", action="store_true",
+                   help="torch.compile the branches (tens of seconds once; 2x faster appearance in bf16)")
     d.set_defaults(func=_describe)
 
 
@@ -51,4 +53,4 @@ def _describe(args):
     from .descriptors import describe
     for t in args.traversal:
         describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
-                 precision=args.precision, sparse=args.sparse)
+                 precision=args.precision, sparse=args.sparse, compile=args.compile)

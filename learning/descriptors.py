@@ -13,6 +13,7 @@ from . import checkpoint
 from .config import DataConfig
 from .networks import build_model
 from .sparse import SparseStructure
+from .train import padded
 
 STAGES = ("appearance", "structure", "composite")
 
@@ -31,7 +32,7 @@ def load_model(run, stage=None, device="cpu"):
 
 
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32",
-             sparse=False, log=print):
+             sparse=False, compile=False, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
@@ -39,7 +40,8 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     channels-last layouts (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
     still float32, within about 1 % of fp32). sparse=True computes the structure branch's first
     layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
-    1 % occupied, see BENCHMARKS.md)."""
+    1 % occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
+    descriptor_fn; batches are padded to one shape so that it compiles once)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -51,10 +53,11 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         data.grid = ck["grid_spec"]
     samples = TraversalSamples([t], [np.arange(len(t))], data, images=model.uses_images,
                                grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
-    fn = descriptor_fn(model, device, precision, sparse)
+    fn = descriptor_fn(model, device, precision, sparse, compile)
     out_list = []
     for s in range(0, len(t), batch):
-        out_list.append(fn(*samples.load(np.arange(s, min(s + batch, len(t))))).numpy())
+        chunk = np.arange(s, min(s + batch, len(t)))
+        out_list.append(fn(*samples.load(padded(chunk, min(batch, len(t)))))[:len(chunk)].numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if not np.isfinite(desc).all():
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
@@ -66,10 +69,11 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     return ts, desc.astype(np.float32)
 
 
-def descriptor_fn(model, device="cpu", precision="fp32", sparse=False):
-    """fn(images | None, grids | None) -> (B, D) float32 CPU tensor: the model's fastest exact
-    (fp32) or bfloat16 inference. For timing and describing; `model` is changed in place
-    (channels-last appearance branch for bf16)."""
+def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=False):
+    """fn(images | None, grids | None) -> (B, D) float32 CPU tensor: the model's fp32 or bfloat16
+    inference, optionally with the sparse structure layers and torch.compile'd branches (tens of
+    seconds to compile, then 2x faster for the appearance branch in bf16; every new input shape
+    compiles again). For timing and describing; `model` is changed in place (layouts)."""
     device = torch.device(device)
     if precision not in ("fp32", "bf16"):
         raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
@@ -80,12 +84,16 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False):
         model.structure.to(memory_format=torch.channels_last_3d)
     structure = (SparseStructure(model.structure) if sparse and model.structure is not None
                  else model.structure)
+    appearance = model.appearance
+    if compile:
+        appearance = appearance and torch.compile(appearance)
+        structure = structure if sparse or structure is None else torch.compile(structure)
     layout = torch.channels_last if fast else torch.preserve_format
 
     def fn(images, grids):
         amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
         with torch.inference_mode(), amp:
-            g_a = model.appearance(images.to(device, memory_format=layout)) if model.appearance is not None else None
+            g_a = appearance(images.to(device, memory_format=layout)) if appearance is not None else None
             if grids is not None and fast and not sparse:
                 grids = grids.unsqueeze(1).contiguous(memory_format=torch.channels_last_3d)
             g_s = structure(grids.to(device)) if structure is not None else None
