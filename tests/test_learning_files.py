@@ -105,3 +105,24 @@ def test_missing_image_is_an_error_naming_it(tmp_path):
     t.image_path(0).unlink()
     with pytest.raises(DataError, match=rf"stereo/left: 1 image.* missing, first {t.image_path(0).name}"):
         train_main(config(), data, tmp_path / "run", log=lambda *a: None)
+
+
+def test_simulated_traversals_train_and_describe(tiny_dataset, tmp_path):
+    """The shared tiny simulated dataset (3 conditions, 40 m): GT-structure grids, a short
+    training with a split whose gaps fit 40 m of road, descriptors of every frame."""
+    import shutil
+
+    from recon.submaps import VoxelizeConfig, main as voxelize
+    from learning.config import SplitConfig
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    for t in sorted(p for p in data.iterdir() if p.is_dir()):
+        voxelize(VoxelizeConfig(traversal=str(t), kind="bo", shape=(16, 16, 8), source="gt",
+                                quiet=True, preview=False))
+    cfg = config()
+    cfg.data = DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8")
+    cfg.split = SplitConfig(train=(0.0, 0.6), val=(0.6, 0.8), test=(0.8, 1.0), gap_m=2.0)
+    train_main(cfg, data, tmp_path / "run", log=lambda *a: None)
+    t = sorted(p for p in data.iterdir() if p.is_dir())[0]
+    ts, desc = describe(tmp_path / "run", t, log=lambda *a: None)
+    assert len(ts) == len(Traversal.open(t)) and np.isfinite(desc).all() and desc.shape[1] == 256
