@@ -10,14 +10,17 @@
     learning.train_samples(config, train, val, run_dir, resume=False): the same on sample sets
         (learning.data.MemorySamples / TraversalSamples).
     learning.describe(run, traversal, stage=None, out=None, batch=16, device=None,
-                      precision="fp32") -> (timestamps int64 (N,), descriptors float32 (N, D))
+                      precision="fp32"|"bf16", sparse=False, compile=False)
+        -> (timestamps int64 (N,), descriptors float32 (N, D))
         every frame of the traversal, in order; also written atomically to
         RUN/descriptors/<traversal name>[.<stage>].npz (arrays "timestamps", "descriptors").
         stage="appearance" / "structure" gives the branch a staged run trained alone.
     learning.read_descriptors(path) -> (timestamps, descriptors)
-    learning.descriptor_fn(model, device="cpu", precision="fp32"|"bf16", sparse=False)
+    learning.descriptor_fn(model, device="cpu", precision="fp32"|"bf16", sparse=False,
+                           compile=False)
         -> fn(images, grids) -> (B, D): the inference describe() uses (optionally bfloat16 +
-        channels-last, optionally the sparse structure layers); for timing tables.
+        channels-last, the sparse structure layers, torch.compile); for timing tables.
+    learning.load_model(run, stage=None) -> (model in eval mode, checkpoint dict)
 
 A run folder holds config.toml, split.json (per traversal: timestamps and their part,
 train | val | test | gap; evaluation should use the "test" frames), <stage>/{last,best}.pt,
