@@ -277,9 +277,7 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     config = config if isinstance(config, TrainConfig) else load_config(config)
     _check_config(config)
     run_dir = Path(run_dir)
-    if not resume and any((run_dir / s / "last.pt").exists() for s in stages_of(config)):
-        raise StructVPRError(f"{run_dir} already holds a training run; pass --resume (resume=True) "
-                             f"to continue it or choose another --out")
+    _refuse_existing(config, run_dir, resume)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
     device = device_of(config)
@@ -298,6 +296,12 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
     log(f"wrote {out}")
     return out
+
+
+def _refuse_existing(config, run_dir, resume):
+    if not resume and any((run_dir / s / "last.pt").exists() for s in stages_of(config)):
+        raise StructVPRError(f"{run_dir} already holds a training run; pass --resume (resume=True) "
+                             f"to continue it or choose another --out")
 
 
 def _branch_state(state, branch):
@@ -324,6 +328,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     split_cfg, source = dataset_split_config(data_dir, config.split)
     labels = assign([t.poses[:, :3, 3] for t in travs], split_cfg)
     run_dir = Path(run_dir)
+    _refuse_existing(config, run_dir, resume)  # before split.json is touched
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "split.json", split_table([t.name for t in travs],
                                                    [t.timestamps for t in travs], labels, source,
