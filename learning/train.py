@@ -12,6 +12,7 @@ Run folder:
 Stages: appearance, structure, composite for a staged composite model; otherwise the one modality.
 """
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -330,9 +331,13 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     run_dir = Path(run_dir)
     _refuse_existing(config, run_dir, resume)  # before split.json is touched
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json(run_dir / "split.json", split_table([t.name for t in travs],
-                                                   [t.timestamps for t in travs], labels, source,
-                                                   split_cfg))
+    table = split_table([t.name for t in travs], [t.timestamps for t in travs], labels, source,
+                        split_cfg)
+    old = run_dir / "split.json"
+    if resume and old.is_file() and json.loads(old.read_text()) != json.loads(json.dumps(table)):
+        raise DataError(old, "the dataset now splits differently from this run; resuming would mix "
+                             "two splits (train into a new --out)")
+    write_json(old, table)
     uses = stages_of(config)
     need_images = any(s in ("appearance", "composite") for s in uses)
     need_grids = any(s in ("structure", "composite") for s in uses)

@@ -126,3 +126,14 @@ def test_simulated_traversals_train_and_describe(tiny_dataset, tmp_path):
     t = sorted(p for p in data.iterdir() if p.is_dir())[0]
     ts, desc = describe(tmp_path / "run", t, log=lambda *a: None)
     assert len(ts) == len(Traversal.open(t)) and np.isfinite(desc).all() and desc.shape[1] == 256
+
+
+def test_resume_refuses_a_changed_split(tmp_path):
+    data = write_dataset(tmp_path / "data", traversals=2, length_m=200)
+    cfg = config()
+    cfg.composite.iterations = cfg.appearance.iterations = cfg.structure.iterations = 2
+    train_main(cfg, data, tmp_path / "run", log=lambda *a: None)
+    train_main(cfg, data, tmp_path / "run", resume=True, log=lambda *a: None)  # same split: fine
+    (data / "split.toml").write_text("train = [0.0, 0.5]\nval = [0.5, 0.75]\ntest = [0.75, 1.0]\n")
+    with pytest.raises(DataError, match="splits differently"):
+        train_main(cfg, data, tmp_path / "run", resume=True, log=lambda *a: None)
