@@ -19,6 +19,7 @@ def register(sub):
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--threads", type=int,
                    help="torch CPU threads (default: the config's; 1 is fastest on a busy shared CPU)")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.set_defaults(func=_train)
 
     d = sub.add_parser(
@@ -38,6 +39,7 @@ def register(sub):
                         "same numbers; faster only for grids well under 1 %% occupied)")
     d.add_argument("--compile", action="store_true",
                    help="torch.compile the branches (tens of seconds once; 2x faster appearance in bf16)")
+    d.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     d.set_defaults(func=_describe)
 
 
@@ -46,6 +48,8 @@ def _train(args):
     from .train import train_main
     config = load_config(args.config, {"device": args.device, "seed": args.seed,
                                        "threads": args.threads})
+    if args.models:
+        config.data.models = args.models
     train_main(config, args.data, args.out, resume=args.resume)
 
 
@@ -53,4 +57,5 @@ def _describe(args):
     from .descriptors import describe
     for t in args.traversal:
         describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
-                 precision=args.precision, sparse=args.sparse, compile=args.compile)
+                 precision=args.precision, sparse=args.sparse, compile=args.compile,
+                 models=args.models)

@@ -17,6 +17,7 @@ class DataConfig:
     grid: str = "bo"                              # grid spec name, or a prefix matching one file
     traversals: list[str] = field(default_factory=list)  # names to use; empty = all
     preload: bool = True                          # hold every sample in memory (small data)
+    models: str = ""                              # real RobotCar: the SDK's models/ folder
 
 
 @dataclass

@@ -32,8 +32,9 @@ def load_model(run, stage=None, device="cpu"):
 
 
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32",
-             sparse=False, compile=False, log=print):
-    """Descriptors of every frame of `traversal` (a path or a simworld Traversal) with the model
+             sparse=False, compile=False, models=None, log=print):
+    """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
+    SDK's models/ folder for a real RobotCar path) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
     (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
@@ -45,7 +46,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
-    t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal)
+    t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal, models)
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck = load_model(run, stage, device)
     data = from_dict(DataConfig, {**ck["data"], "preload": False}, f"{run}/model.pt data")

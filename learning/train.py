@@ -317,7 +317,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     from .split import assign, dataset_split_config, split_table
     config = config if isinstance(config, TrainConfig) else load_config(config)
     _check_config(config)
-    travs = open_dataset(data_dir)
+    travs = open_dataset(data_dir, config.data.models or None)
     if config.data.traversals:
         names = {t.name for t in travs}
         unknown = sorted(set(config.data.traversals) - names)

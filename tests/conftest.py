@@ -49,3 +49,14 @@ def tiny_dataset(tmp_path_factory):
     320x240 one metre apart along the same 40 m of the tiny world's route, with sim/ depth,
     masks and meta. Read-only: tests must not write into it."""
     return cached_dataset(tmp_path_factory, "tiny", **TINY)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread per test: tests run two at a time (pytest -n 2) on two cores, where two
+    threads each spin against each other and run several times slower."""
+    import torch
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

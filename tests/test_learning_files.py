@@ -18,15 +18,6 @@ from structvpr.config import dumps_toml
 from structvpr.errors import DataError
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: tests run two at a time (pytest -n 2) on two shared cores, where two
-    threads each spin against each other and run ten times slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 SPEC = GridSpec(kind="bo", box=(40.0, 40.0, 20.0), shape=(16, 16, 8), keyframes=10, source="toy")
 
 

@@ -7,15 +7,6 @@ from learning import build_model
 from learning.networks import FUSIONS, STRUCTURE_DEPTHS
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: tests run two at a time (pytest -n 2) on two shared cores, where two
-    threads each spin against each other and run ten times slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 # The paper's channel lists, written out here independently of the code.
 APPEARANCE = [64] * 6 + [128] * 6
 STRUCTURE = [32, 32, 64, 64, 64, 64, 128, 128, 128]

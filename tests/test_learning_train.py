@@ -15,15 +15,6 @@ from learning.pairs import PairIndex
 from structvpr.errors import DataError, StructVPRError
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: tests run two at a time (pytest -n 2) on two shared cores, where two
-    threads each spin against each other and run ten times slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def small_config(**kw):
     base = dict(optimizer="adam", bf16=True, log_every=5, val_every=10, checkpoint_every=10,
