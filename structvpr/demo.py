@@ -19,7 +19,7 @@ class DemoConfig:
     # repeated drives of one route under changing appearance (and one structural change)
     conditions: list[str] = dataclasses.field(default_factory=lambda: [
         "summer-sun", "autumn", "winter-snow", "dusk", "summer-overcast+moved-cars"])
-    spacing: float = 2.0                    # metres between frames
+    spacing: float = 1.0                    # metres between frames (stereo VO wants small steps)
     resolution: tuple[int, int] = (320, 240)
     workers: int = 2
     seed: int = 0
@@ -35,7 +35,7 @@ def register(sub):
     p = sub.add_parser("demo", help="run the whole pipeline on the embedded tiny world",
                        description="generate -> reconstruct -> voxelize -> train -> evaluate on "
                                    "scenes/worlds/tiny.toml, with settings small enough for 2 CPU "
-                                   "cores (about 10 minutes). Run it again to resume.")
+                                   "cores (about 6 minutes here). Run it again to resume.")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
                                     "resolution, workers, backend, grid, ...)")

@@ -1,0 +1,44 @@
+"""`structvpr demo` end to end on a cut-down configuration: every stage's main, chained."""
+import json
+
+from structvpr.cli import main as cli
+
+TRAIN = """
+optimizer = "adam"
+checkpoint_every = 4
+val_every = 4
+[appearance]
+iterations = 4
+batch_size = 6
+[structure]
+iterations = 4
+batch_size = 6
+[composite]
+iterations = 4
+batch_size = 6
+"""
+EVAL = """
+baselines = ["seqslam"]
+seqslam_lengths = [6]
+dims = [8]
+timing_repeats = 1
+"""
+
+
+def test_demo_runs_every_stage_and_resumes(tmp_path, capsys):
+    (tmp_path / "train.toml").write_text(TRAIN)
+    (tmp_path / "eval.toml").write_text(EVAL)
+    (tmp_path / "demo.toml").write_text(
+        'conditions = ["summer-sun", "winter-snow"]\nspacing = 4.0\nresolution = [160, 120]\n'
+        f'train_preset = "{tmp_path / "train.toml"}"\neval_preset = "{tmp_path / "eval.toml"}"\n')
+    out = tmp_path / "demo"
+    assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
+    metrics = json.loads((out / "report" / "metrics.json").read_text())
+    text = json.dumps(metrics)
+    assert "concat" in text and "SeqSLAM" in text
+    assert (out / "run" / "model.pt").is_file() and (out / "data" / "contact_sheet.png").is_file()
+    capsys.readouterr()
+    # a second run finds everything done and only evaluates again
+    assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "--- train ---" not in err and "--- evaluate ---" in err
