@@ -93,10 +93,10 @@ def main():
     import torch
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, numpy {np.__version__}")
     n = 500 if args.quick else 2000
-    print(f"\n| metric step | seconds |\n|---|---|")
+    print("\n| metric step | seconds |\n|---|---|")
     for name, s in metrics_rows(n, (128, 256, 512)) + seqslam_rows(n):
         print(f"| {name} | {s:.3f} |")
-    print(f"\n| baseline | fit s | distances s |\n|---|---|---|")
+    print("\n| baseline | fit s | distances s |\n|---|---|---|")
     for name, fit, dist in baseline_rows(10 if args.quick else 40, (240, 320)):
         print(f"| {name} | {fit:.1f} | {dist:.1f} |")
 

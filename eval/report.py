@@ -47,7 +47,7 @@ def write(config, metrics, curves, traversals, log=print):
     (figs / "pr").mkdir(parents=True, exist_ok=True)
     methods = metrics["methods"]
     names = list(methods)
-    md = [f"# Place recognition evaluation\n",
+    md = ["# Place recognition evaluation\n",
           f"Dataset `{config.data}`: {len(metrics['traversals'])} {config.part} traversals "
           "(" + ", ".join(f"{n} ({metrics['frames'][n]} frames)" for n in metrics["traversals"]) + "), "
           f"{len(metrics['pairs'])} unique pairs (query x database). "
@@ -93,7 +93,6 @@ def write(config, metrics, curves, traversals, log=print):
 
     md.append("## Descriptor dimension (Fig. 4)\n")
     ds = metrics["dim_study"]
-    dims = [str(d) for d in config.dims]
     rows = []
     for variant, pts in ds.items():
         for d in sorted(pts, key=int):

@@ -88,8 +88,8 @@ def test_unique_pairs_and_spacing():
 
 def test_evaluate_end_to_end(dataset, tmp_path):
     root, _ = dataset
-    run = _make_run(tmp_path / "run", open_dataset(root))
-    run2 = _make_run(tmp_path / "run2", open_dataset(root), modality="composite")
+    _make_run(tmp_path / "run", open_dataset(root))
+    _make_run(tmp_path / "run2", open_dataset(root), modality="composite")
     out = tmp_path / "report"
     m = evaluate_main({"runs": [str(tmp_path)], "data": str(root), "out": str(out),   # a folder of runs
                        "baselines": ["seqslam", "densevlad"], "seqslam_lengths": [6],

@@ -6,7 +6,7 @@ import torch
 from learning.config import SplitConfig
 from learning.losses import pair_loss
 from learning.mining import HardMiner, MiningConfig, compose_batch
-from learning.pairs import PairConfig, PairIndex
+from learning.pairs import PairIndex
 from learning.split import assign
 from simworld import frames
 

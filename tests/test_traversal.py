@@ -1,5 +1,4 @@
 """The traversal format: write/read round trips, real-RobotCar reading, resume, bad input."""
-import math
 import shutil
 import subprocess
 import sys
