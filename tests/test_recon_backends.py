@@ -39,6 +39,12 @@ def quiet(**kw):
     return ReconstructConfig(quiet=True, **kw)
 
 
+def off_rotation(poses):
+    """Largest |R^T R - I| of the poses: how far they are from rigid transforms."""
+    R = poses[:, :3, :3]
+    return float(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max())
+
+
 @pytest.fixture(scope="module")
 def summer(tiny_dataset, tmp_path_factory):
     """The summer-sun traversal reconstructed by stereo-dso (the default backend)."""
@@ -63,6 +69,9 @@ def test_stereo_dso_meets_its_accuracy_bounds(summer):
     rec = Reconstruction.load(output_dir(path, "stereo-dso"))
     assert len(rec.xyz) == report["points"] and np.all(np.isin(rec.keyframe, rec.keyframes))
     assert rec.timestamps.tolist() == Traversal.open(path).timestamps.tolist()
+    # poses stay rigid: chained without re-orthonormalisation their rounding errors grew ~2.4x a
+    # frame (3e-7 here after 40 frames, percents after 150, then every frame was "lost")
+    assert off_rotation(rec.poses) < 1e-12
 
 
 def test_finished_reconstruction_is_kept(summer, capsys):
@@ -112,6 +121,7 @@ def test_black_frames_are_reported_by_frame_and_give_empty_grids(tiny_dataset, t
     assert not rec.valid[8:11].any() and rec.valid[:8].all()
     assert {e["frame"] for e in report["events"] if e["event"] == "unusable"} >= {8, 9, 10}
     assert any(e["event"] == "reinitialised" and e["frame"] >= 11 for e in report["events"])
+    assert off_rotation(rec.poses[rec.valid]) < 1e-12  # re-anchored poses too
     grids = load_grids(path, voxelize_main(VoxelizeConfig(traversal=str(path), quiet=True,
                                                           preview=False)).stem)
     assert grids.empty[8:11].all()
