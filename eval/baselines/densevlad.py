@@ -16,6 +16,7 @@ import cv2
 import faiss
 import numpy as np
 
+from structvpr.config import from_dict
 from structvpr.errors import ConfigError
 
 from ..metrics import EvalError, pairwise_distances
@@ -62,10 +63,7 @@ class DenseVLAD:
     metric = "l2"
 
     def __init__(self, **params):
-        try:
-            self.config = DenseVLADConfig(**params)
-        except TypeError as e:
-            raise ConfigError(f"densevlad: {e}") from None
+        self.config = from_dict(DenseVLADConfig, params, "densevlad")  # unknown keys, wrong types: ConfigError
         self.sift = cv2.SIFT_create()
         self.centres = self.pca = None
 

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+from structvpr.config import from_dict
 from structvpr.errors import ConfigError
 
 from ..metrics import EvalError
@@ -150,10 +151,7 @@ class MultiProcessFusion:
     metric = "mpf"
 
     def __init__(self, **params):
-        try:
-            self.config = MPFConfig(**params)
-        except TypeError as e:
-            raise ConfigError(f"mpf: {e}") from None
+        self.config = from_dict(MPFConfig, params, "mpf")  # unknown keys, wrong types: ConfigError
         c = self.config
         torch.manual_seed(c.seed)
         self.cnn = vgg16_features(conv5_relu=True).eval()

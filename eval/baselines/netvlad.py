@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from structvpr.config import from_dict
 from structvpr.errors import ConfigError, DataError
 
 from ..metrics import EvalError, pairwise_distances
@@ -106,10 +107,7 @@ class NetVLAD:
     metric = "l2"
 
     def __init__(self, **params):
-        try:
-            self.config = NetVLADConfig(**params)
-        except TypeError as e:
-            raise ConfigError(f"netvlad: {e}") from None
+        self.config = from_dict(NetVLADConfig, params, "netvlad")  # unknown keys, wrong types: ConfigError
         c = self.config
         if c.trainable not in ("auto", "conv5", "all", "none"):
             raise ConfigError(f"netvlad: trainable must be auto, conv5, all or none, got {c.trainable!r}")

@@ -16,6 +16,7 @@ import cv2
 import faiss
 import numpy as np
 
+from structvpr.config import from_dict
 from structvpr.errors import ConfigError
 
 from .images import check_images, gray
@@ -137,10 +138,7 @@ class SeqSLAM:
     metric = "seqslam"
 
     def __init__(self, **params):
-        try:
-            self.config = SeqSLAMConfig(**params)
-        except TypeError as e:
-            raise ConfigError(f"seqslam: {e}") from None
+        self.config = from_dict(SeqSLAMConfig, params, "seqslam")  # unknown keys, wrong types: ConfigError
         c = self.config
         self.ds = c.ds + c.ds % 2          # OpenSeqSLAM forces ds even
         if self.ds < 2:
