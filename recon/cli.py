@@ -1,7 +1,4 @@
 """Command line of the recon stage (registered by structvpr.cli)."""
-import contextlib
-import sys
-import warnings
 
 from structvpr.config import load
 
@@ -55,21 +52,11 @@ def register(sub):
     p.set_defaults(func=_voxelize)
 
 
-@contextlib.contextmanager
-def _plain_warnings():
-    """Per-frame warnings (tracking lost at frame ...) as one line each, without source lines."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")
-        warnings.showwarning = lambda message, *a, **k: print(f"warning: {message}", file=sys.stderr)
-        yield
-
-
 def _reconstruct(args):
     cfg = load(ReconstructConfig, args.config, dict(
         traversal=args.traversal, models=args.models, backend=args.backend, frames=args.frames,
         dso_binary=args.dso_binary, overwrite=args.overwrite, quiet=args.quiet))
-    with _plain_warnings():
-        reconstruct_main(cfg)
+    reconstruct_main(cfg)
 
 
 def _voxelize(args):

@@ -6,6 +6,7 @@ the command line of a stage sits beside its code and this file only dispatches.
 import argparse
 import importlib
 import sys
+import warnings
 
 from .errors import NotBuiltYet, StructVPRError
 
@@ -29,7 +30,11 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args) or 0
+        with warnings.catch_warnings():
+            # per-frame warnings (tracking lost at frame ...): one line each, every time
+            warnings.simplefilter("always")
+            warnings.showwarning = _one_line
+            return args.func(args) or 0
     except NotBuiltYet as e:
         print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
         return 3
@@ -39,6 +44,10 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"structvpr {args.command}: interrupted; run it again to resume", file=sys.stderr)
         return 130
+
+
+def _one_line(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
 
 
 if __name__ == "__main__":
