@@ -47,8 +47,7 @@ class PairIndex:
         return len(self.positions)
 
     def _heading_ok(self, i, j):
-        d = np.angle(np.exp(1j * (self.headings[i] - self.headings[j])))
-        return np.degrees(np.abs(d)) < self.config.positive_deg
+        return frames.heading_difference_deg(self.headings[i], self.headings[j]) < self.config.positive_deg
 
     def labels(self, i, j):
         """+1 should match, -1 should not, 0 ignored, for index arrays i, j (broadcast)."""

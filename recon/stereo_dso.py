@@ -25,7 +25,7 @@ import warnings
 import cv2
 import numpy as np
 
-from simworld.frames import invert_se3
+from simworld.frames import invert_se3, make_rigid
 
 from .cloud import Reconstruction
 from .depth_refine import refine_keyframe
@@ -105,18 +105,6 @@ def _exp_se3(xi):
     return T
 
 
-def _rigid(T):
-    """T with its rotation projected back onto SO(3). Poses are chained frame after frame (the
-    constant-velocity guess multiplies three of them, and `invert_se3` is exact only for rigid
-    transforms), so rounding errors off SO(3) would otherwise grow geometrically (~2.4x a frame):
-    within ~150 frames the poses scale the points by percents, and each round trip through
-    `invert_se3` moves the camera centre by that fraction of its distance from the world origin."""
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    out = T.copy()
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    return out
-
-
 class Tracker:
     """Direct image alignment of one frame against 3D points with reference intensities."""
 
@@ -140,7 +128,7 @@ class Tracker:
                 best = (T, a, b, cost)
         T, a, b, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
                                   start=best[1:3])
-        T = _rigid(T)
+        T = make_rigid(T)  # rounding off SO(3) would otherwise grow ~2.4x a frame
         return T, (a, b), self._quality(pyr[0], points, refs[0], T, a, b)
 
     def _levels(self, pyr, grads, points, refs, T_cw, affine, levels, start=None):
@@ -332,7 +320,7 @@ class StereoDSO:
         if self.last_valid is None:
             return tp[i].copy()
         j = self.last_valid
-        return _rigid(self.poses[j] @ invert_se3(tp[j]) @ tp[i])
+        return make_rigid(self.poses[j] @ invert_se3(tp[j]) @ tp[i])
 
     def _event(self, i, kind, detail):
         ts = int(self.t.timestamps[i])

@@ -67,6 +67,16 @@ def invert_se3(T):
     return Ti
 
 
+def make_rigid(T):
+    """T with its rotation projected back onto SO(3) (the nearest rotation, by SVD). Poses chained
+    frame after frame drift off SO(3) by rounding; `invert_se3` is exact only for rigid ones."""
+    T = np.asarray(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
+
+
 def so3_to_quaternion(R):
     """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
     R = np.asarray(R, dtype=np.float64)
@@ -171,10 +181,15 @@ def position_distances(poses_a, poses_b):
     return cdist(np.asarray(poses_a)[:, :3, 3], np.asarray(poses_b)[:, :3, 3])
 
 
+def heading_difference_deg(heading_a, heading_b):
+    """Absolute difference in degrees, in [0, 180], of headings in (-pi, pi] (broadcast)."""
+    d = np.abs(np.asarray(heading_a) - np.asarray(heading_b))
+    return np.degrees(np.minimum(d, 2 * np.pi - d))
+
+
 def heading_differences_deg(poses_a, poses_b):
-    """(Na x Nb) absolute heading differences in degrees, in [0, 180]."""
-    d = np.abs(camera_heading(poses_a)[:, None] - camera_heading(poses_b)[None, :])
-    return np.degrees(np.minimum(d, 2 * np.pi - d))  # both headings lie in (-pi, pi]
+    """(Na x Nb) absolute heading differences of two stacks of camera poses, in degrees."""
+    return heading_difference_deg(camera_heading(poses_a)[:, None], camera_heading(poses_b)[None, :])
 
 
 # --- UTM (WGS84), for the latitude/longitude columns of ins.csv --------------------------------

@@ -115,3 +115,22 @@ def test_utm():
         zone = "30U" if lat > 0 else "30H"
         n, e = frames.latlon_to_utm(lat, lon, zone)
         assert frames.utm_to_latlon(n, e, zone) == pytest.approx((lat, lon), abs=1e-8)  # ~1 mm
+
+
+def test_make_rigid_projects_onto_so3():
+    T = frames.build_se3([1, 2, 3, 0.1, -0.2, 0.3])
+    bent = T.copy()
+    bent[:3, :3] *= 1.01  # a pose scaled off SO(3), as chained rounding leaves it
+    bent[0, 1] += 1e-3
+    R = frames.make_rigid(bent)[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R, T[:3, :3], atol=2e-3)
+    np.testing.assert_array_equal(frames.make_rigid(bent)[:3, 3], T[:3, 3])
+    np.testing.assert_allclose(frames.make_rigid(T), T, atol=1e-15)
+
+
+def test_heading_difference_wraps():
+    a = np.radians([170.0, -170.0, 0.0, 90.0])
+    b = np.radians([-170.0, 170.0, 180.0, -90.0])
+    np.testing.assert_allclose(frames.heading_difference_deg(a, b), [20, 20, 180, 180], atol=1e-9)
