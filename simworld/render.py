@@ -23,6 +23,22 @@ from . import scene as S  # noqa: E402
 _gl_msaa = _pr.glRenderbufferStorageMultisample
 _pr.glRenderbufferStorageMultisample = lambda target, samples, *a: _gl_msaa(target, 0, *a)
 
+
+def _mesh_nodes_in_order(renderer, scene):
+    """pyrender's draw order (solid meshes, then transparent ones, each far to near) but with
+    ties in the order the meshes were added (their names), not in the iteration order of a set
+    of nodes, i.e. by memory address: our merged meshes all sit at the origin, so every mesh
+    ties, and where surfaces are coplanar (markings on the road) the depth test picked another
+    winner from one run to the next. (With sun shadows the alpha channel makes meshes count as
+    transparent, so both lists need it.)"""
+    cam = scene.get_pose(scene.main_camera_node)[:3, 3]
+    nodes = sorted(scene.mesh_nodes, key=lambda n: n.name or "")
+    nodes.sort(key=lambda n: -np.linalg.norm(scene.get_pose(n)[:3, 3] - cam))  # stable
+    return [n for n in nodes if not n.mesh.is_transparent] + [n for n in nodes if n.mesh.is_transparent]
+
+
+_pr.Renderer._sorted_mesh_nodes = _mesh_nodes_in_order
+
 HFOV_DEG = 66.0
 BASELINE = 0.24
 ZNEAR, ZFAR = 0.25, 400.0
@@ -106,7 +122,7 @@ class StereoRenderer:
         mat = self.materials[material]
         prim = pyrender.Primitive(positions=pos, normals=nrm, color_0=col, indices=tri, material=mat,
                                   texcoord_0=uv if mat.baseColorTexture is not None else None)
-        return self.scene.add(pyrender.Mesh([prim]))
+        return self.scene.add(pyrender.Mesh([prim]), name=f"{len(self.scene.mesh_nodes):04d} {material}")
 
     def render(self, T_world_left, frame=0, speed=0.0, yaw_rate=0.0):
         """Both cameras at a left-camera pose: dict of left/right RGB uint8, depth float32 metres

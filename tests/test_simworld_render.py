@@ -35,6 +35,25 @@ def render(world, condition, poses, seed=0, size=SIZE):
         r.close()
 
 
+@pytest.mark.parametrize("condition", ["summer-overcast", "summer-sun"])  # sun: meshes count as transparent
+def test_draw_order_is_the_order_of_adding(tiny, condition):
+    """Merged meshes all sit at the origin, so pyrender's far-to-near sort ties on every one; the
+    tie must follow the order of adding, not a set's memory-address order, or coplanar surfaces
+    (markings on the road) come out differently from one run to the next."""
+    import pyrender.renderer as pr
+
+    from simworld.render import StereoRenderer
+    r = StereoRenderer(tiny, C.get(condition), *SIZE)
+    try:
+        order = [n.name for n in pr.Renderer._sorted_mesh_nodes(r.renderer._renderer, r.scene)]
+        added = sorted(n.name for n in r.scene.mesh_nodes)
+        assert len(order) == len(added) > 5
+        assert order == sorted(order, key=lambda name: (
+            next(n for n in r.scene.mesh_nodes if n.name == name).mesh.is_transparent, name))
+    finally:
+        r.close()
+
+
 def test_same_seed_same_pixels_other_seed_other_noise(tiny):
     T = [pose_at(tiny, 12.0)]
     a, b = render(tiny, "summer-sun", T, seed=4)[0], render(tiny, "summer-sun", T, seed=4)[0]
