@@ -1,15 +1,19 @@
 """Checkpoints: written atomically (a crash never leaves a half-written file), read back whole."""
+import io
 from pathlib import Path
 
 import torch
 
 from structvpr.errors import DataError
-from structvpr.files import atomic_path
+from structvpr.files import write_bytes
 
 
 def save(path, state):
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    # through a buffer: torch.save names the archive inside after the file it writes, and the
+    # atomic writer's temporary name is random, so the same state would give other bytes
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    write_bytes(path, buf.getvalue())
 
 
 def load(path, map_location="cpu"):
