@@ -1,4 +1,6 @@
-"""Conditions: named presets in `scenes/conditions.toml`, composable with "+" ("winter+snow+night").
+"""Conditions: named presets in `scenes/conditions.toml`, composable with "+" ("winter+snow+night"),
+and keys set inline ("dusk+fog=0.4+structural.roadworks=2"), which is how a randomised condition
+(`simworld.randomize`) is written down: its spec alone reproduces it.
 
 A condition fixes the season, the date and time (hence the sun), the sky, the weather, camera
 effects and structural changes. It never changes the permanent world: that comes from the
@@ -9,6 +11,7 @@ import dataclasses
 import datetime as dt
 import math
 import tomllib
+import typing
 
 from structvpr import config as _config
 from structvpr.errors import ConfigError
@@ -17,6 +20,11 @@ from .recipe import REPO
 
 PRESETS = REPO / "scenes" / "conditions.toml"
 SEASONS = ("spring", "summer", "autumn", "winter")
+# allowed values of the numeric keys ((low, high), None: unbounded); also what randomisation ranges may span
+BOUNDS = {"rain": (0.0, 1.0), "snowfall": (0.0, 1.0), "snow_cover": (0.0, 1.0), "fog": (0.0, 1.0),
+          "exposure": (None, None), "noise": (0.0, None), "motion_blur": (0.0, None),
+          "structural.roadworks": (0, None), "structural.moved_cars": (0.0, 1.0),
+          "structural.scaffolding": (0, None), "structural.replaced_buildings": (0, None)}
 OXFORD_LAT, OXFORD_LON = 51.75, -1.26
 
 
@@ -53,6 +61,13 @@ class Condition:
             raise ConfigError(f"condition {self.name}: season {self.season!r} is not one of {', '.join(SEASONS)}")
         if self.sky not in ("clear", "overcast"):
             raise ConfigError(f"condition {self.name}: sky {self.sky!r} is not clear or overcast")
+        for key in ("lamps", "headlights"):
+            if getattr(self, key) not in ("auto", "on", "off"):
+                raise ConfigError(f"condition {self.name}: {key} {getattr(self, key)!r} is not auto, on or off")
+        for key, (lo, hi) in BOUNDS.items():
+            v = getattr(self.structural, key.split(".")[1]) if "." in key else getattr(self, key)
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                raise ConfigError(f"condition {self.name}: {key} = {v} is outside [{lo}, {'' if hi is None else hi}]")
         try:
             self.when()
         except ValueError as e:
@@ -107,11 +122,34 @@ def _merge(a, b):
     return out
 
 
+def _setting(token, where):
+    """{"fog": 0.4} or {"structural": {"roadworks": 2}} from "fog=0.4" / "structural.roadworks=2",
+    the value parsed as the key's type."""
+    key, _, text = token.partition("=")
+    cls, keys = Condition, key.split(".")
+    if len(keys) == 2 and keys[0] == "structural":
+        cls = Structural
+    hint = typing.get_type_hints(cls).get(keys[-1]) if len(keys) == (2 if cls is Structural else 1) else None
+    if hint not in (float, int, str, bool) or key in ("name", "structural"):
+        known = [f.name for f in dataclasses.fields(Condition) if f.name not in ("name", "tags", "structural")]
+        known += [f"structural.{f.name}" for f in dataclasses.fields(Structural)]
+        raise ConfigError(f"{where}: {key!r} is not a condition key that can be set; known: {', '.join(known)}")
+    try:
+        value = {"true": True, "false": False}[text] if hint is bool else hint(text)
+    except (KeyError, ValueError):
+        raise ConfigError(f"{where}: {key}={text!r} is not a {hint.__name__}") from None
+    return {keys[0]: {keys[1]: value}} if cls is Structural else {key: value}
+
+
 def get(spec, path=PRESETS):
-    """A Condition from "name" or "name+name+..." (later presets override earlier ones; tags add up)."""
+    """A Condition from "name" or "name+name+..." (later presets override earlier ones; tags add
+    up), where a part "key=value" sets one key ("night+fog=0.5+structural.roadworks=1")."""
     table = presets(path)
     data, tags = {}, []
     for name in spec.split("+"):
+        if "=" in name:
+            data = _merge(data, _setting(name, f"condition {spec!r}"))
+            continue
         if name not in table:
             raise ConfigError(f"{path}: no condition preset {name!r}; known: {', '.join(sorted(table))}")
         entry = dict(table[name])

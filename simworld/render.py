@@ -1,7 +1,7 @@
 """The stereo rig rendered offscreen with pyrender through EGL: colour, ground-truth depth and
 transient masks for both cameras, then the camera and weather effects in numpy.
 
-One renderer per process (EGL contexts do not share well). Depth is rendered without MSAA:
+Any number of renderers per process, each with its own EGL context on the shared display. Depth is rendered without MSAA:
 under MSAA pyrender resolves depth from sample 0, biased by a third of a pixel (STACK.md).
 """
 import math
@@ -17,6 +17,8 @@ if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses np.infty (gone in Num
 
 import pyrender  # noqa: E402
 import pyrender.renderer as _pr  # noqa: E402
+
+from structvpr.errors import StructVPRError  # noqa: E402
 
 from . import scene as S  # noqa: E402
 
@@ -38,6 +40,62 @@ def _mesh_nodes_in_order(renderer, scene):
 
 
 _pr.Renderer._sorted_mesh_nodes = _mesh_nodes_in_order
+
+
+_GL = {"live": 0, "forked": False}  # EGL contexts this process holds; forked with some live
+
+
+def gl_contexts():
+    """How many EGL contexts (one per renderer) this process holds; at 0 the display is terminated."""
+    return _GL["live"]
+
+
+def _shared_display_contexts():
+    """Every OffscreenRenderer has its own EGL context, but all of them live on the one default
+    display, and pyrender's delete() ends with eglTerminate(display): closing one renderer
+    invalidated every other one in the process (EGL_BAD_DISPLAY on their next eglMakeCurrent).
+    Count the live contexts and terminate the display only with the last one; a context being
+    destroyed is released first so that its memory goes now, not at the next make-current.
+    A process forked while contexts were live inherits llvmpipe without its threads and hangs
+    in its first EGL call: refuse instead."""
+    import ctypes
+
+    from OpenGL import EGL
+    from pyrender.platforms import egl
+    init = egl.EGLPlatform.init_context
+
+    def address(ctx):  # PyOpenGL's opaque pointers compare by identity, not by address
+        return ctypes.cast(ctx, ctypes.c_void_p).value
+
+    def init_context(self):
+        if _GL["forked"]:
+            raise StructVPRError(
+                "this process was forked while its parent held EGL contexts (live simulator renderers), "
+                "and offscreen rendering cannot continue in a forked copy of them: start worker processes "
+                "with 'spawn' or 'forkserver' (AsyncVectorEnv(..., context=\"spawn\"), "
+                "multiprocessing.get_context(\"spawn\")), or before the first renderer")
+        init(self)
+        _GL["live"] += 1
+
+    def delete_context(self):
+        if self._egl_display is None:
+            return
+        if self._egl_context is not None:
+            if address(EGL.eglGetCurrentContext()) == address(self._egl_context):
+                EGL.eglMakeCurrent(self._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+            EGL.eglDestroyContext(self._egl_display, self._egl_context)
+            self._egl_context = None
+            _GL["live"] -= 1
+        if _GL["live"] == 0:
+            EGL.eglTerminate(self._egl_display)
+        self._egl_display = None
+
+    egl.EGLPlatform.init_context, egl.EGLPlatform.delete_context = init_context, delete_context
+    os.register_at_fork(after_in_child=lambda: _GL.update(forked=_GL["live"] > 0))
+
+
+if os.environ["PYOPENGL_PLATFORM"] == "egl":
+    _shared_display_contexts()
 
 HFOV_DEG = 66.0
 BASELINE = 0.24
@@ -97,7 +155,7 @@ class StereoRenderer:
             self.sun_K = np.array([[f, 0, self.W / 2], [0, f, self.H / 2], [0, 0, 1.0]])
             self.sun_node = self.scene.add(pyrender.IntrinsicsCamera(
                 f, f, self.W / 2, self.H / 2, SUN_DISTANCE - 300.0, SUN_DISTANCE + 300.0))
-        # an OffscreenRenderer may be handed on (the gym environment keeps one per process)
+        # an OffscreenRenderer may be handed on (the gym environment keeps its own across resets)
         self.renderer = gl or pyrender.OffscreenRenderer(self.W, self.H)
         self.post = Post(self, condition, seed)
 
