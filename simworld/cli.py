@@ -22,10 +22,18 @@ def register(sub):
                     "masks and meta under sim/). Resumable: run the same command again after a kill. "
                     "Writes <out>/world.toml and <out>/contact_sheet.png.",
         epilog="Condition presets live in scenes/conditions.toml; compose them with '+', e.g. "
-               "winter-snow+night. Repeat a preset to get another traversal of it a week later.")
+               "winter-snow+night. Repeat a preset to get another traversal of it a week later. "
+               "Randomisation specs live in scenes/randomize.")
     p.add_argument("--world", required=True, help="world recipe, e.g. scenes/worlds/tiny.toml (or a name: tiny, default)")
-    p.add_argument("--conditions", required=True,
-                   help="comma-separated condition presets from scenes/conditions.toml, e.g. summer-sun,night,winter-snow")
+    p.add_argument("--conditions", default="",
+                   help="comma-separated condition presets from scenes/conditions.toml, e.g. summer-sun,night,winter-snow "
+                        "(keys set inline: night+fog=0.4)")
+    p.add_argument("--randomize", type=int, default=0, metavar="N",
+                   help="and N traversals with conditions drawn from --randomization (domain randomisation; "
+                        "the same --seed draws the same conditions)")
+    p.add_argument("--randomization", default="default", metavar="SPEC",
+                   help="what --randomize draws from: a spec in scenes/randomize (default, wide) or a TOML file "
+                        "(presets, ranges of season, time, sky, weather, camera and structural change)")
     p.add_argument("--out", required=True, help="dataset folder (one world per folder)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--frames", type=int, help="frames per traversal, evenly spaced over the distance driven")
@@ -43,8 +51,9 @@ def register(sub):
 def _generate(args):
     from .generate import GenerateConfig, main
     conds = [c.strip() for c in args.conditions.split(",") if c.strip()]
-    if not conds:
-        raise ConfigError("--conditions: give at least one condition preset")
-    main(GenerateConfig(world=args.world, conditions=conds, out=args.out, frames=args.frames, spacing=args.spacing,
+    if not conds and args.randomize <= 0:
+        raise ConfigError("--conditions: give at least one condition preset, or --randomize N")
+    main(GenerateConfig(world=args.world, conditions=conds, randomize=args.randomize,
+                        randomization=args.randomization, out=args.out, frames=args.frames, spacing=args.spacing,
                         distance=args.distance, resolution=args.resolution, seed=args.seed, workers=args.workers,
                         depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))

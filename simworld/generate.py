@@ -3,6 +3,7 @@
     from simworld.generate import GenerateConfig, main
     main(GenerateConfig(world="tiny", conditions=["summer-sun", "night"], frames=100,
                         resolution=(320, 240), out="out/tiny", workers=2))
+    main(GenerateConfig(conditions=[], randomize=8, randomization="wide", ...))  # drawn conditions
 
 Each traversal is one drive of the route (or `distance` metres of it) by the simulated
 vehicle, its lane offset, speed and stops drawn from the traversal's seed, rendered in stereo
@@ -25,6 +26,7 @@ from structvpr.files import write_text
 
 from . import __version__
 from . import conditions as C
+from . import randomize as Rz
 from . import recipe as Rc
 
 
@@ -38,6 +40,8 @@ class GenerateConfig:
     distance: float | None = None             # metres driven (default: one lap of the route)
     resolution: tuple[int, int] = (1280, 960)        # RobotCar's Bumblebee XB3
     seed: int = 0                             # traversal seeds (lane, speed, stops, noise); world seed is the recipe's
+    randomize: int = 0                        # and this many traversals with conditions drawn from `randomization`
+    randomization: str = "default"            # a spec in scenes/randomize or a TOML path (simworld.randomize)
     workers: int = 1
     depth: bool = True                        # ground-truth depth and transient masks under sim/
     contact_sheet: bool = True
@@ -53,9 +57,18 @@ class Job:
 
 
 def plan(cfg):
-    """The traversals to write: (condition, repeat, folder name, seed), in order."""
+    """The traversals to write: (condition, repeat, folder name, seed), in order: `conditions`,
+    then `randomize` conditions drawn from `randomization` (from `seed`: the same draws again)."""
+    specs = list(cfg.conditions)
+    if cfg.randomize:
+        rnd = Rz.load(cfg.randomization)
+        if rnd.worlds or rnd.world_seeds is not None:
+            raise ConfigError(f"{rnd.source}: worlds and world_seeds randomise the gymnasium environment only; "
+                              "a dataset holds one world (--world)")
+        rng = np.random.default_rng([cfg.seed, zlib.crc32(b"randomize")])
+        specs += [rnd.draw_condition(rng) for _ in range(cfg.randomize)]
     jobs = []
-    for spec in cfg.conditions:
+    for spec in specs:
         cond = C.get(spec)
         k = 0  # a repeated condition (or one with the same date and time) drives a week later
         while any(j.name == C.folder_name(cond, k) for j in jobs):
@@ -228,8 +241,10 @@ def _check(cfg):
             raise ConfigError(f"{key} must be positive, got {v}")
     if cfg.frames is not None and cfg.spacing is not None:
         raise ConfigError("give frames or spacing, not both")
-    if not cfg.conditions:
-        raise ConfigError("no conditions given")
+    if cfg.randomize < 0:
+        raise ConfigError(f"randomize must be a number of traversals >= 0, got {cfg.randomize}")
+    if not cfg.conditions and not cfg.randomize:
+        raise ConfigError("no conditions given (and none to draw: randomize is 0)")
 
 
 def _write_world(out, recipe):
