@@ -10,7 +10,7 @@
     learning.train_samples(config, train, val, run_dir, resume=False): the same on sample sets
         (learning.data.MemorySamples / TraversalSamples).
     learning.describe(run, traversal, stage=None, out=None, batch=16, device=None,
-                      precision="fp32"|"bf16", sparse=False, compile=False)
+                      precision="auto"|"fp32"|"bf16", sparse=False, compile=False)
         -> (timestamps int64 (N,), descriptors float32 (N, D))
         every frame of the traversal, in order; also written atomically to
         RUN/descriptors/<traversal name>[.<stage>].npz (arrays "timestamps", "descriptors").

@@ -19,6 +19,9 @@ def register(sub):
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--threads", type=int,
                    help="torch CPU threads (default: the config's; 1 is fastest on a busy shared CPU)")
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
+                   help="auto (the presets' default): bf16 where the CPU or GPU has it natively "
+                        "(AMX, AVX512_BF16) and it measures faster, else fp32")
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.set_defaults(func=_train)
 
@@ -32,8 +35,9 @@ def register(sub):
                    help="a staged run's branch trained alone (default: the final model)")
     d.add_argument("--batch", type=int, default=16, help="frames per forward pass (default 16)")
     d.add_argument("--device", help="cpu, cuda ... (default cuda when available)")
-    d.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
-                   help="bf16 runs the convolutions in bfloat16 (fast on CPUs with AMX)")
+    d.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
+                   help="auto (default): bf16 where the CPU or GPU has it natively (AMX, "
+                        "AVX512_BF16) and it measures faster, else fp32")
     d.add_argument("--sparse", action="store_true",
                    help="run the structure branch's first layers on the occupied voxels only (the "
                         "same numbers; faster only for grids well under 1 %% occupied)")
@@ -48,6 +52,8 @@ def _train(args):
     from .train import train_main
     config = load_config(args.config, {"device": args.device, "seed": args.seed,
                                        "threads": args.threads})
+    if args.precision:              # the flag wins over the config's precision and bf16 keys
+        config.precision, config.bf16 = args.precision, None
     if args.models:
         config.data.models = args.models
     train_main(config, args.data, args.out, resume=args.resume)

@@ -54,7 +54,11 @@ class TrainConfig:
     loss: str = "margin"         # margin | contrastive | triplet
     alpha: float = 0.3
     m: float = 1.0
-    bf16: bool = False           # bfloat16 autocast (2-3x faster on CPUs with AMX)
+    precision: str = "auto"      # auto | fp32 | bf16 (learning.precision: auto = bf16 only where
+    #                              native and measured faster, e.g. AMX; fp32 elsewhere)
+    bf16: bool | None = None     # older key: true / false, when set, wins over precision
+    resolved_precision: dict = field(default_factory=dict)  # written by training: per stage
+    #                              {requested, precision, reason}; a resumed run keeps it
     optimizer: str = "sgd"       # sgd (momentum 0.9, as the paper) | adam
     weight_decay: float = 0.0
     appearance: StageConfig = field(default_factory=lambda: StageConfig(batch_size=24))
@@ -68,6 +72,13 @@ class TrainConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
     mining: MiningConfig = field(default_factory=MiningConfig)
+
+
+def requested_precision(config):
+    """What the config asks for: the older `bf16` key when it is set, else `precision`."""
+    if config.bf16 is not None:
+        return "bf16" if config.bf16 else "fp32"
+    return config.precision
 
 
 def preset_path(name):

@@ -1,7 +1,8 @@
 """Samples (image, voxel grid, pose) of one split, in memory or read from traversals on disk.
 
-A sample set has `poses` (N, 4, 4), `groups` (N,) (which traversal) and
-`load(indices) -> (images (n, 3, H, W) float32 | None, grids (n, X, Y, Z) float32 | None)`.
+A sample set has `poses` (N, 4, 4), `groups` (N,) (which traversal),
+`load(indices) -> (images (n, 3, H, W) float32 | None, grids (n, X, Y, Z) float32 | None)` and
+`shapes() -> ((3, H, W) | None, (X, Y, Z) | None)` (without loading anything).
 """
 import glob
 from pathlib import Path
@@ -34,6 +35,10 @@ class MemorySamples:
 
     def __len__(self):
         return len(self.poses)
+
+    def shapes(self):
+        return (None if self.images is None else tuple(self.images.shape[1:]),
+                None if self.grids is None else tuple(self.grids.shape[1:]))
 
     def load(self, indices):
         idx = torch.as_tensor(np.asarray(indices), dtype=torch.long)
@@ -93,6 +98,10 @@ class TraversalSamples:
 
     def __len__(self):
         return len(self.poses)
+
+    def shapes(self):
+        w, h = self.config.image_size
+        return ((3, h, w) if self.use_images else None), self.grid_shape
 
     def load(self, indices):
         indices = np.asarray(indices, dtype=np.int64)

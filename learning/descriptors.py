@@ -10,6 +10,7 @@ from structvpr.errors import DataError
 from structvpr.files import atomic_path
 
 from . import checkpoint
+from . import precision as P
 from .config import DataConfig
 from .networks import build_model
 from .sparse import SparseStructure
@@ -31,7 +32,7 @@ def load_model(run, stage=None, device="cpu"):
     return model.to(device).eval(), {**final, **ck}
 
 
-def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="fp32",
+def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="auto",
              sparse=False, compile=False, models=None, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
     SDK's models/ folder for a real RobotCar path) with the model
@@ -39,7 +40,8 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
     (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
     channels-last layouts (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
-    still float32, within about 1 % of fp32). sparse=True computes the structure branch's first
+    still float32, within about 1 % of fp32); "auto" (default) takes bf16 only where the device
+    has it natively and it measures faster (learning.precision). sparse=True computes the structure branch's first
     layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
     1 % occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
     descriptor_fn; batches are padded to one shape so that it compiles once)."""
@@ -54,7 +56,9 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         data.grid = ck["grid_spec"]
     samples = TraversalSamples([t], [np.arange(len(t))], data, images=model.uses_images,
                                grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
-    fn = descriptor_fn(model, device, precision, sparse, compile)
+    choice = inference_precision(model, ck, precision, device, min(batch, len(t)), sparse)
+    log(f"describe {t.name}: precision {choice.precision} ({precision}: {choice.reason})")
+    fn = descriptor_fn(model, device, choice.precision, sparse, compile)
     out_list = []
     for s in range(0, len(t), batch):
         chunk = np.arange(s, min(s + batch, len(t)))
@@ -68,6 +72,17 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         np.savez(tmp, timestamps=ts, descriptors=desc.astype(np.float32))
     log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
     return ts, desc.astype(np.float32)
+
+
+def inference_precision(model, ck, requested, device="cpu", batch=16, sparse=False):
+    """learning.precision.Choice for describing with `model` (its checkpoint `ck` gives the input
+    shapes): auto times descriptor_fn in fp32 and bf16 on a batch of those shapes."""
+    w, h = ck["data"]["image_size"]
+    grid = ck.get("grid_shape")
+    return P.choose(requested, device, key=("describe", repr(ck["model_kwargs"]), (w, h),
+                                             grid and tuple(grid), batch, sparse),
+                    probe=P.inference_probe(lambda m, p: descriptor_fn(m, device, p, sparse), model,
+                                            (3, h, w), grid and tuple(grid), device, max(1, batch)))
 
 
 def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=False):

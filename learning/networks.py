@@ -44,10 +44,13 @@ class _Branch(nn.Module):
 
     def forward(self, x):
         for i, conv in enumerate(self.convs):
-            x = F.relu(conv(x))
+            x = F.relu(self.convolve(conv, x))
             if i % 2 == 1:
                 x = _pool(x, self.pool)
         return x.mean(dim=tuple(range(2, x.dim())))
+
+    def convolve(self, conv, x):
+        return conv(x)
 
 
 class AppearanceNet(_Branch):
@@ -65,6 +68,16 @@ class StructureNet(_Branch):
 
     def forward(self, x):
         return super().forward(x.unsqueeze(1) if x.dim() == 4 else x)
+
+    def convolve(self, conv, x):
+        # Under a bfloat16 autocast, a grid already pooled thinner than the kernel (depth 1 or 2
+        # at 32x32x16) runs in fp32: oneDNN's bf16 backward-weights kernel for such shapes on
+        # CPUs without native bf16 (jit_bf16:avx512_core) reads uninitialised memory, so its
+        # gradients change from run to run and turn NaN. These layers cost next to nothing.
+        if min(x.shape[2:]) < 3 and torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return conv(x.float())
+        return conv(x)
 
 
 class PlaceNet(nn.Module):

@@ -24,8 +24,8 @@ from structvpr.config import dumps_toml
 from structvpr.errors import ConfigError, DataError, StructVPRError
 from structvpr.files import write_json, write_text
 
-from . import checkpoint, curves
-from .config import TrainConfig, load_config
+from . import checkpoint, curves, precision
+from .config import TrainConfig, load_config, requested_precision
 from .losses import LOSSES, item_losses, pair_loss
 from .mining import HardMiner, compose_batch
 from .networks import build_model
@@ -52,11 +52,6 @@ def model_kwargs(config, stage):
     return {"modality": stage, "fusion": config.fusion,
             "dim_f": (config.dim_f or None) if stage == "composite" else None,
             "c_f": config.c_f, "depth_s": config.depth_s}
-
-
-def autocast(config, device):
-    """bfloat16 autocast when config.bf16 (AMX / tensor cores: 2-3x faster on this CPU)."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16)
 
 
 def describe_samples(model, samples, indices, device, batch=32, amp=None):
@@ -97,9 +92,9 @@ class Validator:
     """Recall@1 across traversals (a query's nearest neighbour among the other traversals'
     samples is correct within positive_m) and the mean loss of fixed random pairs."""
 
-    def __init__(self, samples, config):
+    def __init__(self, samples, config, choice="fp32"):
         n = len(samples)
-        self.samples, self.config = samples, config
+        self.samples, self.config, self.choice = samples, config, choice
         self.idx = np.unique(np.linspace(0, n - 1, min(n, config.val_max_samples)).astype(np.int64))
         self.pairs = PairIndex(samples.poses[self.idx], samples.groups[self.idx], config.pairs)
         rng = np.random.default_rng(12345)
@@ -120,7 +115,7 @@ class Validator:
 
     def __call__(self, model, device):
         desc = describe_samples(model, self.samples, self.idx, device,
-                                amp=autocast(self.config, device))
+                                amp=precision.autocast(self.choice, device))
         out = {"val_recall1": None, "val_loss": None}
         if self.has_match.any():
             d = torch.cdist(desc, desc, p=1).numpy()
@@ -150,8 +145,10 @@ def _optimizer(config, stage_cfg, params):
 
 def train_stage(stage, config, train, val, run_dir, device, resume=False, init=None, log=print):
     """Trains one stage to its iteration count (resuming from <stage>/last.pt when asked) and
-    returns the path of its best checkpoint. `init` (stage -> state dict) seeds the branches."""
+    returns the path of its best checkpoint. `init` (stage -> state dict) seeds the branches.
+    The stage runs in config.resolved_precision[stage] (fp32 when not resolved)."""
     scfg = getattr(config, stage)
+    choice = config.resolved_precision.get(stage, {}).get("precision", "fp32")
     sdir = Path(run_dir) / stage
     last_path, best_path = sdir / "last.pt", sdir / "best.pt"
     pairs = PairIndex(train.poses, train.groups, config.pairs)
@@ -163,7 +160,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
         pairs.random_negatives(np.random.default_rng(0), 1)
     except ValueError as e:
         raise DataError(run_dir, f"the training split: {e}") from None
-    validator = Validator(val, config) if val is not None and len(val) else None
+    validator = Validator(val, config, choice) if val is not None and len(val) else None
     torch.manual_seed(config.seed)
     model = build_model(**model_kwargs(config, stage))
     for name, state in (init or {}).items():
@@ -198,7 +195,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
         curves.plot(sdir / "curves.png", st["history"], f"{stage} ({run_dir})")
 
     def embed(indices):
-        return describe_samples(model, train, indices, device, amp=autocast(config, device))
+        return describe_samples(model, train, indices, device, amp=precision.autocast(choice, device))
 
     ncols = 3 if config.loss == "triplet" else 2
     window = st["window"]  # losses since the last log line (kept across a resume)
@@ -217,7 +214,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
             local = items.copy()
             local[:, :ncols] = inv.reshape(len(items), ncols)
             images, grids = train.load(padded(unique, ncols * scfg.batch_size))
-            with autocast(config, device):
+            with precision.autocast(choice, device):
                 desc = model(_to(images, device, model.uses_images),
                              _to(grids, device, model.uses_grids))
             loss = item_losses(config.loss, desc[:len(unique)].float(), torch.from_numpy(local).to(device),
@@ -280,10 +277,11 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     run_dir = Path(run_dir)
     _refuse_existing(config, run_dir, resume)
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
     device = device_of(config)
     if config.threads > 0:
         torch.set_num_threads(config.threads)
+    resolve_precision(config, train, run_dir, device, resume, log)
+    write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
     log(f"training on {device} ({torch.get_num_threads()} CPU threads): {len(train)} train "
         f"samples, {0 if val is None else len(val)} val")
     best = {}
@@ -297,6 +295,30 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
     log(f"wrote {out}")
     return out
+
+
+def resolve_precision(config, train, run_dir, device, resume=False, log=print):
+    """Fills config.resolved_precision: per stage, the precision asked for (`precision`, or the
+    older `bf16` key) and what it resolved to on this device and why (auto: the stage's network
+    timed forward + backward on the samples' shapes). A resumed run keeps its earlier choice, so
+    that it continues in the precision it started in."""
+    requested = requested_precision(config)
+    earlier = {}
+    if resume and (run_dir / "config.toml").is_file():
+        earlier = load_config(run_dir / "config.toml").resolved_precision
+    shapes = train.shapes()
+    for stage in stages_of(config):
+        old = earlier.get(stage)
+        if old and old.get("requested") == requested:
+            config.resolved_precision[stage] = old
+            continue
+        model = build_model(**model_kwargs(config, stage))
+        batch = min(8, 3 * getattr(config, stage).batch_size)
+        choice = precision.choose(requested, device, key=("train", stage, shapes, batch),
+                                  probe=precision.training_probe(model, *shapes, device, batch))
+        config.resolved_precision[stage] = {"requested": requested, **choice.as_dict()}
+    for stage, c in config.resolved_precision.items():
+        log(f"[{stage}] precision {c['precision']} ({c['requested']}: {c['reason']})")
 
 
 def _refuse_existing(config, run_dir, resume):

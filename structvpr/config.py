@@ -84,9 +84,12 @@ def to_dict(config):
 
 
 def dumps_toml(data, _prefix=""):
-    """A TOML writer for what configs hold: tables of scalars, lists of scalars, nested tables."""
+    """A TOML writer for what configs hold: tables of scalars, lists of scalars, nested tables.
+    None values are left out (TOML has no null; loading gives the field's default again)."""
     lines, tables = [], []
     for key, value in data.items():
+        if value is None:
+            continue
         if isinstance(value, dict):
             tables.append((key, value))
         else:

@@ -42,7 +42,7 @@ def write_dataset(root, traversals=3, length_m=200, drop_grid_of=None):
 
 
 def config():
-    return TrainConfig(optimizer="adam", bf16=True, log_every=10, val_every=10, checkpoint_every=10,
+    return TrainConfig(optimizer="adam", log_every=10, val_every=10, checkpoint_every=10,
                        mining=MiningConfig(k_start=12, k_max=24, n_start=8),
                        appearance=StageConfig(10, 12, 2e-3), structure=StageConfig(10, 12, 2e-3),
                        composite=StageConfig(10, 12, 1e-3),
@@ -62,7 +62,7 @@ def test_train_from_disk_then_describe(tmp_path):
     for stage in ("appearance", "structure", "composite"):
         assert (run / stage / "best.pt").is_file() and (run / stage / "curves.png").is_file()
     trav = sorted(p for p in data.iterdir())[0]
-    assert cli(["describe", "--run", str(run), str(trav)]) == 0
+    assert cli(["describe", "--run", str(run), str(trav), "--precision", "fp32"]) == 0
     ts, desc = read_descriptors(run / "descriptors" / f"{trav.name}.npz")
     t = Traversal.open(trav)
     assert np.array_equal(ts, t.timestamps) and desc.shape == (len(t), 256) and desc.dtype == np.float32
@@ -72,7 +72,7 @@ def test_train_from_disk_then_describe(tmp_path):
     with torch.no_grad():
         ref = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, ref, atol=1e-5)
-    _, sp = describe(run, trav, sparse=True, out=run / "sparse.npz", log=lambda *a: None)
+    _, sp = describe(run, trav, sparse=True, precision="fp32", out=run / "sparse.npz", log=lambda *a: None)
     assert np.allclose(sp, desc, atol=1e-5)
     _, fast = describe(run, trav, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
     rel = np.abs(fast - desc).sum(1) / np.abs(desc).sum(1)

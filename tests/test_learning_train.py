@@ -17,7 +17,7 @@ from structvpr.errors import DataError, StructVPRError
 
 
 def small_config(**kw):
-    base = dict(optimizer="adam", bf16=True, log_every=5, val_every=10, checkpoint_every=10,
+    base = dict(optimizer="adam", log_every=5, val_every=10, checkpoint_every=10,
                 mining=MiningConfig(k_start=16, k_max=32, n_start=16),
                 appearance=StageConfig(20, 12, 2e-3), structure=StageConfig(20, 12, 2e-3),
                 composite=StageConfig(20, 12, 1e-3))
