@@ -126,11 +126,10 @@ def _setting(token, where):
     """{"fog": 0.4} or {"structural": {"roadworks": 2}} from "fog=0.4" / "structural.roadworks=2",
     the value parsed as the key's type."""
     key, _, text = token.partition("=")
-    cls, keys = Condition, key.split(".")
-    if len(keys) == 2 and keys[0] == "structural":
-        cls = Structural
-    hint = typing.get_type_hints(cls).get(keys[-1]) if len(keys) == (2 if cls is Structural else 1) else None
-    if hint not in (float, int, str, bool) or key in ("name", "structural"):
+    group, _, field = key.rpartition(".")
+    cls = {"": Condition, "structural": Structural}.get(group)
+    hint = typing.get_type_hints(cls).get(field) if cls else None
+    if hint not in (float, int, str, bool) or key == "name":
         known = [f.name for f in dataclasses.fields(Condition) if f.name not in ("name", "tags", "structural")]
         known += [f"structural.{f.name}" for f in dataclasses.fields(Structural)]
         raise ConfigError(f"{where}: {key!r} is not a condition key that can be set; known: {', '.join(known)}")
@@ -138,7 +137,7 @@ def _setting(token, where):
         value = {"true": True, "false": False}[text] if hint is bool else hint(text)
     except (KeyError, ValueError):
         raise ConfigError(f"{where}: {key}={text!r} is not a {hint.__name__}") from None
-    return {keys[0]: {keys[1]: value}} if cls is Structural else {key: value}
+    return {group: {field: value}} if group else {field: value}
 
 
 def get(spec, path=PRESETS):

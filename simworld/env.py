@@ -103,7 +103,11 @@ class StreetDriveEnv(gym.Env):
             d = spaces.Box(0.0, ZFAR, (self.H, self.W), np.float32)  # metres, 0 = nothing
             obs.update(depth_left=d, depth_right=d)
         if self.grid is not None:
-            obs["voxels"] = spaces.Box(0.0, 1.0 if self.grid.kind == "bo" else np.inf, self.grid.shape, np.float32)
+            # GT depth on a pixel lattice (as recon.gt samples it), about 80 x 60 points whatever the resolution
+            stride = max(1, self.W // 80)
+            self._lattice = np.mgrid[stride // 2:self.H:stride, stride // 2:self.W:stride].reshape(2, -1)
+            most = 1.0 if self.grid.kind == "bo" else float(self._lattice.shape[1] * self.grid.keyframes)
+            obs["voxels"] = spaces.Box(0.0, most, self.grid.shape, np.float32)  # most: every point in one voxel
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32))
         self._renderer = self._vehicle = self._key = self._last = None
@@ -115,7 +119,8 @@ class StreetDriveEnv(gym.Env):
         options = dict(options or {})
         unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
-            raise ConfigError(f"StreetDrive-v0: unknown reset option(s) {', '.join(unknown)}; known: {', '.join(OPTIONS)}")
+            raise ConfigError(f"StreetDrive-v0: unknown reset option(s) {', '.join(unknown)}; "
+                              f"known: {', '.join(OPTIONS)}")
         rnd = self.randomize if options.get("randomize") is None else Rz.load(options["randomize"])
         rnd = rnd or Rz.Randomization()  # empty: draws from the constructor's lists alone
         rng = self.np_random
@@ -168,13 +173,11 @@ class StreetDriveEnv(gym.Env):
         return obs, info
 
     def _voxels(self, out, T):
-        """The GT structure around the car: the left depth of the last `keyframes` steps on a
-        pixel lattice (as recon.gt samples it; about 80 x 60 points whatever the resolution),
-        transient objects left out, in the world frame, voxelized at the current camera."""
+        """The GT structure around the car: the left depth of the last `keyframes` steps on the
+        pixel lattice, transient objects left out, in the world frame, voxelized at the camera."""
         from recon.pixels import backproject, index_intrinsics
         from recon.voxelize import voxelize
-        stride = max(1, self.W // 80)
-        v, u = np.mgrid[stride // 2:self.H:stride, stride // 2:self.W:stride].reshape(2, -1)
+        v, u = self._lattice
         z = out["depth_left"][v, u].astype(np.float64)
         ok = (z > 0) & ~out["mask_left"][v, u]
         xy = np.stack([u[ok], v[ok]], 1).astype(np.float64)

@@ -1,8 +1,9 @@
 """The stereo rig rendered offscreen with pyrender through EGL: colour, ground-truth depth and
 transient masks for both cameras, then the camera and weather effects in numpy.
 
-Any number of renderers per process, each with its own EGL context on the shared display. Depth is rendered without MSAA:
-under MSAA pyrender resolves depth from sample 0, biased by a third of a pixel (STACK.md).
+Any number of renderers per process, each with its own EGL context on the shared display.
+Depth is rendered without MSAA: under MSAA pyrender resolves depth from sample 0, biased by a
+third of a pixel (STACK.md).
 """
 import math
 import os
