@@ -140,14 +140,36 @@ def _setting(token, where):
     return {group: {field: value}} if group else {field: value}
 
 
+def implied_tags(c):
+    """The tags of IMPLIED_TAGS that a condition's values call for (light, weather, camera, structure)."""
+    el = math.degrees(c.sun()[1])
+    if el < -4:
+        light = "night"
+    elif el < 6.5:
+        light = "dawn" if c.when().hour < 12 else "dusk"
+    else:
+        light = "sun" if c.sky == "clear" else "overcast"
+    st = c.structural
+    flags = {"rain": c.rain > 0, "snow": c.snowfall > 0, "fog": c.fog >= 0.3, "overexposed": c.exposure >= 0.75,
+             "underexposed": c.exposure <= -0.75, "roadworks": st.roadworks > 0, "scaffolding": st.scaffolding > 0,
+             "construction": st.replaced_buildings > 0, "autumn": c.season == "autumn", "winter": c.season == "winter"}
+    return [light] + [t for t, on in flags.items() if on]
+
+
+IMPLIED_TAGS = ("sun", "overcast", "dawn", "dusk", "night", "rain", "snow", "fog", "overexposed", "underexposed",
+                "roadworks", "scaffolding", "construction", "autumn", "winter")
+
+
 def get(spec, path=PRESETS):
     """A Condition from "name" or "name+name+..." (later presets override earlier ones; tags add
-    up), where a part "key=value" sets one key ("night+fog=0.5+structural.roadworks=1")."""
+    up), where a part "key=value" sets one key ("night+fog=0.5+structural.roadworks=1"); with keys
+    set, the tags that values imply (IMPLIED_TAGS) follow the values, not the presets."""
     table = presets(path)
-    data, tags = {}, []
+    data, tags, inline = {}, [], False
     for name in spec.split("+"):
         if "=" in name:
             data = _merge(data, _setting(name, f"condition {spec!r}"))
+            inline = True
             continue
         if name not in table:
             raise ConfigError(f"{path}: no condition preset {name!r}; known: {', '.join(sorted(table))}")
@@ -155,7 +177,10 @@ def get(spec, path=PRESETS):
         tags += [t for t in entry.pop("tags", []) if t not in tags]
         data = _merge(data, entry)
     data.update(name=spec, tags=tags)
-    return _config.from_dict(Condition, data, f"{path}[{spec}]")
+    c = _config.from_dict(Condition, data, f"{path}[{spec}]")
+    if inline:  # a drawn condition: "sun" is wrong once sky=overcast was drawn
+        c.tags = [t for t in tags if t not in IMPLIED_TAGS] + implied_tags(c)
+    return c
 
 
 def start_time(condition, repeat=0):

@@ -2,6 +2,7 @@
 environments per process in any order, vector environments (in-process and worker processes),
 the same bytes from the same seed and actions wherever the environment runs, the GT voxel grid."""
 import functools
+import gc
 import multiprocessing
 
 import gymnasium as gym
@@ -51,6 +52,7 @@ def test_street_drive_env():
 
 
 def test_many_environments_in_any_order():
+    gc.collect()  # renderers of earlier tests left to the collector go now, not during the counts
     before = render.gl_contexts()
     a, b, c = make(), make(), make()
     a.reset(seed=0)

@@ -24,7 +24,10 @@ make = functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", reso
 def test_condition_keys_set_inline():
     c = C.get("dusk+fog=0.4+structural.roadworks=2+exposure=-0.5+flare=false")
     assert (c.season, c.fog, c.structural.roadworks, c.exposure, c.flare) == ("autumn", 0.4, 2, -0.5, False)
-    assert c.tags == ["dusk"] and c.name == "dusk+fog=0.4+structural.roadworks=2+exposure=-0.5+flare=false"
+    assert c.name == "dusk+fog=0.4+structural.roadworks=2+exposure=-0.5+flare=false"
+    assert c.tags == ["dusk", "fog", "roadworks", "autumn"]  # the tags follow the values set
+    assert C.get("summer-sun+sky=overcast+rain=0.5").tags == ["overcast", "rain"]  # not "sun"
+    assert C.get("low-sun+noise=0.02").tags == ["glare", "sun", "winter"]  # a preset's own tags stay
     with pytest.raises(ConfigError, match="'fgo' is not a condition key.*known: season"):
         C.get("dusk+fgo=1")
     with pytest.raises(ConfigError, match="fog='thick' is not a float"):
