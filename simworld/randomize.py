@@ -49,7 +49,7 @@ class Randomization:
     replaced_buildings: tuple[int, int] | None = None
     # the world (gymnasium environment only: a dataset holds one world)
     worlds: list[str] = dataclasses.field(default_factory=list)     # recipes (paths or names) to draw from
-    world_seeds: tuple[int, int] | None = None  # the recipe's seed, uniform in [low, high]
+    world_seeds: tuple[int, int] | None = None  # the recipe's seed, uniform in [low, high] (a new seed: a build, seconds)
     source: str = ""                            # where it came from, for messages (set by load)
 
     def __post_init__(self):
