@@ -22,6 +22,9 @@ def register(sub):
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--part", help="split part to evaluate (default test)")
     p.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs (0 = all)")
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
+                   help="our networks and the CNN baselines: auto (default) = bf16 where the CPU "
+                        "or GPU has it natively (AMX, AVX512_BF16) and it measures faster, else fp32")
     p.set_defaults(func=main_cli)
 
 
@@ -33,6 +36,6 @@ def main_cli(args):
     config = load_config(args.config, {"runs": args.run or None, "data": args.data, "out": args.out,
                                        "models": args.models,
                                        "baselines": baselines, "part": args.part,
-                                       "max_pairs": args.max_pairs})
+                                       "max_pairs": args.max_pairs, "precision": args.precision})
     evaluate_main(config)
     print(f"report: {args.out}/report.md")

@@ -46,6 +46,7 @@ class EvalConfig:
     timing_batch: int = 8
     timing_repeats: int = 3
     describe_batch: int = 16
+    precision: str = "auto"            # auto | fp32 | bf16 for our networks and the CNN baselines
 
 
 PRESETS = Path(__file__).parent / "presets"
@@ -143,10 +144,21 @@ def _run_label(cfg, stage):
     return f"{label} {cfg.dim_f}" if cfg.dim_f else label
 
 
-def run_sources(run, traversals, log=print):
+def _run_precision(run, stage, config):
+    import torch
+
+    from learning import load_model
+    from learning.descriptors import inference_precision
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    model, ck = load_model(run, stage, device)
+    return inference_precision(model, ck, config.precision, device, config.describe_batch)
+
+
+def run_sources(run, traversals, config, log=print):
     """Descriptor sources of one run: its final model, plus the appearance- and structure-only
     branches of a staged composite run. Descriptors from RUN/descriptors/ (learning.describe
-    writes them), computed where missing."""
+    writes them), computed where missing in config.precision (meta["precision"]: the choice and
+    its reason; absent when every file was there already)."""
     from learning import read_descriptors
     from learning.config import load_config as load_train_config
     run = Path(run)
@@ -167,8 +179,11 @@ def run_sources(run, traversals, log=print):
             if path.is_file():
                 ts, desc = read_descriptors(path)
             else:
+                if "precision" not in meta:
+                    meta["precision"] = _run_precision(run, stage, config).as_dict()
                 from learning import describe
-                ts, desc = describe(run, t, stage=stage, out=path, log=log)
+                ts, desc = describe(run, t, stage=stage, out=path, batch=config.describe_batch,
+                                    precision=meta["precision"]["precision"], log=log)
             src.descriptors[t.name] = _align(path, ts, desc, t)
             first = next(iter(src.descriptors.values()))
             if src.descriptors[t.name].shape[1] != first.shape[1]:
@@ -223,6 +238,8 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
 
     for name in config.baselines:
         params = dict(getattr(config, name, {}) or {})
+        if name in ("netvlad", "mpf"):
+            params.setdefault("precision", config.precision)
         if name in ("netvlad", "densevlad"):
             if not train:
                 raise DataError(config.data, f"{name}: no training frames to fit it on")
@@ -231,9 +248,9 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
             ims, poses = train_set()
             b.fit(ims, poses)
             log(f"{name}: fitted on {sum(map(len, ims))} training images in {time.perf_counter() - t0:.0f} s")
-            src = Source({"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric,
-                         {"params": params, "pretrained": getattr(b, "pretrained", False), "baseline": b,
-                          "raw": {}, "train_raw": getattr(b, "train_raw", None)})
+            meta = {"params": params, "pretrained": getattr(b, "pretrained", False), "baseline": b,
+                    "raw": {}, "train_raw": getattr(b, "train_raw", None)}
+            src = Source({"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric, meta)
             for t, f in zip(traversals, test_frames):
                 if not len(f):
                     continue
@@ -344,7 +361,7 @@ def evaluate_main(config, log=print):
     frames_of = {t.name: f for t, f in zip(traversals, test)}
     log(f"{len(names)} {config.part} traversals, {len(pairs)} pairs")
 
-    sources = [s for r in runs for s in run_sources(r, traversals, log)]
+    sources = [s for r in runs for s in run_sources(r, traversals, config, log)]
     sources += baseline_sources(config, traversals, train, test, log)
     if not sources:
         raise ConfigError("evaluate: nothing to evaluate (no run and no baseline)")
@@ -374,6 +391,8 @@ def evaluate_main(config, log=print):
                 curves[(src.name, q, db)] = (p, r)
                 if src.kind != "sequence" and (q, db) == pairs[0]:     # for the retrieval figure
                     curves[("top1", src.name, q, db)] = (fq, fdb, d.argmin(1), gt.positives)
+        if hasattr(src.meta.get("baseline"), "choice"):      # the CNN baselines' precision
+            src.meta["precision"] = src.meta["baseline"].choice.as_dict()
         results[src.name] = {"kind": src.kind, "metric": src.metric,
                              "meta": _jsonable_meta(src.meta), "pairs": rows, "mean": average(rows)}
         log(f"{src.name}: {_fmt_mean(results[src.name]['mean'])} ({time.perf_counter() - t0:.1f} s)")

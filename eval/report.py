@@ -105,10 +105,16 @@ def write(config, metrics, curves, traversals, log=print):
 
     md.append("## Timings (Table IV)\n")
     tm = metrics["timings"]
-    rows = [[r["descriptor"], f"{r['batch1_ms']:.1f}" if "batch1_ms" in r else r.get("note", "-"),
+    rows = [[r["descriptor"], r.get("precision", "-"),
+             f"{r['batch1_ms']:.1f}" if "batch1_ms" in r else r.get("note", "-"),
              f"{r['batched_ms']:.1f} (batch {r['batch']})" if "batched_ms" in r else "-"] for r in tm["rows"]]
     md.append(f"Milliseconds per descriptor on this machine ({tm['device']}).\n\n"
-              + _table(["descriptor", "batch 1", "batched"], rows))
+              + _table(["descriptor", "precision", "batch 1", "batched"], rows))
+    chosen = [[name, r["meta"]["precision"]["precision"], r["meta"]["precision"]["reason"]]
+              for name, r in metrics["methods"].items() if "precision" in r["meta"]]
+    if chosen:
+        md.append(f"Precision ({metrics['config']['precision']} asked for):\n\n"
+                  + _table(["method", "precision", "why"], chosen))
 
     md.append("## Precision-recall curves per pair\n")
     pr_files = []

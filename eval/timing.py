@@ -22,26 +22,26 @@ def timings(config, runs, sources, traversals, frames_of, log=print):
             if not (run / "model.pt").is_file():
                 rows.append({"descriptor": src.name, "note": "no model.pt in the run"})
                 continue
-            from learning import load_model
+            from learning import descriptor_fn, load_model
+            from learning.descriptors import inference_precision
+            from learning.precision import random_inputs
             model, ck = load_model(run, stage)
             w, h = ck["data"]["image_size"]
             grid = ck.get("grid_shape")
-
-            def inputs(n):
-                return (torch.rand(n, 3, h, w) - 0.5 if model.uses_images else None,
-                        torch.rand(n, *grid) if model.uses_grids else None)
-            one, many = inputs(1), inputs(b)
-            with torch.inference_mode():
-                rows.append({"descriptor": src.name,
-                             "batch1_ms": _ms_per_item(lambda: model(*one), 1, config.timing_repeats),
-                             "batched_ms": _ms_per_item(lambda: model(*many), b, config.timing_repeats),
-                             "batch": b})
+            precision = (src.meta.get("precision") or
+                         inference_precision(model, ck, config.precision, "cpu", b).as_dict())["precision"]
+            fn = descriptor_fn(model, "cpu", precision)
+            one, many = (random_inputs(model, (3, h, w), grid, n, "cpu") for n in (1, b))
+            rows.append({"descriptor": src.name, "precision": precision,
+                         "batch1_ms": _ms_per_item(lambda: fn(*one), 1, config.timing_repeats),
+                         "batched_ms": _ms_per_item(lambda: fn(*many), b, config.timing_repeats),
+                         "batch": b})
         elif src.kind == "baseline":
             base = src.meta["baseline"]
             name = next(n for n in frames_of if len(frames_of[n]))
             t = next(t for t in traversals if t.name == name)
             ims = [t.image(int(i)) for i in frames_of[name][:b]]
-            row = {"descriptor": src.name,
+            row = {"descriptor": src.name, **({"precision": base.choice.precision} if hasattr(base, "choice") else {}),
                    "batch1_ms": _ms_per_item(lambda: base.descriptors(ims[:1]), 1, config.timing_repeats)}
             if src.name == "NetVLAD":     # a batch is one forward pass; DenseVLAD has no batching
                 base.config.batch = len(ims)

@@ -82,7 +82,8 @@ def inference_precision(model, ck, requested, device="cpu", batch=16, sparse=Fal
     return P.choose(requested, device, key=("describe", repr(ck["model_kwargs"]), (w, h),
                                              grid and tuple(grid), batch, sparse),
                     probe=P.inference_probe(lambda m, p: descriptor_fn(m, device, p, sparse), model,
-                                            (3, h, w), grid and tuple(grid), device, max(1, batch)))
+                                            P.random_inputs(model, (3, h, w), grid and tuple(grid),
+                                                            max(1, batch), device)))
 
 
 def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=False):

@@ -143,7 +143,7 @@ def training_probe(model, image_shape, grid_shape, device, batch=8):
     the model and torch's global random state untouched."""
     def probe():
         net = copy.deepcopy(model).to(device).train()
-        images, grids = _random_inputs(net, image_shape, grid_shape, batch, device)
+        images, grids = random_inputs(net, image_shape, grid_shape, batch, device)
 
         def step(p):
             def run():
@@ -156,24 +156,23 @@ def training_probe(model, image_shape, grid_shape, device, batch=8):
     return probe
 
 
-def inference_probe(make_fn, model, image_shape, grid_shape, device, batch=8):
-    """probe() for inference: make_fn(model copy, precision) -> fn(images, grids), as
-    descriptors.descriptor_fn builds it, timed on random inputs of the model's shapes."""
+def inference_probe(make_fn, model, inputs):
+    """probe() for inference: make_fn(model copy, precision) -> fn(*inputs) (as
+    descriptors.descriptor_fn builds it), timed on `inputs` (see random_inputs)."""
     def probe():
-        images, grids = _random_inputs(model, image_shape, grid_shape, batch, device)
-
         def call(p):
             fn = make_fn(copy.deepcopy(model), p)
-            return lambda: fn(images, grids)
+            return lambda: fn(*inputs)
         return time_both(call)
     return probe
 
 
-def _random_inputs(model, image_shape, grid_shape, batch, device):
-    g = torch.Generator().manual_seed(0)       # not torch's global generator
+def random_inputs(model, image_shape, grid_shape, batch, device):
+    """(images | None, grids | None) of the given shapes for a descriptor model, drawn from a
+    generator of their own (torch's global random state is left alone)."""
+    g = torch.Generator().manual_seed(0)
     images = (torch.rand(batch, *image_shape, generator=g) - 0.5).to(device) \
         if model.uses_images and image_shape else None
     grids = (torch.rand(batch, *grid_shape, generator=g) < 0.05).float().to(device) \
         if model.uses_grids and grid_shape else None
     return images, grids
-

@@ -156,3 +156,25 @@ def test_mpf_observations_and_method_selection():
     assert select_methods([peak(0), peak(10), peak(20), peak(30)], 3) == [0, 1, 2, 3]
     img = np.tile(np.arange(8.0), (8, 2))            # two blocks each ramp 0..7 -> 0..255
     np.testing.assert_allclose(patch_normalize_minmax(img, 8)[0, :8], np.round(np.arange(8) * 255 / 7))
+
+
+@pytest.mark.parametrize("name", ["netvlad", "mpf"])
+def test_cnn_baselines_run_in_the_precision_chosen(name, drives, monkeypatch):
+    """fp32 and bf16 give nearly the same descriptors; auto follows the hardware (here: told it
+    has no native bf16) and the choice says why."""
+    from learning import precision as P
+    params = {k: v for k, v in CASES[name].items() if k != "iterations"}
+    ims = drives["query"][:8]
+
+    def features(precision):
+        b = baselines.get(name, **params, precision=precision)
+        f = b.raw_descriptors(ims) if name == "netvlad" else b.features(ims)["cnn"]
+        return b.choice, f
+    (c32, f32), (c16, f16) = features("fp32"), features("bf16")
+    assert (c32.precision, c16.precision) == ("fp32", "bf16") and c16.reason == "asked for"
+    cos = (f32 * f16).sum(1) / np.linalg.norm(f32, axis=1) / np.linalg.norm(f16, axis=1)
+    assert cos.min() > 0.98 and not np.array_equal(f32, f16)
+    monkeypatch.setattr(P, "_capabilities", {"cpu": P.Capability("cpu", False, "no native bf16 (test)")})
+    auto, f = features("auto")
+    assert auto.precision == "fp32" and auto.reason == "no native bf16 (test)"
+    np.testing.assert_array_equal(f, f32)

@@ -28,7 +28,7 @@ from structvpr.errors import ConfigError
 from ..metrics import EvalError
 from .images import check_images, gray
 from .netvlad import load_checkpoint
-from .vgg import to_tensor, vgg16_features
+from .vgg import choose_precision, forward, in_precision, to_tensor, vgg16_features
 
 METHODS = ("cnn", "cnn_dist", "hog", "sad")     # order = tie-break order of findWorstID
 
@@ -52,6 +52,7 @@ class MPFConfig:
     low_prob: float = 0.001             # transition probability outside the velocity range
     batch: int = 8
     seed: int = 0
+    precision: str = "auto"             # auto | fp32 | bf16 for the CNN (learning.precision)
 
 
 def patch_normalize_minmax(img, side=8):
@@ -159,9 +160,19 @@ class MultiProcessFusion:
             enc = {k.removeprefix("encoder."): v for k, v in load_checkpoint(c.weights).items()
                    if k.startswith("encoder.")}
             self.cnn.load_state_dict(enc)
+        self._choice = None
 
     def fit(self, train_images, poses=None):
         return self     # nothing is learned (the CNN is used as it is)
+
+    @property
+    def choice(self):
+        """The precision the CNN runs in (learning.precision.Choice), decided on first use."""
+        if self._choice is None:
+            c = self.config
+            self._choice = choose_precision(c.precision, self.cnn, c.cnn_size, c.batch, "mpf")
+            in_precision(self.cnn, self._choice.precision)
+        return self._choice
 
     # -- the four processes ------------------------------------------------------------------
     def features(self, images):
@@ -171,7 +182,8 @@ class MultiProcessFusion:
         cnn, pos = [], []
         with torch.inference_mode():
             for i in range(0, len(ims), c.batch):
-                f = self.cnn(to_tensor(ims[i:i + c.batch], c.cnn_size))      # N x C x h x w
+                f = forward(self.cnn, to_tensor(ims[i:i + c.batch], c.cnn_size),
+                            self.choice.precision)                                # N x C x h x w
                 n, ch, hh, ww = f.shape
                 quads = [f[:, :, :hh // 2, :ww // 2], f[:, :, :hh // 2, ww // 2:],
                          f[:, :, hh // 2:, :ww // 2], f[:, :, hh // 2:, ww // 2:]]

@@ -27,7 +27,7 @@ from structvpr.errors import ConfigError, DataError
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA
 from .images import check_images, sequences
-from .vgg import conv5_parameters, to_tensor, vgg16_features
+from .vgg import choose_precision, conv5_parameters, forward, in_precision, to_tensor, vgg16_features
 
 
 @dataclass
@@ -45,6 +45,7 @@ class NetVLADConfig:
     kmeans_descriptors: int = 50_000             # conv5 descriptors for the centroids
     batch: int = 8                               # images per forward pass when describing
     seed: int = 0
+    precision: str = "auto"                      # auto | fp32 | bf16 (learning.precision)
 
 
 class NetVLADLayer(nn.Module):
@@ -114,6 +115,7 @@ class NetVLAD:
         torch.manual_seed(c.seed)
         self.net = NetVLADNet(c.num_clusters)
         self.pca = self._wpca = None
+        self._choice = None
         self.pretrained = False
         if c.weights:
             state = load_checkpoint(c.weights)
@@ -127,10 +129,20 @@ class NetVLAD:
                 self._wpca = _ConvPCA(wpca["WPCA.0.weight"], wpca["WPCA.0.bias"])
 
     # -- descriptors -------------------------------------------------------------------------
+    @property
+    def choice(self):
+        """The precision the network runs in (learning.precision.Choice), decided on first use."""
+        if self._choice is None:
+            c = self.config
+            self._choice = choose_precision(c.precision, self.net, c.image_size, c.batch, "netvlad")
+            in_precision(self.net, self._choice.precision)
+        return self._choice
+
     @torch.inference_mode()
     def _forward(self, images, fn):
         self.net.eval()
-        out = [fn(to_tensor(images[i:i + self.config.batch], self.config.image_size)).numpy()
+        p = self.choice.precision
+        out = [forward(fn, to_tensor(images[i:i + self.config.batch], self.config.image_size), p).numpy()
                for i in range(0, len(images), self.config.batch)]
         return np.concatenate(out).astype(np.float32)
 
@@ -208,7 +220,7 @@ class NetVLAD:
             ap, neg = self._triplets(pairs, rng, c.batch_size, c.num_negatives)
             ids = np.concatenate([ap.ravel(), neg.ravel()])
             uniq, inv = np.unique(ids, return_inverse=True)
-            desc = self.net(to_tensor([images[i] for i in uniq], c.image_size))
+            desc = forward(self.net, to_tensor([images[i] for i in uniq], c.image_size), self.choice.precision)
             d = desc[torch.from_numpy(inv)]
             a, p = d[0:2 * c.batch_size:2], d[1:2 * c.batch_size:2]
             n = d[2 * c.batch_size:].view(c.batch_size, c.num_negatives, -1)

@@ -1,6 +1,8 @@
 """VGG16 convolutional layers (Simonyan & Zisserman 2015), written out because torchvision is
 unavailable here. Module indices equal torchvision's `vgg16().features`, so that state dicts of
 pytorch-NetVlad (`encoder.<i>.weight`, its `features[:-2]`) load unchanged."""
+import copy
+
 import cv2
 import numpy as np
 import torch
@@ -42,3 +44,35 @@ def to_tensor(images, size):
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
     return (x - mean) / std
+
+
+def choose_precision(requested, net, size, batch, name):
+    """learning.precision's Choice for running `net` on (batch, 3, h, w) images of `size` (h, w):
+    auto times both precisions on this network where bf16 is native."""
+    from learning import precision as P
+    x = torch.rand(batch, 3, *size, generator=torch.Generator().manual_seed(0))
+
+    def timed(p):
+        m = in_precision(copy.deepcopy(net), p)
+        return lambda: _no_grad_forward(m, x, p)
+    return P.choose(requested, "cpu", key=(name, tuple(size), batch), probe=lambda: P.time_both(timed))
+
+
+def in_precision(net, precision):
+    """`net` laid out for `precision`: channels-last for bf16 (what oneDNN's AMX kernels read).
+    Outside inference mode even when called in it, so that the weights stay trainable."""
+    with torch.inference_mode(False):
+        return net.to(memory_format=torch.channels_last) if precision == "bf16" else net
+
+
+def forward(net, x, precision):
+    """net(x) as float32, computed in `precision` ("fp32" | "bf16" autocast)."""
+    if precision == "bf16":
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        return net(x).float()
+
+
+def _no_grad_forward(net, x, precision):
+    with torch.inference_mode():
+        return forward(net, x, precision)
