@@ -7,7 +7,7 @@ import torch
 
 from structvpr.config import from_dict
 from structvpr.errors import DataError
-from structvpr.files import atomic_path
+from structvpr.files import write_npz
 
 from . import checkpoint
 from . import precision as P
@@ -68,8 +68,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
     ts = np.asarray(t.timestamps, dtype=np.int64)
     out = Path(out) if out else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
-    with atomic_path(out) as tmp:
-        np.savez(tmp, timestamps=ts, descriptors=desc.astype(np.float32))
+    write_npz(out, compressed=False, timestamps=ts, descriptors=desc.astype(np.float32))
     log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
     return ts, desc.astype(np.float32)
 

@@ -1,6 +1,9 @@
 """Command line of the recon stage (registered by structvpr.cli)."""
+import dataclasses
+from pathlib import Path
 
 from structvpr.config import load
+from structvpr.errors import DataError
 
 from .reconstruct import BACKENDS, ReconstructConfig
 from .reconstruct import main as reconstruct_main
@@ -10,12 +13,16 @@ from .voxelize import KINDS
 
 
 def register(sub):
-    p = sub.add_parser("reconstruct", help="point cloud and poses of one traversal",
-                       description="Point cloud and poses of one traversal, written to "
+    p = sub.add_parser("reconstruct", help="point cloud and poses of traversals",
+                       description="Point cloud and poses of each traversal, written to "
                                    "TRAVERSAL/recon/BACKEND/ (points.npz, poses.npz, report.json with "
                                    "accuracy against the simulator's ground truth). A finished run is "
-                                   "kept; an interrupted one resumes.")
-    p.add_argument("traversal", help="traversal folder")
+                                   "kept; an interrupted one resumes. Several traversals run in "
+                                   "parallel processes (--workers).")
+    p.add_argument("traversal", nargs="+", help="traversal folder(s), or a dataset folder of traversals")
+    p.add_argument("--workers", type=int, default=0,
+                   help="traversals reconstructed at once, each in its own process (default: one "
+                        "per CPU core; the threads are shared out among them)")
     p.add_argument("--backend", choices=BACKENDS,
                    help="stereo-dso (default, native semi-dense stereo VO) | colmap-known (SIFT + "
                         "triangulation with the traversal's poses) | colmap-sfm (incremental mapping, "
@@ -28,12 +35,14 @@ def register(sub):
     p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
     p.set_defaults(func=_reconstruct)
 
-    p = sub.add_parser("voxelize", help="one voxel grid per frame of one traversal",
+    p = sub.add_parser("voxelize", help="one voxel grid per frame of traversals",
                        description="One voxel grid per frame: the points of the last N keyframes in "
                                    "a box at the camera (z along gravity, x along its heading), "
                                    "written sparse to TRAVERSAL/grids/<spec>.npz with a PNG of a few "
                                    "submaps. Empty submaps are valid and flagged.")
-    p.add_argument("traversal", help="traversal folder")
+    p.add_argument("traversal", nargs="+", help="traversal folder(s), or a dataset folder of traversals")
+    p.add_argument("--workers", type=int, default=0,
+                   help="traversals voxelized at once, each in its own process (default: one per core)")
     p.add_argument("--grid", choices=KINDS,
                    help="bo binary occupancy (default) | so soft occupancy (trilinear) | ptc point count")
     p.add_argument("--box", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -52,17 +61,40 @@ def register(sub):
     p.set_defaults(func=_voxelize)
 
 
+def traversal_dirs(paths):
+    """The traversal folders among `paths`, a dataset folder standing for the traversals in it."""
+    out = []
+    for p in map(Path, paths):
+        if (p / "stereo.timestamps").is_file():
+            out.append(p)
+        elif p.is_dir() and (inside := sorted(q for q in p.iterdir() if (q / "stereo.timestamps").is_file())):
+            out += inside
+        else:
+            raise DataError(p, "not a traversal (no stereo.timestamps) nor a folder of traversals")
+    return out
+
+
+def for_each(config, paths):
+    """One copy of `config` per traversal folder of `paths`, and their labels."""
+    dirs = traversal_dirs(paths)
+    return [dataclasses.replace(config, traversal=str(d)) for d in dirs], [d.name for d in dirs]
+
+
 def _reconstruct(args):
+    from structvpr.parallel import run_jobs
     cfg = load(ReconstructConfig, args.config, dict(
-        traversal=args.traversal, models=args.models, backend=args.backend, frames=args.frames,
+        models=args.models, backend=args.backend, frames=args.frames,
         dso_binary=args.dso_binary, overwrite=args.overwrite, quiet=args.quiet))
-    reconstruct_main(cfg)
+    jobs, labels = for_each(cfg, args.traversal)
+    run_jobs(reconstruct_main, jobs, workers=args.workers, labels=labels)
 
 
 def _voxelize(args):
+    from structvpr.parallel import run_jobs
     cfg = load(VoxelizeConfig, args.config, dict(
-        traversal=args.traversal, models=args.models, kind=args.grid, box=args.box, shape=args.shape,
+        models=args.models, kind=args.grid, box=args.box, shape=args.shape,
         keyframes=args.keyframes, source=args.source, overwrite=args.overwrite,
         preview=args.preview, quiet=args.quiet))
-    path = voxelize_main(cfg)
-    print(path)
+    jobs, labels = for_each(cfg, args.traversal)
+    for path in run_jobs(voxelize_main, jobs, workers=args.workers, labels=labels):
+        print(path)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from structvpr.errors import DataError
-from structvpr.files import atomic_path, write_json
+from structvpr.files import write_json, write_npz
 
 
 @dataclasses.dataclass
@@ -49,11 +49,9 @@ class Reconstruction:
     def save(self, folder, report):
         """Writes points, poses and report atomically; report.json last, as the completion mark."""
         folder = Path(folder)
-        with atomic_path(folder / "points.npz") as tmp:
-            np.savez_compressed(tmp, xyz=self.xyz, keyframe=self.keyframe)
-        with atomic_path(folder / "poses.npz") as tmp:
-            np.savez_compressed(tmp, timestamps=self.timestamps, poses=self.poses, valid=self.valid,
-                                keyframes=self.keyframes)
+        write_npz(folder / "points.npz", xyz=self.xyz, keyframe=self.keyframe)
+        write_npz(folder / "poses.npz", timestamps=self.timestamps, poses=self.poses, valid=self.valid,
+                  keyframes=self.keyframes)
         write_json(folder / "report.json", report)
 
     @classmethod

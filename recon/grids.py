@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from structvpr.errors import DataError
-from structvpr.files import atomic_path
+from structvpr.files import write_npz
 
 from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE, KINDS, voxelize_sparse
 
@@ -93,9 +93,8 @@ def grid_path(traversal_dir, spec):
 
 
 def save_grids(path, spec, timestamps, offsets, index, value, empty):
-    with atomic_path(path) as tmp:
-        np.savez_compressed(tmp, timestamps=np.asarray(timestamps, np.int64), empty=empty,
-                            offsets=offsets, index=index, value=value, spec=np.array(spec.to_json()))
+    write_npz(path, timestamps=np.asarray(timestamps, np.int64), empty=empty, offsets=offsets,
+              index=index, value=value, spec=np.array(spec.to_json()))
 
 
 class GridSet:

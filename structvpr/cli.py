@@ -6,9 +6,8 @@ the command line of a stage sits beside its code and this file only dispatches.
 import argparse
 import importlib
 import sys
-import warnings
 
-from .errors import NotBuiltYet, StructVPRError
+from .errors import NotBuiltYet, StructVPRError, one_line_warnings
 
 # In pipeline order; each module has register(subparsers).
 STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo"]
@@ -30,10 +29,7 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with warnings.catch_warnings():
-            # per-frame warnings (tracking lost at frame ...): one line each, every time
-            warnings.simplefilter("always")
-            warnings.showwarning = _one_line
+        with one_line_warnings():
             return args.func(args) or 0
     except NotBuiltYet as e:
         print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
@@ -46,8 +42,6 @@ def main(argv=None):
         return 130
 
 
-def _one_line(message, category, filename, lineno, file=None, line=None):
-    print(f"warning: {message}", file=sys.stderr)
 
 
 if __name__ == "__main__":

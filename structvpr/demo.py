@@ -21,7 +21,7 @@ class DemoConfig:
         "summer-sun", "autumn", "winter-snow", "dusk", "summer-overcast+moved-cars"])
     spacing: float = 1.0                    # metres between frames (stereo VO wants small steps)
     resolution: tuple[int, int] = (320, 240)
-    workers: int = 2
+    workers: int = 0                        # processes for generate / reconstruct / voxelize (0: one per core)
     seed: int = 0
     backend: str = "stereo-dso"             # reconstruction behind the voxel grids
     grid: str = "bo"
@@ -51,6 +51,7 @@ def main(config=None, log=None):
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_main
     from simworld import generate
     from simworld.traversal import open_dataset
+    from structvpr.parallel import cores, run_jobs
 
     cfg = config if isinstance(config, DemoConfig) else _config.load(DemoConfig, config)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -67,14 +68,16 @@ def main(config=None, log=None):
 
     step("generate", lambda: generate.main(generate.GenerateConfig(
         world=cfg.world, conditions=list(cfg.conditions), out=str(data), spacing=cfg.spacing,
-        resolution=tuple(cfg.resolution), seed=cfg.seed, workers=cfg.workers)))
+        resolution=tuple(cfg.resolution), seed=cfg.seed, workers=cfg.workers or cores())))
     traversals = open_dataset(data)
 
-    def reconstruct_and_voxelize():
-        for t in traversals:
-            reconstruct_main(ReconstructConfig(traversal=str(t.path), backend=cfg.backend))
-            voxelize_main(VoxelizeConfig(traversal=str(t.path), kind=cfg.grid, source=cfg.backend,
-                                         shape=tuple(cfg.grid_shape), keyframes=cfg.keyframes))
+    def reconstruct_and_voxelize():      # every traversal at once, one per worker process
+        names = [t.name for t in traversals]
+        run_jobs(reconstruct_main, [ReconstructConfig(traversal=str(t.path), backend=cfg.backend)
+                                    for t in traversals], workers=cfg.workers, labels=names)
+        run_jobs(voxelize_main, [VoxelizeConfig(traversal=str(t.path), kind=cfg.grid, source=cfg.backend,
+                                                shape=tuple(cfg.grid_shape), keyframes=cfg.keyframes)
+                                 for t in traversals], workers=cfg.workers, labels=names)
     step("reconstruct + voxelize", reconstruct_and_voxelize)
 
     if not (run / "model.pt").exists():  # resume=True continues a cut run, or starts one

@@ -1,4 +1,7 @@
 """Errors every stage raises for bad input; the command line turns them into a message and exit 2."""
+import contextlib
+import sys
+import warnings
 
 
 class StructVPRError(Exception):
@@ -14,6 +17,9 @@ class DataError(StructVPRError):
         where = f"{path}:{line}" if line is not None else str(path)
         super().__init__(f"{where}: {problem}")
 
+    def __reduce__(self):       # so that it crosses from a worker process intact
+        return DataError, (self.path, self.problem, self.line)
+
 
 class ConfigError(StructVPRError):
     """A config file or command-line option has an unknown key or a value of the wrong type."""
@@ -21,3 +27,13 @@ class ConfigError(StructVPRError):
 
 class NotBuiltYet(StructVPRError):
     """A command whose stage is not implemented yet (exit 3)."""
+
+
+@contextlib.contextmanager
+def one_line_warnings():
+    """Warnings (tracking lost at frame ...) as one line each on stderr, every time: how the
+    command line and its worker processes report them."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, *a, **k: print(f"warning: {message}", file=sys.stderr)
+        yield
