@@ -5,6 +5,8 @@ from pathlib import Path
 from structvpr.config import load
 from structvpr.errors import DataError
 
+from .export import FORMATS, ExportConfig
+from .export import main as export_main
 from .reconstruct import BACKENDS, ReconstructConfig
 from .reconstruct import main as reconstruct_main
 from .submaps import VoxelizeConfig
@@ -18,19 +20,27 @@ def register(sub):
                                    "TRAVERSAL/recon/BACKEND/ (points.npz, poses.npz, report.json with "
                                    "accuracy against the simulator's ground truth). A finished run is "
                                    "kept; an interrupted one resumes. Several traversals run in "
-                                   "parallel processes (--workers).")
+                                   "parallel processes (--workers) or on a Ray cluster (--ray).")
     p.add_argument("traversal", nargs="+", help="traversal folder(s), or a dataset folder of traversals")
     p.add_argument("--workers", type=int, default=0,
                    help="traversals reconstructed at once, each in its own process (default: one "
                         "per CPU core; the threads are shared out among them)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run each traversal as a task on the Ray cluster at ADDRESS (HOST:PORT of `ray "
+                        "start --head`), or auto: a local cluster of --workers CPUs; the traversals must "
+                        "be on a path every node sees. Needs: pip install 'structvpr[distributed]'")
     p.add_argument("--backend", choices=BACKENDS,
                    help="stereo-dso (default, native semi-dense stereo VO) | colmap-known (SIFT + "
                         "triangulation with the traversal's poses) | colmap-sfm (incremental mapping, "
-                        "Sim(3)-aligned) | dso-external (an installed stereo DSO binary)")
+                        "Sim(3)-aligned) | dso-external (an installed stereo DSO binary) | "
+                        "colmap-import (an existing COLMAP model of the left images, --model)")
     p.add_argument("--config", help="TOML file with ReconstructConfig keys ([stereo_dso], [colmap] tables)")
     p.add_argument("--frames", type=int, help="use only the first N frames")
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--dso-binary", help="dso-external: the executable (default $DSO_BINARY)")
+    p.add_argument("--model", help="colmap-import: folder of a COLMAP model (cameras, images, points3D "
+                                   ".bin or .txt) whose images are named <timestamp>.png as in stereo/left "
+                                   "or <frame>.png; brought into the traversal's frame by a Sim(3)")
     p.add_argument("--overwrite", action="store_true", default=None, help="redo a finished reconstruction")
     p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
     p.set_defaults(func=_reconstruct)
@@ -43,6 +53,10 @@ def register(sub):
     p.add_argument("traversal", nargs="+", help="traversal folder(s), or a dataset folder of traversals")
     p.add_argument("--workers", type=int, default=0,
                    help="traversals voxelized at once, each in its own process (default: one per core)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run each traversal as a task on the Ray cluster at ADDRESS (HOST:PORT of `ray "
+                        "start --head`), or auto: a local cluster of --workers CPUs; the traversals must "
+                        "be on a path every node sees. Needs: pip install 'structvpr[distributed]'")
     p.add_argument("--grid", choices=KINDS,
                    help="bo binary occupancy (default) | so soft occupancy (trilinear) | ptc point count")
     p.add_argument("--box", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -59,6 +73,33 @@ def register(sub):
                    help="do not write the PNG of submaps")
     p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
     p.set_defaults(func=_voxelize)
+
+    p = sub.add_parser("export", help="reconstruction, trajectory, COLMAP model or grid in other tools' formats",
+                       description="Writes a traversal's reconstruction for other tools, in its world frame "
+                                   "(local north-east-down metres): points as binary PLY (x y z, colour from "
+                                   "the keyframe's image, keyframe) for MeshLab, CloudCompare or Open3D; the "
+                                   "trajectory in TUM or KITTI format (est.txt and, for a simulated traversal, "
+                                   "gt.txt: `evo_ape tum gt.txt est.txt`); the keyframes and points as a "
+                                   "COLMAP model (COLMAP's GUI, hloc); one frame's grid as a PLY of voxel "
+                                   "centres. Prints the paths written.")
+    p.add_argument("traversal", help="traversal folder")
+    p.add_argument("--what", choices=tuple(FORMATS), help="points (default) | trajectory | model | grids")
+    p.add_argument("--format", help="points, grids: ply; trajectory: tum (default) | kitti; model: bin "
+                                    "(default) | txt")
+    p.add_argument("--source", help="reconstruction backend to export (default stereo-dso), or 'gt' for "
+                                    "the simulator's ground-truth structure")
+    p.add_argument("--frame", type=int, help="points: only the submap of this frame; grids: the frame "
+                                             "whose grid to write (required)")
+    p.add_argument("--keyframes", type=int, help="points of a submap: N keyframes (default 10)")
+    p.add_argument("--box", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="points of a submap: box size in metres (default 40 40 20)")
+    p.add_argument("--grid", help="grids: spec name, e.g. bo_b40x40x20_s96x96x48_n10_stereo-dso (default: "
+                                  "the one grid file of --source)")
+    p.add_argument("--out", help="file (ply) or folder (trajectory, model); default TRAVERSAL/export/...")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
+    p.add_argument("--config", help="TOML file with ExportConfig keys")
+    p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
+    p.set_defaults(func=_export)
 
 
 def traversal_dirs(paths):
@@ -84,9 +125,9 @@ def _reconstruct(args):
     from structvpr.parallel import run_jobs
     cfg = load(ReconstructConfig, args.config, dict(
         models=args.models, backend=args.backend, frames=args.frames,
-        dso_binary=args.dso_binary, overwrite=args.overwrite, quiet=args.quiet))
+        dso_binary=args.dso_binary, model=args.model, overwrite=args.overwrite, quiet=args.quiet))
     jobs, labels = for_each(cfg, args.traversal)
-    run_jobs(reconstruct_main, jobs, workers=args.workers, labels=labels)
+    run_jobs(reconstruct_main, jobs, workers=args.workers, labels=labels, ray=args.ray)
 
 
 def _voxelize(args):
@@ -96,5 +137,14 @@ def _voxelize(args):
         keyframes=args.keyframes, source=args.source, overwrite=args.overwrite,
         preview=args.preview, quiet=args.quiet))
     jobs, labels = for_each(cfg, args.traversal)
-    for path in run_jobs(voxelize_main, jobs, workers=args.workers, labels=labels):
+    for path in run_jobs(voxelize_main, jobs, workers=args.workers, labels=labels, ray=args.ray):
+        print(path)
+
+
+def _export(args):
+    cfg = load(ExportConfig, args.config, dict(
+        traversal=args.traversal, models=args.models, what=args.what, format=args.format,
+        source=args.source, frame=args.frame, keyframes=args.keyframes, box=args.box, grid=args.grid,
+        out=args.out, quiet=args.quiet))
+    for path in export_main(cfg):
         print(path)

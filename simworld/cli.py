@@ -42,7 +42,12 @@ def register(sub):
     p.add_argument("--resolution", type=_resolution, default=(1280, 960), help="WIDTHxHEIGHT (default 1280x960 as RobotCar; 320x240 is quick)")
     p.add_argument("--seed", type=int, default=0, help="seed of the drives (lane offset, speed, stops, noise); "
                                                        "the world's own seed is in its recipe (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes, one renderer each (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes, one renderer each (default 1); "
+                                                          "with --ray auto: the local cluster's CPUs")
+    p.add_argument("--ray", metavar="ADDRESS", default="",
+                   help="render each traversal as a task on the Ray cluster at ADDRESS (HOST:PORT of `ray start "
+                        "--head`), or auto: a local cluster of --workers CPUs; --out must be a path every node "
+                        "sees. Needs the extra: pip install 'structvpr[distributed]'")
     p.add_argument("--no-depth", action="store_true", help="skip ground-truth depth and masks")
     p.add_argument("--no-contact-sheet", action="store_true", help="skip the contact sheet")
     p.set_defaults(func=_generate)
@@ -56,4 +61,4 @@ def _generate(args):
     main(GenerateConfig(world=args.world, conditions=conds, randomize=args.randomize,
                         randomization=args.randomization, out=args.out, frames=args.frames, spacing=args.spacing,
                         distance=args.distance, resolution=args.resolution, seed=args.seed, workers=args.workers,
-                        depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))
+                        ray=args.ray, depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))

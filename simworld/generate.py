@@ -8,11 +8,11 @@
 Each traversal is one drive of the route (or `distance` metres of it) by the simulated
 vehicle, its lane offset, speed and stops drawn from the traversal's seed, rendered in stereo
 and written through `simworld.traversal` in the RobotCar layout. Traversals render in
-parallel processes (one EGL renderer each); a killed run resumes where it stopped.
+parallel processes or as Ray tasks (structvpr.parallel; one EGL renderer each); a killed run,
+or a killed worker whose task Ray retries, resumes where it stopped.
 """
 import dataclasses
-import multiprocessing
-import queue as _queue
+import functools
 import sys
 import time
 import zlib
@@ -43,6 +43,7 @@ class GenerateConfig:
     randomize: int = 0                        # and this many traversals with conditions drawn from `randomization`
     randomization: str = "default"            # a spec in scenes/randomize or a TOML path (simworld.randomize)
     workers: int = 1
+    ray: str = ""                             # a Ray cluster's address, or "auto" (local); "": local processes
     depth: bool = True                        # ground-truth depth and transient masks under sim/
     contact_sheet: bool = True
     quiet: bool = False
@@ -145,15 +146,30 @@ def render_traversal(recipe_path, cfg, job, world=None, progress=None):
     return summary
 
 
-def _worker(args):
-    recipe_path, cfg, jobs, queue = args
+@functools.lru_cache(maxsize=1)
+def _world(recipe_path, mtime_ns):
+    """The world of a recipe, built once per process (a worker renders several traversals);
+    the file's time in the key, so that an edited recipe is built again."""
     from . import world as W
-    world = W.build(Rc.load(recipe_path))
-    out = []
-    for job in jobs:
-        out.append(render_traversal(recipe_path, cfg, job, world,
-                                    progress=lambda *a: queue.put(a)))
-    return out
+    return W.build(Rc.load(recipe_path))
+
+
+def _render_job(job):
+    """One traversal, as structvpr.parallel.run_jobs runs it (in this process, a worker process
+    or a Ray task): job = (recipe path, GenerateConfig, Job)."""
+    recipe_path, cfg, j = job
+    return render_traversal(recipe_path, cfg, j, _world(recipe_path, Path(recipe_path).stat().st_mtime_ns), None if cfg.quiet else _progress_log())
+
+
+def _progress_log():
+    """A progress callback that prints a line per tenth of a traversal."""
+    last = {}
+
+    def progress(name, i, n, secs):
+        if i == n or i - last.get(name, 0) >= max(1, n // 10):
+            last[name] = i
+            print(f"  {name}: {i}/{n} frames, {i / max(secs, 1e-9):.1f} pairs/s", file=sys.stderr, flush=True)
+    return progress
 
 
 def main(config=None, **overrides):
@@ -171,37 +187,14 @@ def main(config=None, **overrides):
     log = (lambda *a: None) if cfg.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     log(f"generate: world {recipe.name} ({recipe_path}), {len(jobs)} traversals -> {out}")
     t0 = time.time()
-    last = {}
-
-    def progress(name, i, n, secs):
-        if i == n or i - last.get(name, 0) >= max(1, n // 10):
-            last[name] = i
-            log(f"  {name}: {i}/{n} frames, {i / max(secs, 1e-9):.1f} pairs/s")
+    from structvpr.parallel import run_jobs
 
     from .traversal import JOURNAL
     done = [j for j in jobs if (out / j.name / "stereo.timestamps").exists() and not (out / j.name / JOURNAL).exists()]
     todo = [j for j in jobs if j not in done]
     results = [_complete(out / j.name, cfg, j) for j in done]
-    workers = max(1, min(cfg.workers, len(todo)))
-    if not todo:
-        pass  # all complete: nothing to start
-    elif workers == 1:
-        from . import world as W
-        world = W.build(recipe)
-        results += [render_traversal(recipe_path, cfg, j, world, progress) for j in todo]
-    else:
-        ctx = multiprocessing.get_context("spawn")  # fresh processes: one EGL context each
-        with ctx.Manager() as manager:
-            queue = manager.Queue()
-            chunks = [todo[k::workers] for k in range(workers)]
-            with ctx.Pool(workers) as pool:
-                pending = pool.map_async(_worker, [(recipe_path, cfg, c, queue) for c in chunks])
-                while not pending.ready() or not queue.empty():
-                    try:
-                        progress(*queue.get(timeout=0.2))
-                    except _queue.Empty:
-                        pass
-                results += [r for chunk in pending.get() for r in chunk]
+    results += run_jobs(_render_job, [(recipe_path, cfg, j) for j in todo], workers=max(1, cfg.workers),
+                        labels=[j.name for j in todo], log=log, ray=cfg.ray or None)
     order = [j.name for j in jobs]
     results.sort(key=lambda r: order.index(r["name"]))
     summary = dict(dataset=str(out), world=recipe.name, traversals=results, seconds=time.time() - t0,

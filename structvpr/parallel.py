@@ -1,12 +1,17 @@
-"""Several independent jobs (one traversal each) at once, in worker processes.
+"""Several independent jobs (one traversal each) at once, in worker processes or on a Ray cluster.
 
     results = run_jobs(recon.reconstruct_main, configs, workers=0)   # 0: one worker per core
+    results = run_jobs(recon.reconstruct_main, configs, ray="auto")  # a local Ray cluster
+    results = run_jobs(recon.reconstruct_main, configs, ray="10.0.0.1:6379")  # a running one
 
-Workers are spawned (fresh interpreters: no inherited EGL or OpenMP state) and each gets
+Local workers are spawned (fresh interpreters: no inherited EGL or OpenMP state) and each gets
 cores // workers threads for torch, OpenMP/BLAS and OpenCV, so that the processes do not
-oversubscribe the CPU. A job's output depends only on the job, so the files are the same
-whatever the number of workers. Every line a job prints to stderr is prefixed with its label.
-When a job fails, the others still finish; then the first failure is raised.
+oversubscribe the CPU. On Ray every job is a task of one CPU (one thread), retried when its
+worker or node dies; the outputs must go to a path that every node sees. A job's output depends
+only on the job, and every stage writes atomically or resumes, so the files are the same
+whatever the executor and the number of workers, and a retried job leaves nothing half-written.
+Every line a job prints to stderr is prefixed with its label. When a job fails, the others still
+finish; then the first failure is raised.
 """
 import concurrent.futures
 import contextlib
@@ -14,7 +19,11 @@ import multiprocessing
 import os
 import sys
 
+from .errors import ConfigError, StructVPRError
+
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+RAY_RETRIES = 3                  # a job whose worker died is run again this many times
+RAY_OBJECT_STORE = 200 * 2**20   # a local cluster's object store: jobs pass configs, not arrays
 
 
 def cores():
@@ -25,33 +34,102 @@ def cores():
         return os.cpu_count() or 1
 
 
-def run_jobs(fn, jobs, workers=0, labels=None, log=None):
+def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None):
     """[fn(job) for job in jobs], run by `workers` processes (0: cores(); 1 or a single job: in
-    this process). `fn` must be importable by name (a module-level function)."""
+    this process), or with `ray` (a cluster address, or "auto": a local cluster of `workers`
+    CPUs) as Ray tasks. `fn` must be importable by name (a module-level function)."""
     jobs = list(jobs)
     labels = list(labels) if labels is not None else [str(i) for i in range(len(jobs))]
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if ray:
+        outcomes = _run_ray(fn, jobs, labels, log, ray, workers)
+    else:
+        outcomes = _run_local(fn, jobs, labels, log, workers)
+    errors = [(k, e) for k, (ok, e) in enumerate(outcomes) if not ok]
+    if errors:
+        raise errors[0][1]
+    return [r for _, r in outcomes]
+
+
+def _done(log, labels, k, count, n, error=None):
+    log(f"[{labels[k]}] " + (f"failed: {error}" if error is not None else "done") + f" ({count}/{n} jobs)")
+
+
+def _run_local(fn, jobs, labels, log, workers):
+    """[(True, result) or (False, exception)] per job, in worker processes."""
     workers = min(workers or cores(), len(jobs))
     if workers <= 1:
-        return [fn(job) for job in jobs]
+        return [(True, fn(job)) for job in jobs]
     threads = max(1, cores() // workers)
     log(f"{len(jobs)} jobs in {workers} worker processes, {threads} thread(s) each")
-    results, errors = [None] * len(jobs), []
+    outcomes = [None] * len(jobs)
     with _thread_env(threads), concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
             initializer=_limit_threads, initargs=(threads,)) as pool:
         futures = {pool.submit(_labelled, fn, job, label): k for k, (job, label) in enumerate(zip(jobs, labels))}
-        for done in concurrent.futures.as_completed(futures):
+        for count, done in enumerate(concurrent.futures.as_completed(futures), 1):
             k = futures[done]
             try:
-                results[k] = done.result()
-                log(f"[{labels[k]}] done")
-            except Exception as e:            # the others go on; reported below
-                errors.append((k, e))
-                log(f"[{labels[k]}] failed: {e}")
-    if errors:
-        raise min(errors, key=lambda x: x[0])[1]
-    return results
+                outcomes[k] = (True, done.result())
+                _done(log, labels, k, count, len(jobs))
+            except Exception as e:            # the others go on; reported by run_jobs
+                outcomes[k] = (False, e)
+                _done(log, labels, k, count, len(jobs), e)
+    return outcomes
+
+
+def _run_ray(fn, jobs, labels, log, address, workers):
+    """[(True, result) or (False, exception)] per job, as Ray tasks."""
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")    # progress lines differ only in numbers: keep them all
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--ray needs Ray, an optional extra: pip install 'structvpr[distributed]'") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address == "auto":       # Ray's own "local": a new cluster even if one runs here
+                ray.init(address="local", num_cpus=workers or cores(), include_dashboard=False,
+                         object_store_memory=RAY_OBJECT_STORE, logging_level="warning")
+            else:
+                ray.init(address=address, logging_level="warning")
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            raise ConfigError(f"--ray {address}: cannot reach a Ray cluster ({e}); give the head's "
+                              f"HOST:PORT (`ray start --head` prints it) or auto for a local cluster") from None
+    try:
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        log(f"{len(jobs)} jobs on the Ray cluster at {address} ({cpus} CPUs, one thread per job)")
+        task = ray.remote(_ray_job).options(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)
+        refs = {task.remote(fn, job, label, os.getcwd()): k
+                for k, (job, label) in enumerate(zip(jobs, labels))}
+        outcomes, pending = [None] * len(jobs), list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            k = refs[ready[0]]
+            try:
+                outcomes[k] = (True, ray.get(ready[0]))
+                _done(log, labels, k, len(jobs) - len(pending), len(jobs))
+            except ray.exceptions.RayTaskError as e:     # the job raised: its own error
+                cause = e.cause if isinstance(e.cause, Exception) else StructVPRError(str(e))
+                outcomes[k] = (False, cause)
+                _done(log, labels, k, len(jobs) - len(pending), len(jobs), cause)
+            except ray.exceptions.RayError as e:         # its worker or node died every time
+                err = StructVPRError(f"[{labels[k]}] lost after {RAY_RETRIES} retries: {e}")
+                outcomes[k] = (False, err)
+                _done(log, labels, k, len(jobs) - len(pending), len(jobs), err)
+        return outcomes
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_job(fn, job, label, cwd):
+    """One job in a Ray worker: relative paths as on the driver (the shared file system is
+    mounted at the same place on every node), one thread (the task holds one CPU)."""
+    if os.path.isdir(cwd):
+        os.chdir(cwd)
+    _limit_threads(1)
+    return _labelled(fn, job, label)
 
 
 @contextlib.contextmanager
