@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from learning import build_model  # noqa: E402
 from learning.config import load_config  # noqa: E402
 from learning.descriptors import descriptor_fn  # noqa: E402
+from learning.precision import detect  # noqa: E402
 
 SIZES = {  # (W, H) image after the hood crop and downscaling, grid (X, Y, Z)
     "paper": ((640, 400), (96, 96, 48)),
@@ -120,12 +121,13 @@ def descriptor_rows(size, batch, repeats, grid_example, compile_):
     return rows
 
 
-def training_rows(iterations):
-    """A short cpu-small run (all three stages) on toy places of cpu-small size."""
+def training_rows(iterations, precision):
+    """A short cpu-small run (all three stages) on toy places of cpu-small size, in `precision`
+    (auto: what learning.precision picks here)."""
     from learning.toy import toy_samples
     from learning.train import train_samples
     from learning import checkpoint
-    cfg = load_config("cpu-small", {"threads": torch.get_num_threads()})
+    cfg = load_config("cpu-small", {"threads": torch.get_num_threads(), "precision": precision})
     for stage in ("appearance", "structure", "composite"):
         getattr(cfg, stage).iterations = iterations
     cfg.checkpoint_every = cfg.val_every = 10 ** 9  # time training, not checkpoints
@@ -139,8 +141,8 @@ def training_rows(iterations):
         for stage in ("appearance", "structure", "composite"):
             st = checkpoint.load(run / stage / "last.pt")["state"]
             items = getattr(cfg, stage).batch_size
-            rows.append((stage, st["train_s"] / st["it"], 2 * items * st["it"] / st["train_s"],
-                         st["mining_s"] / st["train_s"]))
+            rows.append((stage, cfg.resolved_precision[stage]["precision"], st["train_s"] / st["it"],
+                         2 * items * st["it"] / st["train_s"], st["mining_s"] / st["train_s"]))
         return rows
     finally:
         shutil.rmtree(run, ignore_errors=True)
@@ -154,6 +156,8 @@ def main():
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--train-iterations", type=int, default=40)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
+    ap.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
+                    help="of the training rows (the descriptor rows time both)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -166,7 +170,7 @@ def main():
         example = gs.dense([i])[0]
         print(f"grid from {args.grids} frame {i}: {100 * (example > 0).mean():.2f} % occupied")
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, "
-          f"oneDNN {torch.backends.mkldnn.is_available()}")
+          f"oneDNN {torch.backends.mkldnn.is_available()}; {detect('cpu').why}")
     rows = []
     for size in (["cpu-small"] if args.quick else ["cpu-small", "paper"]):
         rows += descriptor_rows(size, args.batch, 2 if args.quick else 3,
@@ -185,11 +189,12 @@ def main():
             print(f"  {size}: composite {v} {co[v]:.1f} ms: {nv['fp32'] / co[v]:.1f}x NetVLAD fp32, "
                   f"{same / co[v]:.1f}x NetVLAD at the same precision, "
                   f"{min(nv.values()) / co[v]:.1f}x the fastest NetVLAD")
-    print(f"\ntraining (cpu-small preset, {args.train_iterations} iterations a stage, toy data):")
-    print("| stage | s / iteration | samples / s | mining share |")
-    print("| --- | ---: | ---: | ---: |")
-    for stage, s_it, sps, share in training_rows(args.train_iterations):
-        print(f"| {stage} | {s_it:.2f} | {sps:.0f} | {100 * share:.0f} % |")
+    print(f"\ntraining (cpu-small preset, {args.train_iterations} iterations a stage, toy data, "
+          f"precision {args.precision}):")
+    print("| stage | precision | s / iteration | samples / s | mining share |")
+    print("| --- | --- | ---: | ---: | ---: |")
+    for stage, prec, s_it, sps, share in training_rows(args.train_iterations, args.precision):
+        print(f"| {stage} | {prec} | {s_it:.2f} | {sps:.0f} | {100 * share:.0f} % |")
 
 
 if __name__ == "__main__":
