@@ -10,6 +10,7 @@ interrupted run resumes at the first unfinished step. A point's keyframe is the 
 that observes it; every frame with points is a keyframe.
 """
 import dataclasses
+import functools
 import json
 import shutil
 import warnings
@@ -123,7 +124,8 @@ def _triangulate(pycolmap, t, n, db, images, work, cfg):
     out.mkdir(exist_ok=True)
     rec = pycolmap.triangulate_points(rec, db, images, out)
     poses = t.poses[:n].copy()
-    return _collect(rec, t, n, poses, np.ones(n, bool), cfg), []
+    return collect(rec, t, n, poses, np.ones(n, bool), functools.partial(_frame_of, path=db), None,
+                   cfg.max_reprojection_error, cfg.min_track_length), []
 
 
 def _map(pycolmap, t, n, db, images, work, cfg, log):
@@ -131,6 +133,7 @@ def _map(pycolmap, t, n, db, images, work, cfg, log):
     until the largest model covers most frames and agrees with the traversal's poses after the
     Sim(3) fit (forward motion makes COLMAP's initialisation fragile); the best one is kept."""
     events, best = [], None
+    frame_of = functools.partial(_frame_of, path=db)
     for angle in cfg.init_tri_angles:
         opts = pycolmap.IncrementalPipelineOptions()
         # forward motion: the defaults find no initial pair in most runs (STACK.md)
@@ -146,7 +149,7 @@ def _map(pycolmap, t, n, db, images, work, cfg, log):
         if not models:
             continue
         rec = max(models.values(), key=lambda r: r.num_reg_images())
-        attempt = _align(rec, t, n, db)
+        attempt = align(rec, t, n, frame_of)
         if attempt is None:
             continue
         residual, valid = attempt[0], attempt[2]
@@ -172,15 +175,17 @@ def _map(pycolmap, t, n, db, images, work, cfg, log):
     for i in np.flatnonzero(~valid):
         events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
                            detail="COLMAP did not register this image"))
-    return _collect(rec, t, n, aligned, valid, cfg, S), events
+    return collect(rec, t, n, aligned, valid, frame_of, S, cfg.max_reprojection_error,
+                   cfg.min_track_length), events
 
 
-def _align(rec, t, n, db):
-    """(RMS centre residual, aligned poses, registered mask, Sim(3) 4x4) of a model, or None."""
+def align(rec, t, n, frame_of):
+    """(RMS centre residual, aligned poses, registered mask, Sim(3) 4x4) of a pycolmap model whose
+    image names `frame_of` maps to frame indices below n (None: no such frame), or None."""
     est, valid = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
     for im in rec.images.values():
-        if im.has_pose:
-            i = _frame_of(im.name, db)
+        i = frame_of(im.name)
+        if im.has_pose and i is not None:
             est[i] = invert_se3(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
             valid[i] = True
     if valid.sum() < 2:
@@ -209,14 +214,19 @@ def fit_sim3(est, ref):
     return s, R, mr - s * me
 
 
-def _collect(rec, t, n, poses, valid, cfg, S=None):
+def collect(rec, t, n, poses, valid, frame_of, S=None, max_error=np.inf, min_track_length=1):
+    """A Reconstruction of a pycolmap model's points (mapped by the Sim(3) S), each owned by the
+    first frame that observes it (`frame_of` as for `align`); points of no frame are left out."""
     xyz, owner = [], []
     for p in rec.points3D.values():
-        if p.error > cfg.max_reprojection_error or p.track.length() < cfg.min_track_length:
+        if p.error > max_error or p.track.length() < min_track_length:
             continue
-        first = min(_frame_of(rec.images[e.image_id].name, "database") for e in p.track.elements)
+        frames = [i for e in p.track.elements
+                  if (i := frame_of(rec.images[e.image_id].name)) is not None]
+        if not frames:
+            continue
         xyz.append(p.xyz)
-        owner.append(first)
+        owner.append(min(frames))
     xyz = np.array(xyz, np.float64).reshape(-1, 3)
     if S is not None and len(xyz):
         xyz = xyz @ S[:3, :3].T + S[:3, 3]

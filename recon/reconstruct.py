@@ -17,11 +17,12 @@ from structvpr.files import atomic_path
 
 from .cloud import load_report
 from .colmap import ColmapConfig, run_colmap
+from .colmap_import import import_colmap
 from .dso_external import run_dso_external
 from .quality import point_accuracy, summary_lines, trajectory_errors
 from .stereo_dso import StereoDSO, StereoDSOConfig
 
-BACKENDS = ("stereo-dso", "colmap-known", "colmap-sfm", "dso-external")
+BACKENDS = ("stereo-dso", "colmap-known", "colmap-sfm", "dso-external", "colmap-import")
 MIN_FRAMES = 2
 
 
@@ -34,6 +35,7 @@ class ReconstructConfig:
     overwrite: bool = False         # redo a finished reconstruction
     checkpoint_every: int = 25      # stereo-dso: frames between checkpoints
     dso_binary: str = ""            # dso-external: executable (else $DSO_BINARY)
+    model: str = ""                 # colmap-import: folder of the COLMAP model to import
     quiet: bool = False
     stereo_dso: StereoDSOConfig = dataclasses.field(default_factory=StereoDSOConfig)
     colmap: ColmapConfig = dataclasses.field(default_factory=ColmapConfig)
@@ -53,6 +55,8 @@ def _settings(config):
     keep = {"frames": config.frames}
     if config.backend == "stereo-dso":
         keep["stereo_dso"] = dataclasses.asdict(config.stereo_dso)
+    elif config.backend == "colmap-import":
+        keep["model"] = str(Path(config.model).resolve())
     elif config.backend.startswith("colmap"):
         keep["colmap"] = dataclasses.asdict(config.colmap)
     return keep
@@ -64,6 +68,11 @@ def main(config):
         raise ConfigError(f"unknown backend {config.backend!r}; choose one of {', '.join(BACKENDS)}")
     if not config.traversal:
         raise ConfigError("no traversal given")
+    if config.backend == "colmap-import" and not config.model:
+        raise ConfigError("backend colmap-import needs a COLMAP model: --model PATH (a folder with "
+                          "cameras, images and points3D as .bin or .txt)")
+    if config.model and config.backend != "colmap-import":
+        raise ConfigError(f"a model (--model) is imported only by backend colmap-import, not {config.backend}")
     t = Traversal.open(config.traversal, models=config.models or None)
     n = len(t) if config.frames <= 0 else min(config.frames, len(t))
     if n < MIN_FRAMES:
@@ -81,10 +90,15 @@ def main(config):
     # report.json marks a finished run: gone until this one finishes
     (folder / "report.json").unlink(missing_ok=True)
     start = time.perf_counter()
+    alignment = None
     if config.backend == "stereo-dso":
         rec, events, seconds = _run_stereo_dso(t, n, config, folder, settings)
     elif config.backend == "dso-external":
         rec, events = run_dso_external(t, n, config.dso_binary, folder, lambda m: _log(config, m))
+        seconds = time.perf_counter() - start
+    elif config.backend == "colmap-import":
+        rec, events, alignment = import_colmap(t, n, config.model, config.colmap.max_alignment_residual,
+                                               lambda m: _log(config, m))
         seconds = time.perf_counter() - start
     else:
         rec, events = run_colmap(t, n, config.backend, config.colmap, folder, lambda m: _log(config, m),
@@ -92,6 +106,8 @@ def main(config):
         seconds = time.perf_counter() - start
     report = make_report(t, rec, config.backend, events, seconds)
     report["settings"] = settings
+    if alignment is not None:
+        report["alignment"] = alignment
     rec.save(folder, report)
     (folder / "progress.npz").unlink(missing_ok=True)
     for line in summary_lines(report):

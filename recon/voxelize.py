@@ -32,6 +32,15 @@ def to_box_frame(points, camera_pose):
     return (np.asarray(points, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]
 
 
+def voxel_centres(index, camera_pose, box=DEFAULT_BOX, shape=DEFAULT_SHAPE):
+    """World positions (N, 3) of the centres of voxels given by flat C-order indices: the inverse
+    of the binning below (voxel i spans [i, i+1) in grid coordinates)."""
+    box, shape = np.asarray(box, dtype=np.float64), tuple(int(s) for s in shape)
+    cell = np.stack(np.unravel_index(np.asarray(index, dtype=np.int64), shape), axis=1)
+    T = yaw_frame(camera_pose)
+    return ((cell + 0.5) * (box / shape) - box / 2) @ T[:3, :3].T + T[:3, 3]
+
+
 def _contributions(points, camera_pose, kind, box, shape):
     """Flat C-order voxel indices that the points fall into, with a weight each (None: 1.0)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
