@@ -1,0 +1,141 @@
+"""Ray as the second executor of structvpr.parallel: on a local cluster of two worker processes,
+generate, reconstruct and voxelize write the same files, byte for byte, as one local process; a
+worker killed mid-traversal is retried and the dataset still comes out whole and identical; a
+failing job reports its own error."""
+import os
+import shutil
+import signal
+import threading
+import time
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from simworld.traversal import JOURNAL  # noqa: E402
+from structvpr.cli import main as cli  # noqa: E402
+from structvpr.parallel import RAY_OBJECT_STORE  # noqa: E402
+
+GEN = ["generate", "--world", "tiny", "--conditions", "summer-sun,night", "--frames", "30", "--distance", "30",
+       "--resolution", "160x120", "--no-contact-sheet"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A local Ray cluster of two CPUs on loopback; run_jobs uses the connection it finds."""
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=RAY_OBJECT_STORE,
+             logging_level="warning")
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The dataset generated in this process, the plain way."""
+    out = tmp_path_factory.mktemp("local") / "data"
+    assert cli([*GEN, "--out", str(out)]) == 0
+    return out
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _assert_same(a, b):
+    ta, tb = _tree(a), _tree(b)
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        assert ta[key] == tb[key], key
+
+
+def test_ray_gives_the_same_dataset_byte_for_byte(cluster, reference, tmp_path):
+    out = tmp_path / "data"
+    assert cli([*GEN, "--out", str(out), "--ray", "auto"]) == 0
+    _assert_same(reference, out)
+    assert len(_tree(out)) > 2 * 4 * 30        # left, right, depth x2, masks per frame
+
+    local, distributed = tmp_path / "local", tmp_path / "ray"
+    for d in (local, distributed):
+        shutil.copytree(reference, d)
+    grid = ["--shape", "16", "16", "8", "--no-preview", "--quiet"]
+    assert cli(["reconstruct", str(local), "--workers", "1", "--frames", "8", "--quiet"]) == 0
+    assert cli(["voxelize", str(local), "--workers", "1", *grid]) == 0
+    assert cli(["reconstruct", str(distributed), "--ray", "auto", "--frames", "8", "--quiet"]) == 0
+    assert cli(["voxelize", str(distributed), "--ray", "auto", *grid]) == 0
+    for t in sorted(p.name for p in local.iterdir() if p.is_dir()):
+        for sub in ("recon", "grids"):
+            a, b = _tree(local / t / sub), _tree(distributed / t / sub)
+            npz = [k for k in a if k.endswith(".npz")]
+            assert len(npz) == (2 if sub == "recon" else 1)    # points and poses | one grid set
+            for k in npz:
+                assert a[k] == b[k], (t, k)
+
+
+def _descendants(pid):
+    """Process ids below `pid` (the Ray processes this test's cluster started)."""
+    children = {}
+    for d in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            ppid = int(open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _cmdline(pid):
+    try:
+        return open(f"/proc/{pid}/cmdline").read()
+    except OSError:
+        return ""
+
+
+def test_a_worker_killed_mid_traversal_is_retried_and_nothing_is_lost(cluster, reference, tmp_path, capsys):
+    out = tmp_path / "data"
+    killed = {}
+
+    def kill_one_busy_worker():
+        deadline = time.time() + 120
+        while time.time() < deadline and not killed:
+            partial = [j for j in out.glob(f"*/{JOURNAL}") if 5 <= len(j.read_text().splitlines()) < 25]
+            busy = [p for p in _descendants(os.getpid()) if _cmdline(p).startswith("ray::_ray_job")]
+            if partial and busy:
+                os.kill(busy[0], signal.SIGKILL)
+                killed.update(pid=busy[0], frames=len(partial[0].read_text().splitlines()))
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_one_busy_worker)
+    killer.start()
+    try:
+        assert cli([*GEN, "--out", str(out), "--ray", "auto"]) == 0
+    finally:
+        killer.join()
+    assert killed, "no worker was caught mid-traversal"
+    assert "(resumed at frame" in capsys.readouterr().err   # the retry went on from the journal
+    _assert_same(reference, out)           # every frame once: none lost, none duplicated
+
+
+def test_a_failing_job_reports_its_own_error(cluster, reference, tmp_path, capsys):
+    data = tmp_path / "data"
+    shutil.copytree(reference, data)
+    travs = sorted(p for p in data.iterdir() if p.is_dir())
+    bad = travs[0] / "stereo" / "left"
+    for p in sorted(bad.iterdir())[2:4]:
+        p.write_bytes(b"not a png")
+    assert cli(["reconstruct", str(data), "--ray", "auto", "--frames", "6", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "error" in err and "RayTaskError" not in err
+    assert (travs[1] / "recon" / "stereo-dso" / "report.json").is_file()
+    assert not (travs[0] / "recon" / "stereo-dso" / "report.json").exists()
+
+
+def test_ray_without_ray_says_how_to_install(monkeypatch, tmp_path, capsys):
+    import sys
+    monkeypatch.setitem(sys.modules, "ray", None)       # as if the extra were not installed
+    assert cli([*GEN, "--out", str(tmp_path / "d"), "--ray", "auto"]) == 2
+    assert "pip install 'structvpr[distributed]'" in capsys.readouterr().err
