@@ -166,3 +166,36 @@ def pr_curve(distances, should_match, should_not_match):
     increasing, for plotting (the corners of the step curve whose area is the AP)."""
     thr, _, precision, recall = _pr_points(distances, should_match, should_not_match)
     return precision, recall, thr
+
+
+def best_match_pr(distances, positives):
+    """VPR-Bench's precision-recall (`performance_comparison.py`): one sample per query, its
+    best (nearest) database entry; label = that entry is a true match, score = minus its
+    distance. Queries without a true match count (always as wrong matches); a query whose row
+    is all +inf is never matched. Returns (precision, recall, thresholds) as sklearn's
+    precision_recall_curve gives them (recall decreasing to the final point P=1, R=0; the
+    thresholds are distances, the loosest first); recall's denominator is the number of queries whose best match is right.
+    Raises NoTrueMatches when no query's best match is right (recall undefined)."""
+    d, pos = _check_matrix(distances, ("positives", positives))
+    best = np.argmin(d, axis=1)                  # ties: the smallest index, as np.argmax in VPR-Bench
+    dist = d[np.arange(len(d)), best]
+    keep = np.isfinite(dist)
+    label, dist = pos[np.arange(len(d)), best][keep], dist[keep]
+    if not label.any():
+        raise NoTrueMatches("no query's best match is a true match")
+    order = np.argsort(dist, kind="stable")
+    dist, label = dist[order], label[order]
+    last = np.r_[np.flatnonzero(np.diff(dist)), len(dist) - 1]     # tied distances: one threshold
+    tp = np.cumsum(label)[last]
+    fp = (last + 1) - tp
+    precision, recall = tp / (tp + fp), tp / tp[-1]
+    # as sklearn >= 1.x: every threshold, the loosest first, then the point (P=1, R=0)
+    return np.r_[precision[::-1], 1.0], np.r_[recall[::-1], 0.0], dist[last][::-1]
+
+
+def best_match_ap(distances, positives):
+    """VPR-Bench's AUC-PR: sklearn.metrics.auc(recall, precision) (the trapezoid) of
+    best_match_pr. Not sklearn's average_precision_score (the step sum `average_precision`
+    uses): on the same scores the two can differ widely."""
+    precision, recall, _ = best_match_pr(distances, positives)
+    return float(-np.trapezoid(precision, recall))

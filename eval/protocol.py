@@ -47,6 +47,13 @@ class EvalConfig:
     timing_repeats: int = 3
     describe_batch: int = 16
     precision: str = "auto"            # auto | fp32 | bf16 for our networks and the CNN baselines
+    # an image set in the VPR-Bench layout instead of `data` (eval.images, eval.vprbench)
+    images: str = ""                   # DATASET with query/, ref/, ground_truth_new.npy
+    fit: str = ""                      # NetVLAD / DenseVLAD fitting images: "" = the set's own
+    #                                    reference images; or a VPR-Bench set or traversal dataset
+    fit_images: int = 300              # at most this many fitting images
+    sequence: str = "auto"             # are query and ref sets sequences (SeqSLAM)? auto | yes | no
+    study: str = ""                    # "" | "sim-to-real" (eval.study; runs given as ROLE=RUN)
 
 
 PRESETS = Path(__file__).parent / "presets"
@@ -325,8 +332,13 @@ def evaluate_main(config, log=print):
         config = from_dict(EvalConfig, config, "evaluate")
     elif not isinstance(config, EvalConfig):
         config = load_config(config)
+    if config.images:
+        if config.data:
+            raise ConfigError("evaluate: give data (traversals) or images (a VPR-Bench set), not both")
+        from .images import evaluate_images
+        return evaluate_images(config, log)
     if not config.data or not config.out:
-        raise ConfigError("evaluate: data and out are required")
+        raise ConfigError("evaluate: data (or images) and out are required")
     config.recall_ns = sorted(set(config.recall_ns) | {1})     # Recall@1 is the paper's headline
     t_start = time.perf_counter()
     runs = find_runs(config.runs)

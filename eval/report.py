@@ -227,3 +227,127 @@ def _plot_retrieval(config, curves, names, pairs, traversals, path):
     _save(fig, path)
     plt.close(fig)
     return True
+
+
+IMAGE_NOTES = """\
+Definitions (VPR-Bench's, `performance_comparison.py`). Recall@N: a query is correct when one
+of its N nearest references is in its ground-truth list; queries without a true match (an
+empty list or [-1]) are left out. AP: one sample per query, its best (nearest) reference,
+labelled true when that reference is in the query's list (queries without a true match are
+always false), scored by its distance; precision-recall over the thresholds (recall's
+denominator: the queries whose best match is true) and AP = the area under it by the
+trapezoid, as VPR-Bench's `auc(recall, precision)`. This is not the traversal protocol's
+exhaustive-pairs AP (sklearn's step sum): the two definitions can differ by up to a factor of 2
+on the same scores. Distances: L1 for our descriptors, L2 for NetVLAD and DenseVLAD, each
+sequence method its own score. Encoding: milliseconds per image for the descriptor (or the
+sequence method's features), image decoding not included.
+"""
+
+
+def write_images(config, metrics, curves, image_set, log=print):
+    """REPORT/report.md, metrics.json and figures/ of an image-set evaluation (eval.images)."""
+    from . import study as study_mod
+    out = Path(config.out)
+    figs = out / "figures"
+    (figs / "pr").mkdir(parents=True, exist_ok=True)
+    methods = metrics["methods"]
+    seq = metrics["sequence"]
+    md = ["# Place recognition evaluation on an image set\n",
+          f"Image set `{metrics['images']}` (VPR-Bench layout): {metrics['queries']} queries, "
+          f"{metrics['queries_with_match']} of them with a true match, {metrics['references']} "
+          f"references. Sequences (SeqSLAM): {'yes' if seq['used'] else 'no'} ({seq['setting']}"
+          + (f"; detected from the ground truth: {'yes' if seq['detected'] else 'no'}" if seq["setting"] == "auto" else "")
+          + f"). Evaluation took {metrics['seconds']:.0f} s.\n",
+          IMAGE_NOTES]
+    fitted = {m["meta"].get("fitted_on") for m in methods.values() if m["meta"].get("fitted_on")}
+    if fitted:
+        md.append(f"NetVLAD and DenseVLAD were fitted on {fitted.pop()}"
+                  + (": the references are seen, not their labels; pass `--fit` another set or "
+                     "traversals to keep the evaluated set out of fitting." if not config.fit else ".")
+                  + " Without a user-supplied checkpoint (`netvlad.weights`) NetVLAD's VGG16 starts "
+                    "from a random initialisation.\n")
+    ours = [m for m in methods.values() if m["kind"] == "ours" and "image_size" in m["meta"]]
+    if ours:
+        md.append("Our runs see each image resized to the size the run was trained on ("
+                  + ", ".join(sorted({"x".join(map(str, m["meta"]["image_size"])) for m in ours}))
+                  + "), without a hood crop; grey images repeated to three channels.\n")
+
+    md.append("## Results\n")
+    rows = []
+    for name, m in methods.items():
+        if m["status"] != "ok":
+            rows.append([name, m["metric"], "-", "-", "-", "-", "-", m["status"]])
+            continue
+        rows.append([name, m["metric"], _pct(m["recall@1"]), _pct(m["recall@5"]), _pct(m["recall@10"]),
+                     _num(m["ap"]), "-" if m["encode_ms"] is None else f"{m['encode_ms']:.1f}",
+                     m["meta"].get("descriptor") or ""])
+    md.append(_table(["method", "distance", "R@1 %", "R@5 %", "R@10 %", "AP", "ms / image", "note"], rows))
+    chosen = [[n, m["meta"]["precision"]["precision"], m["meta"]["precision"]["reason"]]
+              for n, m in methods.items() if "precision" in m["meta"]]
+    if chosen:
+        md.append(f"Precision ({config.precision} asked for):\n\n" + _table(["method", "precision", "why"], chosen))
+    if "study" in metrics:
+        md.append(study_mod.markdown(metrics["study"], _table))
+
+    names = list(methods)
+    md.append("## Precision-recall curves\n")
+    if _plot_pr_lines(curves, names, figs / "pr" / "query__ref.png", image_set.name):
+        md.append("![PR](figures/pr/query__ref.png)\n")
+    else:
+        md.append("No method has a query whose best match is right.\n")
+    if _plot_image_retrieval(config, curves, names, image_set, figs / "retrieval.png"):
+        md.append("## Retrieved places\n")
+        md.append("Queries (left column) and the best reference of each method: green = in the "
+                  "query's ground truth, red = wrong.\n\n![retrieval](figures/retrieval.png)\n")
+    write_text(out / "report.md", "\n".join(md))
+    with atomic_path(out / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(metrics, indent=1, default=_json_default) + "\n")
+    log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and figures/")
+
+
+def _plot_pr_lines(curves, names, path, title):
+    """Precision against recall joined by straight lines: the curve whose trapezoid area is
+    VPR-Bench's AP."""
+    have = [n for n in names if (n, "query", "ref") in curves]
+    if not have:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for n in have:
+        p, r = curves[(n, "query", "ref")]
+        ax.plot(r, p, label=n)
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def _plot_image_retrieval(config, curves, names, image_set, path):
+    have = [n for n in names if ("top1", n) in curves]
+    queries = np.flatnonzero(image_set.has_match)
+    if not have or config.figure_queries <= 0 or not len(queries):
+        return False
+    plt = _plt()
+    rows = queries[np.unique(np.linspace(0, len(queries) - 1, config.figure_queries).astype(int))]
+    fig, axes = plt.subplots(len(rows), 1 + len(have), figsize=(2.2 * (1 + len(have)), 1.8 * len(rows)),
+                             squeeze=False)
+    for i, q in enumerate(rows):
+        axes[i, 0].imshow(image_set.query_image(int(q)))
+        axes[i, 0].set_title(f"query {q}", fontsize=6)
+        for j, n in enumerate(have, 1):
+            r = int(curves[("top1", n)][q])
+            ok = bool(image_set.positives[q, r])
+            ax = axes[i, j]
+            ax.imshow(image_set.ref_image(r))
+            for side in ax.spines.values():
+                side.set(color="green" if ok else "red", linewidth=4)
+            ax.set_title(f"{n}: ref {r}", fontsize=6, color="green" if ok else "red")
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True

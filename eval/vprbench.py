@@ -1,0 +1,137 @@
+"""Image sets in the VPR-Bench layout (Zaffar et al., IJCV 2021): the format most public
+place-recognition test sets are distributed in (Nordland, GardensPoint, Corridor, Pittsburgh,
+Tokyo 24/7, ...).
+
+    DATASET/query/*              query images (jpg or png, any size, colour or grey)
+    DATASET/ref/*                reference (database) images
+    DATASET/ground_truth_new.npy object array of rows [query_index, [reference indices]]
+
+Files are taken in name order, which is their index order. A row whose list is empty or [-1]
+(or a query without a row) has no true match: it is left out of Recall@N but counts in the
+precision-recall curve (VPR-Bench's convention).
+
+    s = eval.vprbench.open_image_set("DATASET")
+    s.query_image(0), s.ref_image(3)    # H x W x 3 uint8 RGB (grey repeated to three channels)
+    s.positives                         # (queries x references) bool: the ground truth
+    eval.vprbench.write_image_set(root, queries, refs, ground_truth)   # the same layout, written
+"""
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from structvpr.errors import DataError
+
+EXTENSIONS = (".jpg", ".jpeg", ".png")
+GROUND_TRUTH = "ground_truth_new.npy"
+
+
+@dataclass
+class ImageSet:
+    root: Path
+    query_paths: list[Path]
+    ref_paths: list[Path]
+    positives: np.ndarray          # (Q x R) bool
+    rows: int                      # ground-truth rows in the file
+
+    @property
+    def name(self):
+        return self.root.name
+
+    @property
+    def has_match(self):
+        """(Q,) bool: queries with at least one true reference."""
+        return self.positives.any(1)
+
+    def query_image(self, i):
+        return read_image(self.query_paths[i])
+
+    def ref_image(self, i):
+        return read_image(self.ref_paths[i])
+
+    def images(self, which, indices=None):
+        """Iterator over the images of "query" or "ref" (all, or those at `indices`)."""
+        paths = self.query_paths if which == "query" else self.ref_paths
+        for i in (range(len(paths)) if indices is None else indices):
+            yield read_image(paths[int(i)])
+
+
+def read_image(path):
+    """H x W x 3 uint8 RGB of a jpg / png file (grey repeated to three channels, alpha dropped,
+    16-bit scaled to 8); DataError for a file that cannot be decoded."""
+    data = np.fromfile(str(path), np.uint8) if Path(path).is_file() else None
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data is not None and data.size else None
+    if img is None:
+        raise DataError(path, "unreadable image (not a decodable jpg or png)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _listing(folder):
+    if not folder.is_dir():
+        raise DataError(folder, f"missing folder: a VPR-Bench dataset has {folder.name}/ with its images")
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in EXTENSIONS)
+    if not files:
+        raise DataError(folder, f"no {'/'.join(e[1:] for e in EXTENSIONS)} images")
+    return files
+
+
+def _ground_truth(path, n_query, n_ref):
+    if not path.is_file():
+        raise DataError(path, "missing ground truth (rows [query_index, [reference indices]])")
+    try:
+        gt = np.load(path, allow_pickle=True)
+    except Exception as e:      # numpy raises several kinds for a damaged file
+        raise DataError(path, f"unreadable ground truth: {e}") from None
+    positives = np.zeros((n_query, n_ref), bool)
+    seen = set()
+    for k, row in enumerate(gt):
+        try:
+            q, refs = row[0], row[1]
+            q = int(q)
+            refs = np.atleast_1d(np.asarray(refs, dtype=np.int64)).ravel()
+        except (TypeError, ValueError, IndexError):
+            raise DataError(path, f"row {k} is not [query_index, [reference indices]]: {row!r}") from None
+        if not 0 <= q < n_query:
+            raise DataError(path, f"row {k} names query {q}, but query/ has {n_query} images "
+                                  f"(indices 0..{n_query - 1})")
+        if q in seen:
+            raise DataError(path, f"row {k}: query {q} has a second row")
+        seen.add(q)
+        if refs.size == 1 and refs[0] == -1:
+            continue                              # VPR-Bench's "no true match"
+        bad = refs[(refs < 0) | (refs >= n_ref)]
+        if bad.size:
+            raise DataError(path, f"row {k} (query {q}) names reference {int(bad[0])}, but ref/ has "
+                                  f"{n_ref} images (indices 0..{n_ref - 1})")
+        positives[q, refs] = True
+    return positives, len(gt)
+
+
+def open_image_set(root):
+    """The ImageSet at `root` (checked: folders, ground truth indices; images are read lazily,
+    each one checked when it is read)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(root, "image set folder not found")
+    queries, refs = _listing(root / "query"), _listing(root / "ref")
+    positives, rows = _ground_truth(root / GROUND_TRUTH, len(queries), len(refs))
+    return ImageSet(root, queries, refs, positives, rows)
+
+
+def write_image_set(root, queries, refs, ground_truth, ext="png"):
+    """Writes RGB (or grey) uint8 images and the ground truth (per query: a list of reference
+    indices, empty for none) in the VPR-Bench layout; returns open_image_set(root)."""
+    root = Path(root)
+    for name, images in (("query", queries), ("ref", refs)):
+        (root / name).mkdir(parents=True, exist_ok=True)
+        for i, im in enumerate(images):
+            im = np.asarray(im)
+            im = im if im.ndim == 2 else cv2.cvtColor(im, cv2.COLOR_RGB2BGR)
+            if not cv2.imwrite(str(root / name / f"image{i:05d}.{ext}"), im):
+                raise DataError(root / name, f"could not write image {i}")
+    gt = np.empty((len(ground_truth), 2), dtype=object)
+    for q, r in enumerate(ground_truth):
+        gt[q, 0], gt[q, 1] = q, [int(x) for x in r]
+    np.save(root / GROUND_TRUTH, gt, allow_pickle=True)
+    return open_image_set(root)
