@@ -341,13 +341,26 @@ def evaluate_main(config, log=print):
         raise ConfigError("evaluate: data (or images) and out are required")
     config.recall_ns = sorted(set(config.recall_ns) | {1})     # Recall@1 is the paper's headline
     t_start = time.perf_counter()
-    runs = find_runs(config.runs)
+    from . import study as study_mod
+    roles = {}
+    runs = []
+    for role, path in study_mod.parse_runs(config.runs):     # RUN or ROLE=RUN
+        for r in find_runs([path]):
+            runs.append(r)
+            roles[r] = role
+    study_mod.check(config.study, list(roles.values()))
     traversals = open_dataset(config.data, config.models or None)
     if not traversals:
         raise DataError(config.data, "no traversals in the dataset")
-    if runs:
-        split, split_path = read_split(runs[0]), runs[0] / "split.json"
-        for r in runs[1:]:
+    if config.study:
+        runs += study_random_init_runs(runs, roles, Path(config.out) / "random-init", log)
+    # The split of the runs that were trained on this dataset; runs trained elsewhere (a
+    # sim-trained run evaluated on real traversals) take the test frames from those runs or,
+    # when none was, from the dataset's own split.
+    local = [r for r in runs if any(t.name in read_split(r) for t in traversals)]
+    if local:
+        split, split_path = read_split(local[0]), local[0] / "split.json"
+        for r in local[1:]:
             other = read_split(r)
             if any(t.name in split and t.name in other and
                    not np.array_equal(split[t.name][1] == config.part, other[t.name][1] == config.part)
@@ -373,7 +386,12 @@ def evaluate_main(config, log=print):
     frames_of = {t.name: f for t, f in zip(traversals, test)}
     log(f"{len(names)} {config.part} traversals, {len(pairs)} pairs")
 
-    sources = [s for r in runs for s in run_sources(r, traversals, config, log)]
+    sources = []
+    for r in runs:
+        for src in run_sources(r, traversals, config, log):
+            if roles.get(r) and src.meta["stage"] is None:      # the study's row of this run
+                src.meta["role"], src.name = roles[r], roles[r]
+            sources.append(src)
     sources += baseline_sources(config, traversals, train, test, log)
     if not sources:
         raise ConfigError("evaluate: nothing to evaluate (no run and no baseline)")
@@ -414,9 +432,61 @@ def evaluate_main(config, log=print):
     metrics["grid_study"] = grid_study(results)
     metrics["dim_study"] = dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log)
     metrics["timings"] = timing.timings(config, runs, sources, traversals, frames_of, log)
+    if config.study:
+        metrics["study"] = study_mod.summarise(_study_rows(results, runs))
     metrics["seconds"] = time.perf_counter() - t_start
     report.write(config, metrics, curves, by_name, log)
     return metrics
+
+
+def study_random_init_runs(runs, roles, folder, log=print):
+    """For the sim-to-real study: a run folder per `sim` run holding that network at the
+    weights its training started from (eval.study.random_init_model from the final model's
+    model_kwargs and the run's seed; config.toml unstaged, split.json copied), role
+    random-init. Descriptors are computed into it like for any run."""
+    import dataclasses
+    import shutil
+
+    from learning import checkpoint
+    from learning.config import load_config as load_train_config
+    from structvpr.config import dumps_toml
+    from structvpr.files import write_text
+
+    from . import study as study_mod
+    out = []
+    for r in [r for r in runs if roles.get(r) == "sim"]:
+        cfg = load_train_config(r / "config.toml")
+        ck = checkpoint.load(r / "model.pt")
+        target = folder / r.name
+        init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
+        state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state")},
+                 "model": init.state_dict(), "random_init_of": str(r)}
+        if not (target / "model.pt").is_file() or \
+                checkpoint.load(target / "model.pt").get("random_init_of") != str(r):
+            shutil.rmtree(target / "descriptors", ignore_errors=True)
+            checkpoint.save(target / "model.pt", state)
+        write_text(target / "config.toml", dumps_toml(dataclasses.asdict(dataclasses.replace(cfg, staged=False))))
+        shutil.copyfile(r / "split.json", target / "split.json")
+        roles[target] = "random-init"
+        log(f"random-init: {target} (the initial weights of {r}, seed {cfg.seed})")
+        out.append(target)
+    return out
+
+
+def _study_rows(results, runs):
+    from learning.config import load_config as load_train_config
+    seeds = {str(r): load_train_config(r / "config.toml").seed for r in runs}
+    rows = []
+    for name, res in results.items():
+        m = res["mean"]
+        r1, ap = m.get("recall", {}).get("1"), m.get("ap")
+        role = res["meta"].get("role")
+        if res["kind"] == "ours" and role:
+            rows.append({"role": role, "name": name, "seed": seeds.get(res["meta"]["run"]),
+                         "recall@1": r1, "ap": ap})
+        elif res["kind"] != "ours":
+            rows.append({"role": name, "name": name, "recall@1": r1, "ap": ap, "deterministic": True})
+    return rows
 
 
 _ORDER = ["concat", "weighted", "linear", "mlp", "appearance", "structure",

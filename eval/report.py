@@ -80,6 +80,10 @@ def write(config, metrics, curves, traversals, log=print):
             rows.append([f"{q} x {db}"] + [_cell(methods[n]["pairs"][k], what) for n in names])
         md.append(_table(["query x database", *names], rows))
 
+    if "study" in metrics:
+        from . import study as study_mod
+        md.append(study_mod.markdown(metrics["study"], _table))
+
     md.append("## Grid kind and depth (structure-only descriptors, Table II)\n")
     gs = metrics["grid_study"]
     if gs:

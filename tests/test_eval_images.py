@@ -63,11 +63,11 @@ def _train(data, run, seed, traversals, iterations=6):
 
 @pytest.fixture(scope="module")
 def runs(tiny_dataset, tmp_path_factory):
-    """Two seeds trained on autumn + summer, one on night + summer (another condition mix)."""
+    """Two seeds trained on autumn + summer, one on autumn + night (another condition mix)."""
     root = tmp_path_factory.mktemp("runs")
     names = [t.name for t in open_dataset(tiny_dataset)]          # autumn, night, summer
     sim = [_train(tiny_dataset, root / f"sim-s{s}", s, [names[0], names[2]]) for s in (0, 1)]
-    other = _train(tiny_dataset, root / "other-mix", 0, [names[1], names[2]])
+    other = _train(tiny_dataset, root / "other-mix", 0, [names[0], names[1]])
     return sim, other
 
 
@@ -242,3 +242,25 @@ def test_cli_baselines_only_and_a_baseline_that_cannot_run(image_set, tmp_path, 
     assert "sim=RUN" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli(["evaluate", "--images", str(image_set), "--data", "x", "--out", str(out)])
+
+
+def test_study_on_traversals(tiny_dataset, runs, tmp_path):
+    """The same study through the traversal protocol (the path real RobotCar traversals take
+    with --models): random-init run folders beside the report, roles in the averages table."""
+    from eval.protocol import evaluate_main
+    sim, other = runs
+    out = tmp_path / "rep"
+    m = evaluate_main({"data": str(tiny_dataset), "out": str(out), "study": "sim-to-real",
+                       "runs": [f"sim={sim[0]}", f"sim={sim[1]}", f"other-mix={other}"], "baselines": [],
+                       "precision": "fp32", "timing_repeats": 1, "dims": [8]}, **QUIET)
+    assert set(m["methods"]) == {"sim [sim-s0]", "sim [sim-s1]", "random-init [sim-s0]",
+                                 "random-init [sim-s1]", "other-mix"}
+    assert (out / "random-init" / "sim-s0" / "model.pt").is_file()
+    st = m["study"]
+    assert st["roles"]["sim"]["n"] == st["roles"]["random-init"]["n"] == 2
+    assert st["roles"]["random-init"]["seeds"] == [0, 1]
+    assert [c["role"] for c in st["against_sim"]] == ["random-init", "other-mix"]
+    assert "Sim-to-real study" in (out / "report.md").read_text()
+    with pytest.raises(ConfigError, match="give every run a role"):
+        evaluate_main({"data": str(tiny_dataset), "out": str(out), "study": "sim-to-real",
+                       "runs": [f"sim={sim[0]}", str(other)], "baselines": []}, **QUIET)
