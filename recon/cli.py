@@ -40,7 +40,8 @@ def register(sub):
     p.add_argument("--dso-binary", help="dso-external: the executable (default $DSO_BINARY)")
     p.add_argument("--model", help="colmap-import: folder of a COLMAP model (cameras, images, points3D "
                                    ".bin or .txt) whose images are named <timestamp>.png as in stereo/left "
-                                   "or <frame>.png; brought into the traversal's frame by a Sim(3)")
+                                   "or <frame>.png; brought into the traversal's frame by a Sim(3) (--overwrite after "
+                                   "changing the model)")
     p.add_argument("--overwrite", action="store_true", default=None, help="redo a finished reconstruction")
     p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
     p.set_defaults(func=_reconstruct)

@@ -25,13 +25,13 @@ import numpy as np
 
 from simworld.frames import US_PER_S, invert_se3, so3_to_quaternion
 from simworld.traversal import Traversal
-from structvpr.errors import ConfigError, DataError
+from structvpr.errors import ConfigError
 from structvpr.files import write_bytes, write_text
 
 from .cloud import Reconstruction
 from .grids import GridSpec, load_grids, submap_windows
-from .gt import gt_reconstruction
 from .reconstruct import output_dir
+from .submaps import load_source
 from .voxelize import DEFAULT_BOX, to_box_frame, voxel_centres
 
 FORMATS = {"points": ("ply",), "trajectory": ("tum", "kitti"), "model": ("bin", "txt"), "grids": ("ply",)}
@@ -80,17 +80,6 @@ def main(config):
             paths = [write_colmap_model(t, rec, out, binary=fmt == "bin", log=log)]
     log(f"export {config.what}: wrote {', '.join(map(str, paths))} in {time.perf_counter() - start:.2f} s")
     return paths
-
-
-def load_source(t, source):
-    """The Reconstruction of a backend, or the simulator's ground-truth structure ("gt")."""
-    if source == "gt":
-        return gt_reconstruction(t)
-    rec = Reconstruction.load(output_dir(t.path, source))
-    if len(rec.timestamps) > len(t) or (rec.timestamps != t.timestamps[:len(rec.timestamps)]).any():
-        raise DataError(output_dir(t.path, source) / "poses.npz",
-                        "frame timestamps differ from the traversal's; reconstruct it again")
-    return rec
 
 
 def project(K, pose, xyz):

@@ -57,13 +57,7 @@ def main(config):
     if path.exists() and not config.overwrite and path.stat().st_mtime >= source_file.stat().st_mtime:
         log(f"{path}: up to date (overwrite=True to redo)")
         return path
-    if config.source == "gt":
-        rec = gt_reconstruction(t, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
-    else:
-        rec = Reconstruction.load(output_dir(t.path, config.source))
-        if len(rec.timestamps) > len(t) or (rec.timestamps != t.timestamps[:len(rec.timestamps)]).any():
-            raise DataError(output_dir(t.path, config.source) / "poses.npz",
-                            "frame timestamps differ from the traversal's; reconstruct it again")
+    rec = load_source(t, config.source, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
     offsets, index, value, empty = build_grids(rec, spec)
     save_grids(path, spec, rec.timestamps, offsets, index, value, empty)
     n = len(empty)
@@ -77,3 +71,15 @@ def main(config):
         png = save_submaps_png(t, load_grids(t.path, spec), path.with_suffix(".png"))
         log(f"wrote {png}")
     return path
+
+
+def load_source(t, source, **gt_options):
+    """The finished Reconstruction of backend `source` of traversal `t`, or for "gt" the
+    simulator's ground-truth structure (recon.gt.gt_reconstruction with `gt_options`)."""
+    if source == "gt":
+        return gt_reconstruction(t, **gt_options)
+    rec = Reconstruction.load(output_dir(t.path, source))
+    if len(rec.timestamps) > len(t) or (rec.timestamps != t.timestamps[:len(rec.timestamps)]).any():
+        raise DataError(output_dir(t.path, source) / "poses.npz",
+                        "frame timestamps differ from the traversal's; reconstruct it again")
+    return rec

@@ -83,6 +83,10 @@ def test_points_ply_round_trip(summer):
     index, _ = voxelize_sparse(sxyz, rec.poses[8], "bo")
     assert np.array_equal(index, grids.sparse(8)[0])
 
+    # the simulator's ground-truth structure, for comparison
+    (gt,) = _export(path, source="gt")
+    assert np.array_equal(_ply(gt)[0], gt_reconstruction(t).xyz)
+
 
 def test_trajectories_read_by_evo(summer):
     path, report, rec = summer
@@ -250,3 +254,8 @@ def test_colmap_import_refuses_a_model_of_other_images(tiny_dataset, tmp_path, c
         report = reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import",
                                                     model=str(mixed), frames=N, quiet=True))
     assert report["alignment"]["unmatched_images"] == 4 and report["tracked_frames"] == 8
+    # two images of one frame
+    twice, _ = make_model(t, N, tmp_path / "twice", lambda i: f"{t.timestamps[i]}.png" if i else "000001.png")
+    with pytest.raises(DataError, match=r"images '.*\.png' and '.*\.png' both name frame 1"):
+        reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import", model=str(twice),
+                                           frames=N, quiet=True))
