@@ -6,7 +6,8 @@ Tokyo 24/7, ...).
     DATASET/ref/*                reference (database) images
     DATASET/ground_truth_new.npy object array of rows [query_index, [reference indices]]
 
-Files are taken in name order, which is their index order. A row whose list is empty or [-1]
+Files are taken in name order, which is their index order (numbers in names compared as
+numbers: 2.jpg before 10.jpg). A row whose list is empty or [-1]
 (or a query without a row) has no true match: it is left out of Recall@N but counts in the
 precision-recall curve (VPR-Bench's convention).
 
@@ -15,6 +16,7 @@ precision-recall curve (VPR-Bench's convention).
     s.positives                         # (queries x references) bool: the ground truth
     eval.vprbench.write_image_set(root, queries, refs, ground_truth)   # the same layout, written
 """
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,10 +69,18 @@ def read_image(path):
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def name_order(path):
+    """Sort key: the file name with its numbers compared as numbers (image2.jpg before
+    image10.jpg; zero-padded names keep their plain order)."""
+    return [(0, int(part), part) if part.isdigit() else (1, 0, part)
+            for part in re.split(r"(\d+)", Path(path).name) if part]
+
+
 def _listing(folder):
     if not folder.is_dir():
         raise DataError(folder, f"missing folder: a VPR-Bench dataset has {folder.name}/ with its images")
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in EXTENSIONS)
+    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in EXTENSIONS),
+                   key=name_order)
     if not files:
         raise DataError(folder, f"no {'/'.join(e[1:] for e in EXTENSIONS)} images")
     return files

@@ -264,3 +264,18 @@ def test_study_on_traversals(tiny_dataset, runs, tmp_path):
     with pytest.raises(ConfigError, match="give every run a role"):
         evaluate_main({"data": str(tiny_dataset), "out": str(out), "study": "sim-to-real",
                        "runs": [f"sim={sim[0]}", str(other)], "baselines": []}, **QUIET)
+
+
+def test_name_order_and_grey_png(tmp_path):
+    """Numbers in file names compare as numbers; a grey png is read as three equal channels."""
+    root = tmp_path / "set"
+    for sub in ("query", "ref"):
+        (root / sub).mkdir(parents=True)
+        for i in (10, 2, 1):
+            cv2.imwrite(str(root / sub / f"{i}.png"), np.full((8, 8), 10 * i, np.uint8))
+    np.save(root / "ground_truth_new.npy", np.array([[0, [0]], [1, []], [2, [2, 1]]], dtype=object),
+            allow_pickle=True)
+    s = open_image_set(root)
+    assert [p.name for p in s.query_paths] == ["1.png", "2.png", "10.png"]
+    assert s.query_image(2).shape == (8, 8, 3) and (s.query_image(2) == 100).all()
+    assert s.positives.tolist() == [[True, False, False], [False, False, False], [False, True, True]]
