@@ -139,8 +139,9 @@ def export_points(t, rec, config, log):
         keep = np.zeros(len(xyz), bool)
         if window is not None and rec.valid[config.frame]:
             keep = (keyframe >= window[0]) & (keyframe <= window[1])
+            half = np.asarray(config.box) / 2  # [-half, half), as recon.voxelize bins them
             local = to_box_frame(xyz[keep], rec.poses[config.frame])
-            keep[keep] = np.all(np.abs(local) < np.asarray(config.box) / 2, axis=1)
+            keep[keep] = np.all((local >= -half) & (local < half), axis=1)
         else:
             log(f"export: frame {config.frame} has no submap (before the first keyframe or not tracked)")
         xyz, keyframe = xyz[keep], keyframe[keep]
