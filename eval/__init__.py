@@ -5,7 +5,12 @@
     eval.load_config(path_or_preset=None, overrides=None) -> EvalConfig; presets in eval/presets/
         ("cpu-small": every baseline, small enough for 2 CPU cores on a tiny dataset); the
         defaults are the paper's settings.
-    eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest
+        config.images instead of config.data: an image set in the VPR-Bench layout (eval.images)
+    eval.vprbench.open_image_set(path) -> ImageSet (query/, ref/, ground_truth_new.npy);
+        write_image_set(root, queries, refs, ground_truth)
+    eval.study: the sim-to-real study (runs by role, ROLE=RUN; random-init rows; spread over seeds)
+    eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest,
+        best_match_pr / best_match_ap (VPR-Bench's PR and AUC of each query's best match)
     eval.baselines.get(name, **params): netvlad | densevlad | seqslam | mpf, each with
         fit(train_images, poses=None) and distances(query_images, database_images)
 """

@@ -219,8 +219,8 @@ def baseline_rows(config, images, sequence, log=print):
                 if not fit:
                     fit.append(_fit_images(config, images, log))
                 ims, poses, what = fit[0]
-                b.fit(ims, poses)
                 row["meta"]["fitted_on"] = what
+                b.fit(ims, poses)
                 log(f"{label}: fitted on {what} in {time.perf_counter() - t0:.0f} s")
                 q, r, ms = _encode(images, config, b.descriptors, np.concatenate)
                 row["distances"] = pairwise_distances(q, r, b.metric)

@@ -279,3 +279,15 @@ def test_name_order_and_grey_png(tmp_path):
     assert [p.name for p in s.query_paths] == ["1.png", "2.png", "10.png"]
     assert s.query_image(2).shape == (8, 8, 3) and (s.query_image(2) == 100).all()
     assert s.positives.tolist() == [[True, False, False], [False, False, False], [False, True, True]]
+
+
+def test_fit_on_another_set_or_on_traversals(image_set, tiny_dataset, tmp_path):
+    base = {"images": str(image_set), "baselines": ["densevlad", "netvlad"], **BASELINES,
+            "precision": "fp32", "figure_queries": 0, "fit_images": 21}
+    base["netvlad"] = {**BASELINES["netvlad"], "iterations": 1, "batch_size": 2, "num_negatives": 2}
+    m = evaluate_images({**base, "out": str(tmp_path / "a"), "fit": str(image_set)}, **QUIET)
+    assert m["methods"]["DenseVLAD"]["meta"]["fitted_on"] == f"21 reference images of {image_set}"
+    m = evaluate_images({**base, "out": str(tmp_path / "b"), "fit": str(tiny_dataset)}, **QUIET)
+    assert m["methods"]["NetVLAD"]["meta"]["fitted_on"].startswith("21 frames of 3 traversal(s)")
+    assert m["methods"]["NetVLAD"]["status"] == "ok" and m["methods"]["DenseVLAD"]["recall@5"] > 0.5
+    assert "fitted on 21 frames of 3 traversal(s)" in (tmp_path / "b" / "report.md").read_text()
