@@ -114,20 +114,15 @@ def _describe(model, ck, images, config, precision_meta):
                                                           batch).as_dict()
     fn = descriptor_fn(model, device, precision_meta["precision"]["precision"])
     size = tuple(ck["data"]["image_size"])
-    out, seconds, n = {}, 0.0, 0
-    for which in ("query", "ref"):
-        parts = []
-        for chunk in images.chunks(which, batch):
-            t0 = time.perf_counter()
-            x = np.stack([prepare_image(im, 0, size) for im in chunk])
-            x = x[padded(np.arange(len(x)), batch)] if len(x) < batch and len(x) else x
-            parts.append(fn(torch.from_numpy(x), None)[:len(chunk)].numpy())
-            seconds += time.perf_counter() - t0
-            n += len(chunk)
-        out[which] = np.concatenate(parts)
-    if not (np.isfinite(out["query"]).all() and np.isfinite(out["ref"]).all()):
+
+    def encode(chunk):
+        x = np.stack([prepare_image(im, 0, size) for im in chunk])
+        x = x[padded(np.arange(len(x)), batch)] if len(x) < batch else x    # one shape, one kernel build
+        return fn(torch.from_numpy(x), None)[:len(chunk)].numpy()
+    q, r, ms = _encode(images, config, encode, np.concatenate, batch)
+    if not (np.isfinite(q).all() and np.isfinite(r).all()):
         raise EvalError("the model gives non-finite descriptors on these images")
-    return out["query"], out["ref"], 1000.0 * seconds / max(n, 1)
+    return q, r, ms
 
 
 def run_rows(runs, config, log=print):
@@ -238,11 +233,15 @@ def baseline_rows(config, images, sequence, log=print):
     return rows
 
 
-def _encode(images, config, fn, join):
+def _encode(images, config, fn, join, batch=None):
+    """(query, ref, ms per image) of fn over the images in chunks, after one untimed warm-up
+    call (first-call allocations and kernel builds are not encoding time)."""
+    batch = batch or max(16, config.describe_batch)
+    fn(images.get("query", range(1)))
     out, seconds, n = {}, 0.0, 0
     for which in ("query", "ref"):
         parts = []
-        for chunk in images.chunks(which, max(16, config.describe_batch)):
+        for chunk in images.chunks(which, batch):
             t0 = time.perf_counter()
             parts.append(fn(chunk))
             seconds += time.perf_counter() - t0
