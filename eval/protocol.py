@@ -461,10 +461,10 @@ def study_random_init_runs(runs, roles, folder, log=print):
         init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
         state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state")},
                  "model": init.state_dict(), "random_init_of": str(r)}
-        if not (target / "model.pt").is_file() or \
-                checkpoint.load(target / "model.pt").get("random_init_of") != str(r):
-            shutil.rmtree(target / "descriptors", ignore_errors=True)
-            checkpoint.save(target / "model.pt", state)
+        old = (target / "model.pt").read_bytes() if (target / "model.pt").is_file() else None
+        checkpoint.save(target / "model.pt", state)            # same state, same bytes
+        if old != (target / "model.pt").read_bytes():
+            shutil.rmtree(target / "descriptors", ignore_errors=True)   # of another network
         write_text(target / "config.toml", dumps_toml(dataclasses.asdict(dataclasses.replace(cfg, staged=False))))
         shutil.copyfile(r / "split.json", target / "split.json")
         roles[target] = "random-init"
