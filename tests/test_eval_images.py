@@ -291,3 +291,20 @@ def test_fit_on_another_set_or_on_traversals(image_set, tiny_dataset, tmp_path):
     assert m["methods"]["NetVLAD"]["meta"]["fitted_on"].startswith("21 frames of 3 traversal(s)")
     assert m["methods"]["NetVLAD"]["status"] == "ok" and m["methods"]["DenseVLAD"]["recall@5"] > 0.5
     assert "fitted on 21 frames of 3 traversal(s)" in (tmp_path / "b" / "report.md").read_text()
+
+
+def test_appearance_branch_of_composite_and_structure_runs():
+    from eval.images import appearance_model
+    from learning import build_model
+    kwargs = dict(modality="composite", fusion="linear", dim_f=32, c_f=16, depth_s=6)
+    model = random_init_model(kwargs, 3)
+    app, ck = appearance_model(model, {"model_kwargs": kwargs, "data": {"image_size": [32, 24]}})
+    x = torch.rand(2, 3, 24, 32) - 0.5
+    with torch.no_grad():
+        assert torch.equal(app(x, None), model.appearance(x)) and app.dim == 16
+    assert ck["model_kwargs"]["modality"] == "appearance" and ck["grid_shape"] is None
+    # the composite network's appearance branch starts where an appearance-only one does
+    alone = random_init_model(dict(modality="appearance", c_f=16), 3)
+    assert all(torch.equal(a, b) for a, b in zip(alone.appearance.state_dict().values(),
+                                                 model.appearance.state_dict().values()))
+    assert appearance_model(build_model("structure", c_f=16, depth_s=6), {})[0] is None
