@@ -4,5 +4,6 @@ setup:
 	bash scripts/setup.sh
 demo: setup
 	.venv/bin/structvpr demo --out out/demo
-test: setup
+test:
+	bash scripts/setup.sh test
 	.venv/bin/python -m pytest -n 2 tests

@@ -1,5 +1,5 @@
 """DenseVLAD (Torii et al., CVPR 2015 / TPAMI 2018) after the authors' 247code
-(`at_image2densevlad.m`, `relja_computeVLAD.m`, `relja_rootsift.m`; shared/BASELINES.md 2d):
+(`at_image2densevlad.m`, `relja_computeVLAD.m`, `relja_rootsift.m`):
 grey image resized to at most 640 px then halved, dense SIFT at bin sizes 4, 6, 8, 10 px every
 2 px, RootSIFT, hard assignment to a vocabulary of 128 centres (k-means on training
 descriptors, centres L2-normalised), VLAD with intra-normalisation and global L2 (16384-D),

@@ -1,6 +1,6 @@
 """Multi-Process Fusion (Hausler, Jacobson, Milford, RA-L 2019) after the authors' MATLAB
-(`Multi_Process_Fusion_Run.m`, `viterbi_Smart_Dynamic_Features.m`, `findWorstID.m`;
-shared/BASELINES.md 2c). Four image processing methods give one distance per (query, database)
+(`Multi_Process_Fusion_Run.m`, `viterbi_Smart_Dynamic_Features.m`, `findWorstID.m`).
+Four image processing methods give one distance per (query, database)
 pair each: CNN (conv5 maxima over the map and its quadrants, cosine), CNN-Dist (mean distance
 between the positions of each channel's maximum), HOG (cosine) and patch-normalised SAD. Each
 becomes an observation O = (max d - d) / (max d - min d) - eps (O < 0.5 -> eps); per query the

@@ -1,4 +1,4 @@
-"""NetVLAD (Arandjelovic et al., CVPR 2016) as pytorch-NetVlad builds it (shared/BASELINES.md 2e):
+"""NetVLAD (Arandjelovic et al., CVPR 2016) as pytorch-NetVlad builds it:
 VGG16 conv5_3 (no ReLU), NetVLAD layer K = 64 with soft assignment (vlad v1: conv weight
 alpha * c_k / |c_k|, no bias), intra-normalisation and L2; centroids by k-means on training
 conv5 descriptors; triplet training on our training traversals with the project's pairs

@@ -1,6 +1,6 @@
 """SeqSLAM (Milford & Wyeth, ICRA 2012) as OpenSeqSLAM implements it (Suenderhauf 2013,
 `doPreprocessing.m`, `patchNormalize.m`, `doDifferenceMatrix.m`, `doContrastEnhancement.m`,
-`doFindMatches.m`; see shared/BASELINES.md 2b). Stage functions take and return the same
+`doFindMatches.m`). Stage functions take and return the same
 matrices as the MATLAB code: images are columns (column-major `img(:)`), D and DD are
 (reference x query).
 
