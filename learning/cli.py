@@ -7,7 +7,10 @@ def register(sub):
         description="Train the compound descriptor (margin loss, randomized hard mining, staged: "
                     "each branch alone, then the compound network) on the traversals of a "
                     "dataset, split geographically into train / val / test. Writes RUN/model.pt, "
-                    "checkpoints, RUN/split.json, TensorBoard logs and PNG curves.")
+                    "checkpoints, RUN/split.json, TensorBoard logs and PNG curves. Under torchrun "
+                    "(torchrun --nproc_per_node N -m structvpr.cli train ...) the N processes share "
+                    "every batch (DistributedDataParallel: one GPU each, or gloo on the CPU) and "
+                    "rank 0 writes the run.")
     p.add_argument("--data", required=True, help="dataset folder (traversals with voxel grids)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", default="cpu-small",

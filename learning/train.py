@@ -10,9 +10,12 @@ Run folder:
   tb/                       TensorBoard scalars
   model.pt                  the final descriptor: the best of the last stage
 Stages: appearance, structure, composite for a staged composite model; otherwise the one modality.
+Under torchrun the ranks train one model together (learning.distributed); rank 0 writes the run.
 """
 import dataclasses
 import json
+import math
+import os
 import time
 from pathlib import Path
 
@@ -25,6 +28,7 @@ from structvpr.errors import ConfigError, DataError, StructVPRError
 from structvpr.files import write_json, write_text
 
 from . import checkpoint, curves, precision
+from .distributed import Ranks, ranks
 from .config import TrainConfig, load_config, requested_precision
 from .losses import LOSSES, item_losses, pair_loss
 from .mining import HardMiner, compose_batch
@@ -54,15 +58,17 @@ def model_kwargs(config, stage):
             "c_f": config.c_f, "depth_s": config.depth_s}
 
 
-def describe_samples(model, samples, indices, device, batch=32, amp=None):
-    """Descriptors (len(indices), D) float32 on the CPU, without gradients."""
-    out = []
-    with torch.no_grad(), (amp or torch.autocast(device.type, enabled=False)):
-        for s in range(0, len(indices), batch):
-            chunk = indices[s:s + batch]
-            images, grids = samples.load(padded(chunk, batch if len(indices) > batch else len(chunk)))
-            out.append(model(_to(images, device, model.uses_images),
-                             _to(grids, device, model.uses_grids))[:len(chunk)].float().cpu())
+def describe_samples(model, samples, indices, device, batch=32, amp=None, ranks=Ranks()):
+    """Descriptors (len(indices), D) float32 on the CPU, without gradients; the chunks of
+    `batch` shared out among `ranks` and gathered (each chunk the same shape as in one process,
+    so the same numbers)."""
+    def chunk(s):
+        part = indices[s:s + batch]
+        images, grids = samples.load(padded(part, batch if len(indices) > batch else len(part)))
+        with torch.no_grad(), (amp or torch.autocast(device.type, enabled=False)):
+            return model(_to(images, device, model.uses_images),
+                         _to(grids, device, model.uses_grids))[:len(part)].float().cpu()
+    out = ranks.map_gathered(chunk, list(range(0, len(indices), batch)))
     return torch.cat(out) if out else torch.zeros(0, model.dim)
 
 
@@ -113,9 +119,9 @@ class Validator:
         self.other = G[:, None] != G[None, :]
         self.has_match = (self.other & (self.geo < config.pairs.positive_m)).any(1)
 
-    def __call__(self, model, device):
+    def __call__(self, model, device, ranks=Ranks()):
         desc = describe_samples(model, self.samples, self.idx, device,
-                                amp=precision.autocast(self.choice, device))
+                                amp=precision.autocast(self.choice, device), ranks=ranks)
         out = {"val_recall1": None, "val_loss": None}
         if self.has_match.any():
             d = torch.cdist(desc, desc, p=1).numpy()
@@ -143,10 +149,11 @@ def _optimizer(config, stage_cfg, params):
     return torch.optim.SGD(params, lr=stage_cfg.lr, momentum=0.9, weight_decay=config.weight_decay)
 
 
-def train_stage(stage, config, train, val, run_dir, device, resume=False, init=None, log=print):
+def train_stage(stage, config, train, val, run_dir, device, resume=False, init=None, log=print, ranks=Ranks()):
     """Trains one stage to its iteration count (resuming from <stage>/last.pt when asked) and
     returns the path of its best checkpoint. `init` (stage -> state dict) seeds the branches.
-    The stage runs in config.resolved_precision[stage] (fp32 when not resolved)."""
+    The stage runs in config.resolved_precision[stage] (fp32 when not resolved); with several
+    `ranks`, each trains on its share of every batch and rank 0 writes the files."""
     scfg = getattr(config, stage)
     choice = config.resolved_precision.get(stage, {}).get("precision", "fp32")
     sdir = Path(run_dir) / stage
@@ -166,6 +173,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     for name, state in (init or {}).items():
         getattr(model, name).load_state_dict(state)
     model.to(device)
+    trained = ranks.wrap(model, device)          # averages the gradients over the ranks
     opt = _optimizer(config, scfg, model.parameters())
     rng = np.random.default_rng([config.seed, ["appearance", "structure", "composite"].index(stage)])
     miner = HardMiner(config.mining) if config.mining.enabled else None
@@ -182,12 +190,15 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
         st = ck["state"]
         log(f"[{stage}] resumed at iteration {st['it']} from {last_path}")
         if st["it"] >= scfg.iterations:
+            ranks.barrier()
             return best_path if best_path.is_file() else last_path
     from torch.utils.tensorboard import SummaryWriter
-    tb = SummaryWriter(str(Path(run_dir) / "tb" / stage), purge_step=st["it"])
+    tb = SummaryWriter(str(Path(run_dir) / "tb" / stage), purge_step=st["it"]) if ranks.main else _NoWriter()
 
     def save_last():
         st["saved_it"] = st["it"]
+        if not ranks.main:
+            return
         checkpoint.save(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
                                     "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                                     "miner": miner.state_dict() if miner else None, "state": st,
@@ -195,7 +206,8 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
         curves.plot(sdir / "curves.png", st["history"], f"{stage} ({run_dir})")
 
     def embed(indices):
-        return describe_samples(model, train, indices, device, amp=precision.autocast(choice, device))
+        return describe_samples(model, train, indices, device, amp=precision.autocast(choice, device),
+                                ranks=ranks)
 
     ncols = 3 if config.loss == "triplet" else 2
     window = st["window"]  # losses since the last log line (kept across a resume)
@@ -209,27 +221,30 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
                 st["mining_s"] += time.perf_counter() - t0
             if miner is not None:
                 miner.tick()
-            items = compose_batch(rng, pairs, miner, scfg.batch_size, config.loss)
+            batch = compose_batch(rng, pairs, miner, scfg.batch_size, config.loss)  # the same on every rank
+            items = ranks.share(batch)
             unique, inv = np.unique(items[:, :ncols], return_inverse=True)
             local = items.copy()
             local[:, :ncols] = inv.reshape(len(items), ncols)
-            images, grids = train.load(padded(unique, ncols * scfg.batch_size))
+            images, grids = train.load(padded(unique, ncols * len(items)))
             with precision.autocast(choice, device):
-                desc = model(_to(images, device, model.uses_images),
-                             _to(grids, device, model.uses_grids))
+                desc = trained(_to(images, device, model.uses_images),
+                               _to(grids, device, model.uses_grids))
+            # this share's mean, weighted so that the ranks' average is the whole batch's mean
             loss = item_losses(config.loss, desc[:len(unique)].float(), torch.from_numpy(local).to(device),
-                               config.alpha, config.m).mean()
-            if not torch.isfinite(loss):
+                               config.alpha, config.m).mean() * (len(items) * ranks.world / len(batch))
+            batch_loss = ranks.average(loss.item())
+            if not math.isfinite(batch_loss):      # on every rank alike: they stop together
                 good = (f"{last_path} (iteration {st['saved_it']})" if st["saved_it"] is not None
                         else "none written yet")
-                raise TrainingDiverged(f"[{stage}] the loss became {loss.item()} at iteration "
+                raise TrainingDiverged(f"[{stage}] the loss became {batch_loss} at iteration "
                                        f"{st['it'] + 1}; training stopped, last good checkpoint: {good}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             st["it"] += 1
             st["train_s"] += time.perf_counter() - t0
-            window.append(loss.item())
+            window.append(batch_loss)
             it = st["it"]
             tb.add_scalar("train/loss", window[-1], it)
             entry = None
@@ -244,7 +259,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
                     f"mining {100 * entry['mining_share']:.0f}% "
                     f"{st['train_s'] / it:.2f} s/it")
             if validator is not None and (it % config.val_every == 0 or it == scfg.iterations):
-                v = validator(model, device)
+                v = validator(model, device, ranks)
                 entry = {**(entry or {"it": it}), **v}
                 for key, x in v.items():
                     if x is not None:
@@ -252,17 +267,19 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
                 log(f"[{stage}] it {it} validation recall@1 {v['val_recall1']} loss {v['val_loss']}")
                 if st["best"] is None or Validator.score(v) > tuple(st["best"]):
                     st["best"], st["best_it"] = list(Validator.score(v)), it
-                    checkpoint.save(best_path, {"model": model.state_dict(), "val": v, "it": it,
-                                                "model_kwargs": model_kwargs(config, stage)})
+                    if ranks.main:
+                        checkpoint.save(best_path, {"model": model.state_dict(), "val": v, "it": it,
+                                                    "model_kwargs": model_kwargs(config, stage)})
             if entry is not None:
                 st["history"].append(entry)
             if it % config.checkpoint_every == 0 or it == scfg.iterations:
                 save_last()
     finally:
         tb.close()
-    if not best_path.is_file():  # no validation split: the last model is the one
+    if ranks.main and not best_path.is_file():  # no validation split: the last model is the one
         checkpoint.save(best_path, {"model": model.state_dict(), "val": None, "it": st["it"],
                                     "model_kwargs": model_kwargs(config, stage)})
+    ranks.barrier()  # the others read best.pt next (the composite stage, model.pt)
     log(f"[{stage}] done: {st['it']} iterations in {st['train_s']:.0f} s "
         f"(mining {100 * st['mining_s'] / max(st['train_s'], 1e-9):.0f}%), best at iteration "
         f"{st['best_it']}: {best_path}")
@@ -277,24 +294,38 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
     run_dir = Path(run_dir)
     _refuse_existing(config, run_dir, resume)
     run_dir.mkdir(parents=True, exist_ok=True)
-    device = device_of(config)
-    if config.threads > 0:
-        torch.set_num_threads(config.threads)
-    resolve_precision(config, train, run_dir, device, resume, log)
-    write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
-    log(f"training on {device} ({torch.get_num_threads()} CPU threads): {len(train)} train "
-        f"samples, {0 if val is None else len(val)} val")
-    best = {}
-    for stage in stages_of(config):
-        init = None
-        if stage == "composite" and best:
-            init = {b: _branch_state(checkpoint.load(best[b])["model"], b) for b in best}
-        best[stage] = train_stage(stage, config, train, val, run_dir, device, resume, init, log)
-    final = checkpoint.load(best[stages_of(config)[-1]])
-    out = run_dir / "model.pt"
-    checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
-    log(f"wrote {out}")
-    return out
+    rk = ranks(device_of(config))
+    try:
+        device = rk.device(device_of(config))
+        for stage in stages_of(config):
+            if getattr(config, stage).batch_size < rk.world:
+                raise ConfigError(f"{stage}.batch_size {getattr(config, stage).batch_size} is smaller than "
+                                  f"the {rk.world} processes it is shared out among")
+        log = log if rk.main else (lambda *a: None)
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
+        if rk.main:     # timed on one rank: every rank must train in the same precision
+            resolve_precision(config, train, run_dir, device, resume, log)
+            write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
+        config.resolved_precision = rk.broadcast(config.resolved_precision)
+        log(f"training on {device} ({torch.get_num_threads()} CPU threads"
+            + (f", {rk.world} processes" if rk.world > 1 else "") + f"): {len(train)} train "
+            f"samples, {0 if val is None else len(val)} val")
+        best = {}
+        for stage in stages_of(config):
+            init = None
+            if stage == "composite" and best:
+                init = {b: _branch_state(checkpoint.load(best[b])["model"], b) for b in best}
+            best[stage] = train_stage(stage, config, train, val, run_dir, device, resume, init, log, rk)
+        out = run_dir / "model.pt"
+        if rk.main:
+            final = checkpoint.load(best[stages_of(config)[-1]])
+            checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
+            log(f"wrote {out}")
+        rk.barrier()
+        return out
+    finally:
+        rk.close()
 
 
 def resolve_precision(config, train, run_dir, device, resume=False, log=print):
@@ -359,7 +390,8 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     if resume and old.is_file() and json.loads(old.read_text()) != json.loads(json.dumps(table)):
         raise DataError(old, "the dataset now splits differently from this run; resuming would mix "
                              "two splits (train into a new --out)")
-    write_json(old, table)
+    if int(os.environ.get("RANK", "0")) == 0:      # one writer under torchrun
+        write_json(old, table)
     uses = stages_of(config)
     need_images = any(s in ("appearance", "composite") for s in uses)
     need_grids = any(s in ("structure", "composite") for s in uses)
@@ -376,6 +408,16 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
                          extra={"grid_shape": sets["train"].grid_shape,
                                 "grid_spec": sets["train"].grid_sets[0].spec.name
                                 if sets["train"].grid_sets else None})
+
+
+class _NoWriter:
+    """TensorBoard on the ranks other than 0: nothing written."""
+
+    def add_scalar(self, *a):
+        pass
+
+    def close(self):
+        pass
 
 
 def _fmt(x):
