@@ -5,7 +5,13 @@ the command line of a stage sits beside its code and this file only dispatches.
 """
 import argparse
 import importlib
+import os
 import sys
+
+# OpenMP threads waiting for work spin by default; on a CPU shared with other jobs (two cores,
+# several processes) they steal the time of the threads doing the work: training ran 1.5-2.5x
+# slower (BENCHMARKS.md). Set before torch loads OpenMP; a value the user set wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from .errors import NotBuiltYet, StructVPRError, one_line_warnings
 
