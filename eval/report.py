@@ -134,10 +134,13 @@ def write(config, metrics, curves, traversals, log=print):
         md.append("Queries of the first pair (left column) and the top-1 database frame of each "
                   "descriptor: green = within 20 m, red = wrong.\n\n![retrieval](figures/retrieval.png)\n")
 
-    write_text(out / "report.md", "\n".join(md))
-    with atomic_path(out / "metrics.json") as tmp:
-        tmp.write_text(json.dumps(metrics, indent=1, default=_json_default) + "\n")
+    _write_report(out, md, metrics)
     log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and {len(pr_files) + 2} figures")
+
+
+def _write_report(out, md, metrics):
+    write_text(out / "report.md", "\n".join(md))
+    write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default) + "\n")
 
 
 def _json_default(x):
@@ -303,9 +306,7 @@ def write_images(config, metrics, curves, image_set, log=print):
         md.append("## Retrieved places\n")
         md.append("Queries (left column) and the best reference of each method: green = in the "
                   "query's ground truth, red = wrong.\n\n![retrieval](figures/retrieval.png)\n")
-    write_text(out / "report.md", "\n".join(md))
-    with atomic_path(out / "metrics.json") as tmp:
-        tmp.write_text(json.dumps(metrics, indent=1, default=_json_default) + "\n")
+    _write_report(out, md, metrics)
     log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and figures/")
 
 
