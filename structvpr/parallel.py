@@ -21,7 +21,8 @@ import sys
 
 from .errors import ConfigError, StructVPRError
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# OpenMP/BLAS, and Mesa's llvmpipe rasteriser (read when a renderer's EGL context is created)
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
 RAY_RETRIES = 3                  # a job whose worker died is run again this many times
 RAY_OBJECT_STORE = 200 * 2**20   # a local cluster's object store: jobs pass configs, not arrays
 
@@ -128,6 +129,7 @@ def _ray_job(fn, job, label, cwd):
     mounted at the same place on every node), one thread (the task holds one CPU)."""
     if os.path.isdir(cwd):
         os.chdir(cwd)
+    os.environ["LP_NUM_THREADS"] = "1"     # Ray sets OMP_NUM_THREADS from the task's CPUs, not this
     _limit_threads(1)
     return _labelled(fn, job, label)
 
