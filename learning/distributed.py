@@ -83,6 +83,11 @@ class Ranks:
             self.owns_group = False
 
 
+def is_main_process():
+    """Rank 0 (or no torchrun), from the environment: before the process group starts."""
+    return int(os.environ.get("RANK", "0")) == 0
+
+
 def ranks(device):
     """The ranks of this process from torchrun's environment (WORLD_SIZE, RANK, LOCAL_RANK),
     starting the process group when there are several (NCCL on CUDA, gloo on the CPU)."""

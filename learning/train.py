@@ -15,7 +15,6 @@ Under torchrun the ranks train one model together (learning.distributed); rank 0
 import dataclasses
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from structvpr.errors import ConfigError, DataError, StructVPRError
 from structvpr.files import write_json, write_text
 
 from . import checkpoint, curves, precision
-from .distributed import Ranks, ranks
+from .distributed import Ranks, is_main_process, ranks
 from .config import TrainConfig, load_config, requested_precision
 from .losses import LOSSES, item_losses, pair_loss
 from .mining import HardMiner, compose_batch
@@ -370,6 +369,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     from .split import assign, dataset_split_config, split_table
     config = config if isinstance(config, TrainConfig) else load_config(config)
     _check_config(config)
+    log = log if is_main_process() else (lambda *a: None)
     travs = open_dataset(data_dir, config.data.models or None)
     if config.data.traversals:
         names = {t.name for t in travs}
@@ -390,7 +390,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     if resume and old.is_file() and json.loads(old.read_text()) != json.loads(json.dumps(table)):
         raise DataError(old, "the dataset now splits differently from this run; resuming would mix "
                              "two splits (train into a new --out)")
-    if int(os.environ.get("RANK", "0")) == 0:      # one writer under torchrun
+    if is_main_process():      # one writer under torchrun
         write_json(old, table)
     uses = stages_of(config)
     need_images = any(s in ("appearance", "composite") for s in uses)
