@@ -46,6 +46,13 @@ def register(sub):
     p.add_argument("--sequence", choices=["auto", "yes", "no"],
                    help="--images: are the query and reference sets sequences (SeqSLAM runs only "
                         "then)? auto (default): from the ground truth")
+    p.add_argument("--workers", type=int,
+                   help="traversals whose descriptors are computed at once, each in its own process "
+                        "(default 1; 0: one per core)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="compute missing descriptors as tasks on the Ray cluster at ADDRESS (HOST:PORT "
+                        "of `ray start --head`), or auto: a local cluster of --workers CPUs; run and "
+                        "data on a path every node sees. Needs: pip install 'structvpr[distributed]'")
     p.set_defaults(func=main_cli)
 
 
@@ -58,6 +65,7 @@ def main_cli(args):
                                        "models": args.models, "images": args.images,
                                        "study": args.study, "fit": args.fit, "sequence": args.sequence,
                                        "baselines": baselines, "part": args.part,
-                                       "max_pairs": args.max_pairs, "precision": args.precision})
+                                       "max_pairs": args.max_pairs, "precision": args.precision,
+                                       "workers": args.workers, "ray": args.ray})
     evaluate_main(config)
     print(f"report: {args.out}/report.md")

@@ -46,6 +46,8 @@ class EvalConfig:
     timing_batch: int = 8
     timing_repeats: int = 3
     describe_batch: int = 16
+    workers: int = 1                   # traversals described at once (structvpr.parallel; 0: one per core)
+    ray: str = ""                      # or as tasks on this Ray cluster ("auto": a local one of `workers` CPUs)
     precision: str = "auto"            # auto | fp32 | bf16 for our networks and the CNN baselines
     # an image set in the VPR-Bench layout instead of `data` (eval.images, eval.vprbench)
     images: str = ""                   # DATASET with query/, ref/, ground_truth_new.npy
@@ -181,16 +183,17 @@ def run_sources(run, traversals, config, log=print):
                 "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
                 "depth_s": cfg.depth_s if modality != "appearance" else None}
         src = Source(_run_label(cfg, stage), "ours", "l1", meta)
+        paths = {t.name: run / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz" for t in traversals}
+        missing = [t for t in traversals if not paths[t.name].is_file()]
+        if missing:
+            from structvpr.parallel import run_jobs
+            meta["precision"] = _run_precision(run, stage, config).as_dict()
+            run_jobs(_describe_job, [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
+                                      meta["precision"]["precision"], config.models or None) for t in missing],
+                     workers=config.workers, labels=[t.name for t in missing], log=log, ray=config.ray or None)
         for t in traversals:
-            path = run / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
-            if path.is_file():
-                ts, desc = read_descriptors(path)
-            else:
-                if "precision" not in meta:
-                    meta["precision"] = _run_precision(run, stage, config).as_dict()
-                from learning import describe
-                ts, desc = describe(run, t, stage=stage, out=path, batch=config.describe_batch,
-                                    precision=meta["precision"]["precision"], log=log)
+            path = paths[t.name]
+            ts, desc = read_descriptors(path)
             src.descriptors[t.name] = _align(path, ts, desc, t)
             first = next(iter(src.descriptors.values()))
             if src.descriptors[t.name].shape[1] != first.shape[1]:
@@ -198,6 +201,16 @@ def run_sources(run, traversals, config, log=print):
                                       f"{first.shape[1]} for {traversals[0].name} of the same run")
         out.append(src)
     return out
+
+
+def _describe_job(job):
+    """RUN/descriptors/<traversal>.npz of one traversal (a structvpr.parallel job)."""
+    import sys
+
+    from learning import describe
+    run, traversal, stage, out, batch, precision, models = job
+    describe(run, traversal, stage=stage, out=out, batch=batch, precision=precision, models=models,
+             log=lambda msg: print(msg, file=sys.stderr))   # stderr: labelled by run_jobs
 
 
 def _align(path, ts, desc, traversal):

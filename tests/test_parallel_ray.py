@@ -134,6 +134,24 @@ def test_a_failing_job_reports_its_own_error(cluster, reference, tmp_path, capsy
     assert not (travs[0] / "recon" / "stereo-dso" / "report.json").exists()
 
 
+def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
+    from eval.protocol import EvalConfig, run_sources
+    from learning.config import StageConfig, TrainConfig
+    from learning.toy import toy_samples
+    from learning.train import train_samples
+    from simworld.traversal import open_dataset
+    cfg = TrainConfig(modality="appearance", staged=False, precision="fp32", appearance=StageConfig(2, 6, 1e-3))
+    train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "local", log=lambda *a: None)
+    shutil.copytree(tmp_path / "local", tmp_path / "ray")
+    travs = open_dataset(reference)
+    a = run_sources(tmp_path / "local", travs, EvalConfig(precision="fp32"), log=lambda *a: None)
+    b = run_sources(tmp_path / "ray", travs, EvalConfig(precision="fp32", ray="auto"), log=lambda *a: None)
+    assert a[0].descriptors.keys() == b[0].descriptors.keys() == {t.name for t in travs}
+    for name in a[0].descriptors:
+        assert (tmp_path / "local" / "descriptors" / f"{name}.npz").read_bytes() == \
+            (tmp_path / "ray" / "descriptors" / f"{name}.npz").read_bytes()
+
+
 def test_ray_without_ray_says_how_to_install(monkeypatch, tmp_path, capsys):
     import sys
     monkeypatch.setitem(sys.modules, "ray", None)       # as if the extra were not installed
