@@ -13,7 +13,7 @@ import numpy as np
 
 from simworld.traversal import Traversal
 from structvpr.errors import ConfigError, DataError
-from structvpr.files import atomic_path
+from structvpr.files import atomic_path, remove_temporaries
 
 from .cloud import load_report
 from .colmap import ColmapConfig, run_colmap
@@ -89,6 +89,7 @@ def main(config):
     folder.mkdir(parents=True, exist_ok=True)
     # report.json marks a finished run: gone until this one finishes
     (folder / "report.json").unlink(missing_ok=True)
+    remove_temporaries(folder)   # files a killed run had not finished
     start = time.perf_counter()
     alignment = None
     if config.backend == "stereo-dso":

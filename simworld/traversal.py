@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from structvpr.errors import DataError
-from structvpr.files import write_bytes, write_json, write_text
+from structvpr.files import remove_temporaries, write_bytes, write_json, write_text
 
 from . import frames
 
@@ -537,6 +537,7 @@ class TraversalWriter:
             t = Traversal.open(self.path, origin=self.origin)
             self.timestamps, self.poses = list(t.timestamps), list(t.poses)
             return
+        remove_temporaries(self.path)   # files a killed writer had not finished
         for line in (self.path / JOURNAL).read_text().splitlines():
             values = line.split()
             if len(values) != 17:  # a line cut short by the interruption

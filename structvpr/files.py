@@ -29,6 +29,14 @@ def atomic_path(path):
         raise
 
 
+def remove_temporaries(folder):
+    """Deletes the temporary files of atomic_path that writers killed mid-write (SIGKILL, a lost
+    machine) left in `folder` and below; for a writer that resumes in a folder it alone writes."""
+    for p in Path(folder).rglob(".*.tmp*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+
+
 def write_bytes(path, data: bytes):
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

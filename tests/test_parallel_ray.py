@@ -76,7 +76,8 @@ def _descendants(pid):
     children = {}
     for d in filter(str.isdigit, os.listdir("/proc")):
         try:
-            ppid = int(open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{d}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
         except (OSError, ValueError, IndexError):
             continue
         children.setdefault(ppid, []).append(int(d))
@@ -90,7 +91,8 @@ def _descendants(pid):
 
 def _cmdline(pid):
     try:
-        return open(f"/proc/{pid}/cmdline").read()
+        with open(f"/proc/{pid}/cmdline") as f:
+            return f.read()
     except OSError:
         return ""
 
@@ -102,11 +104,12 @@ def test_a_worker_killed_mid_traversal_is_retried_and_nothing_is_lost(cluster, r
     def kill_one_busy_worker():
         deadline = time.time() + 120
         while time.time() < deadline and not killed:
-            partial = [j for j in out.glob(f"*/{JOURNAL}") if 5 <= len(j.read_text().splitlines()) < 25]
+            # both traversals half-written: whichever worker dies, its traversal is
+            counts = [len(j.read_text().splitlines()) for j in out.glob(f"*/{JOURNAL}")]
             busy = [p for p in _descendants(os.getpid()) if _cmdline(p).startswith("ray::_ray_job")]
-            if partial and busy:
+            if len(counts) == 2 and all(5 <= n < 25 for n in counts) and busy:
                 os.kill(busy[0], signal.SIGKILL)
-                killed.update(pid=busy[0], frames=len(partial[0].read_text().splitlines()))
+                killed.update(pid=busy[0], frames=counts)
             time.sleep(0.05)
 
     killer = threading.Thread(target=kill_one_busy_worker)
@@ -116,6 +119,7 @@ def test_a_worker_killed_mid_traversal_is_retried_and_nothing_is_lost(cluster, r
     finally:
         killer.join()
     assert killed, "no worker was caught mid-traversal"
+    assert not list(out.rglob(".*.tmp*"))     # nor the temporary files of a killed writer
     assert "(resumed at frame" in capsys.readouterr().err   # the retry went on from the journal
     _assert_same(reference, out)           # every frame once: none lost, none duplicated
 
