@@ -23,7 +23,7 @@ GEN = ["generate", "--world", "tiny", "--conditions", "summer-sun,night", "--fra
 @pytest.fixture(scope="module")
 def cluster():
     """A local Ray cluster of two CPUs on loopback; run_jobs uses the connection it finds."""
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=RAY_OBJECT_STORE,
+    ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=RAY_OBJECT_STORE,
              logging_level="warning")
     yield
     ray.shutdown()
