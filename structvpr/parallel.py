@@ -17,6 +17,7 @@ import concurrent.futures
 import contextlib
 import multiprocessing
 import os
+import socket
 import sys
 
 from .errors import ConfigError, StructVPRError
@@ -93,6 +94,8 @@ def _run_ray(fn, jobs, labels, log, address, workers):
                 ray.init(address="local", num_cpus=workers or cores(), include_dashboard=False,
                          object_store_memory=RAY_OBJECT_STORE, logging_level="warning")
             else:
+                if not _reachable(address):     # Ray itself would retry an unreachable head for minutes
+                    raise ConnectionError("nothing answers there")
                 ray.init(address=address, logging_level="warning")
         except (ConnectionError, ValueError, RuntimeError) as e:
             raise ConfigError(f"--ray {address}: cannot reach a Ray cluster ({e}); give the head's "
@@ -122,6 +125,16 @@ def _run_ray(fn, jobs, labels, log, address, workers):
     finally:
         if started:
             ray.shutdown()
+
+
+def _reachable(address, timeout=5.0):
+    """Whether HOST:PORT (or ray://HOST:PORT) accepts a connection."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
 
 
 def _ray_job(fn, job, label, cwd):

@@ -5,6 +5,8 @@ failing job reports its own error."""
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -157,7 +159,13 @@ def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
 
 
 def test_ray_without_ray_says_how_to_install(monkeypatch, tmp_path, capsys):
-    import sys
     monkeypatch.setitem(sys.modules, "ray", None)       # as if the extra were not installed
     assert cli([*GEN, "--out", str(tmp_path / "d"), "--ray", "auto"]) == 2
     assert "pip install 'structvpr[distributed]'" in capsys.readouterr().err
+
+
+def test_an_unreachable_cluster_is_a_clear_error(reference):
+    # in a fresh process: this one may be connected to the test cluster, which run_jobs would use
+    r = subprocess.run([sys.executable, "-m", "structvpr.cli", "reconstruct", str(reference), "--ray", "127.0.0.1:1",
+                        "--quiet"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--ray 127.0.0.1:1: cannot reach a Ray cluster" in r.stderr
