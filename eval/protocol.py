@@ -163,11 +163,13 @@ def _run_precision(run, stage, config):
     return inference_precision(model, ck, config.precision, device, config.describe_batch)
 
 
-def run_sources(run, traversals, config, log=print):
+def run_sources(run, traversals, config, test, train, log=print):
     """Descriptor sources of one run: its final model, plus the appearance- and structure-only
-    branches of a staged composite run. Descriptors from RUN/descriptors/ (learning.describe
-    writes them), computed where missing in config.precision (meta["precision"]: the choice and
-    its reason; absent when every file was there already)."""
+    branches of a staged composite run, on the frames the protocol reads (test: name -> frames;
+    the final model also on `train`, for the dimension study's PCA). Descriptors from
+    RUN/descriptors/ (learning.describe writes them), computed where missing or short of those
+    frames, in config.precision (meta["precision"]: the choice and its reason; absent when every
+    file was there already). Frames not described are NaN."""
     from learning import read_descriptors
     from learning.config import load_config as load_train_config
     run = Path(run)
@@ -184,17 +186,24 @@ def run_sources(run, traversals, config, log=print):
                 "depth_s": cfg.depth_s if modality != "appearance" else None}
         src = Source(_run_label(cfg, stage), "ours", "l1", meta)
         paths = {t.name: run / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz" for t in traversals}
-        missing = [t for t in traversals if not paths[t.name].is_file()]
+        needed = {t.name: np.union1d(test[t.name], train[t.name]) if stage is None else test[t.name]
+                  for t in traversals}
+        has_model = (run / "model.pt").is_file()     # else only the files are there to read
+        missing = [t for t in traversals if len(needed[t.name]) and has_model and
+                   not (paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]]))]
         if missing:
             from structvpr.parallel import run_jobs
             meta["precision"] = _run_precision(run, stage, config).as_dict()
             run_jobs(_describe_job, [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
-                                      meta["precision"]["precision"], config.models or None) for t in missing],
+                                      meta["precision"]["precision"], config.models or None,
+                                      needed[t.name].tolist()) for t in missing],
                      workers=config.workers, labels=[t.name for t in missing], log=log, ray=config.ray or None)
         for t in traversals:
+            if not len(needed[t.name]):
+                continue
             path = paths[t.name]
             ts, desc = read_descriptors(path)
-            src.descriptors[t.name] = _align(path, ts, desc, t)
+            src.descriptors[t.name] = _align(path, ts, desc, t, needed[t.name])
             first = next(iter(src.descriptors.values()))
             if src.descriptors[t.name].shape[1] != first.shape[1]:
                 raise DataError(path, f"descriptors of {src.descriptors[t.name].shape[1]} dimensions, but "
@@ -208,24 +217,33 @@ def _describe_job(job):
     import sys
 
     from learning import describe
-    run, traversal, stage, out, batch, precision, models = job
+    run, traversal, stage, out, batch, precision, models, frames = job
     describe(run, traversal, stage=stage, out=out, batch=batch, precision=precision, models=models,
-             log=lambda msg: print(msg, file=sys.stderr))   # stderr: labelled by run_jobs
+             frames=frames, log=lambda msg: print(msg, file=sys.stderr))   # stderr: labelled by run_jobs
 
 
-def _align(path, ts, desc, traversal):
-    """Descriptors in the traversal's frame order; every frame must have one."""
+def _covers(path, timestamps):
+    """Whether the descriptor file holds every one of `timestamps` (else it is computed again)."""
+    from learning import read_descriptors
+    return np.isin(timestamps, read_descriptors(path)[0]).all()
+
+
+def _align(path, ts, desc, traversal, frames):
+    """(len(traversal), D) descriptors in frame order: those of `frames` from the file (each must
+    be there), NaN for the others."""
     ts, desc = np.asarray(ts, np.int64), np.asarray(desc)
     if desc.ndim != 2 or len(desc) != len(ts):
         raise DataError(path, f"{len(ts)} timestamps but descriptors of shape {desc.shape}")
     where = {int(t): i for i, t in enumerate(ts)}
-    missing = [int(t) for t in traversal.timestamps if int(t) not in where]
+    wanted = traversal.timestamps[frames]
+    missing = [int(t) for t in wanted if int(t) not in where]
     if missing:
-        raise DataError(path, f"no descriptor for {len(missing)} of {len(traversal)} frames of "
+        raise DataError(path, f"no descriptor for {len(missing)} of {len(wanted)} frames of "
                               f"{traversal.name} (first missing timestamp {missing[0]}); delete the "
                               "file to recompute it")
-    d = desc[[where[int(t)] for t in traversal.timestamps]].astype(np.float32)
-    if not np.isfinite(d).all():
+    d = np.full((len(traversal), desc.shape[1]), np.nan, np.float32)
+    d[frames] = desc[[where[int(t)] for t in wanted]]
+    if not np.isfinite(d[frames]).all():
         raise DataError(path, "descriptors contain NaN or inf")
     return d
 
@@ -401,7 +419,8 @@ def evaluate_main(config, log=print):
 
     sources = []
     for r in runs:
-        for src in run_sources(r, traversals, config, log):
+        for src in run_sources(r, traversals, config, frames_of,
+                               {t.name: f for t, f in zip(traversals, train)}, log):
             if roles.get(r) and src.meta["stage"] is None:      # the study's row of this run
                 src.meta["role"], src.name = roles[r], roles[r]
             sources.append(src)

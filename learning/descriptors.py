@@ -33,7 +33,7 @@ def load_model(run, stage=None, device="cpu"):
 
 
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="auto",
-             sparse=False, compile=False, models=None, log=print):
+             sparse=False, compile=False, models=None, frames=None, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
     SDK's models/ folder for a real RobotCar path) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
@@ -44,7 +44,8 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     has it natively and it measures faster (learning.precision). sparse=True computes the structure branch's first
     layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
     1 % occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
-    descriptor_fn; batches are padded to one shape so that it compiles once)."""
+    descriptor_fn; batches are padded to one shape so that it compiles once). `frames`: indices
+    of the frames to describe (default all; the file then holds only theirs)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -54,19 +55,21 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     data = from_dict(DataConfig, {**ck["data"], "preload": False}, f"{run}/model.pt data")
     if model.uses_grids and ck.get("grid_spec"):
         data.grid = ck["grid_spec"]
-    samples = TraversalSamples([t], [np.arange(len(t))], data, images=model.uses_images,
+    frames = np.arange(len(t)) if frames is None else np.unique(np.asarray(frames, np.int64))
+    samples = TraversalSamples([t], [frames], data, images=model.uses_images,
                                grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
-    choice = inference_precision(model, ck, precision, device, min(batch, len(t)), sparse)
+    n = len(frames)
+    choice = inference_precision(model, ck, precision, device, max(1, min(batch, n)), sparse)
     log(f"describe {t.name}: precision {choice.precision} ({precision}: {choice.reason})")
     fn = descriptor_fn(model, device, choice.precision, sparse, compile)
     out_list = []
-    for s in range(0, len(t), batch):
-        chunk = np.arange(s, min(s + batch, len(t)))
-        out_list.append(fn(*samples.load(padded(chunk, min(batch, len(t)))))[:len(chunk)].numpy())
+    for s in range(0, n, batch):
+        chunk = np.arange(s, min(s + batch, n))
+        out_list.append(fn(*samples.load(padded(chunk, min(batch, n))))[:len(chunk)].numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if not np.isfinite(desc).all():
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
-    ts = np.asarray(t.timestamps, dtype=np.int64)
+    ts = np.asarray(t.timestamps, dtype=np.int64)[frames]
     out = Path(out) if out else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
     write_npz(out, compressed=False, timestamps=ts, descriptors=desc.astype(np.float32))
     log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")

@@ -3,6 +3,7 @@ windows onto a textured strip along the road, changed per traversal), with run f
 descriptors as learning.describe writes them."""
 import dataclasses
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -167,3 +168,24 @@ def test_cli(dataset, tmp_path, capsys):
     assert "no descriptor for 1 of 60 frames" in capsys.readouterr().err
     assert main(["evaluate", "--run", str(run), "--data", str(root), "--out", str(tmp_path / "r3"),
                  "--baselines", "bow"]) == 2
+
+
+def test_descriptors_short_of_the_frames_used_are_computed_again(dataset, tmp_path):
+    """With a model in the run, a descriptor file lacking frames the protocol reads is described
+    again (those frames only: the test part, and the train part for the final model)."""
+    from learning.config import StageConfig
+    from learning.toy import toy_samples
+    from learning.train import train_samples
+    root, _ = dataset
+    travs = open_dataset(root)
+    run = _make_run(tmp_path / "run", travs, drop=5)
+    cfg = TrainConfig(modality="appearance", staged=False, precision="fp32", appearance=StageConfig(2, 6, 1e-3))
+    train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "trained", log=lambda *a: None)
+    shutil.copy(tmp_path / "trained" / "model.pt", run / "model.pt")
+    m = evaluate_main({"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": [],
+                       "precision": "fp32"}, log=lambda *a: None)
+    assert m["methods"]["appearance"]["mean"]["pairs"] == 3
+    assert m["methods"]["appearance"]["meta"]["precision"]["precision"] == "fp32"
+    for t in travs:
+        with np.load(run / "descriptors" / f"{t.name}.npz") as f:
+            assert np.array_equal(f["timestamps"], t.timestamps) and f["descriptors"].shape[1] == 128

@@ -77,6 +77,8 @@ def test_train_from_disk_then_describe(tmp_path):
     _, fast = describe(run, trav, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
     rel = np.abs(fast - desc).sum(1) / np.abs(desc).sum(1)
     assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
+    ts3, d3 = describe(run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz", log=lambda *a: None)
+    assert np.array_equal(ts3, t.timestamps[[2, 5, 7]]) and np.allclose(d3, desc[[2, 5, 7]], atol=1e-5)
     ts2, d2 = describe(run, trav, stage="structure", log=lambda *a: None)
     assert d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
 

@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray")
@@ -150,8 +151,11 @@ def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
     train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "local", log=lambda *a: None)
     shutil.copytree(tmp_path / "local", tmp_path / "ray")
     travs = open_dataset(reference)
-    a = run_sources(tmp_path / "local", travs, EvalConfig(precision="fp32"), log=lambda *a: None)
-    b = run_sources(tmp_path / "ray", travs, EvalConfig(precision="fp32", ray="auto"), log=lambda *a: None)
+    test = {t.name: np.arange(len(t) // 2, len(t)) for t in travs}
+    train = {t.name: np.arange(len(t) // 2) for t in travs}
+    a = run_sources(tmp_path / "local", travs, EvalConfig(precision="fp32"), test, train, log=lambda *a: None)
+    b = run_sources(tmp_path / "ray", travs, EvalConfig(precision="fp32", ray="auto"), test, train,
+                    log=lambda *a: None)
     assert a[0].descriptors.keys() == b[0].descriptors.keys() == {t.name for t in travs}
     for name in a[0].descriptors:
         assert (tmp_path / "local" / "descriptors" / f"{name}.npz").read_bytes() == \
