@@ -16,9 +16,10 @@ from structvpr import config as _config
 class DemoConfig:
     out: str = "out/demo"
     world: str = "tiny"                     # scenes/worlds/tiny.toml
-    # repeated drives of one route under changing appearance (and one structural change)
+    # repeated drives of one route under changing appearance (and one structural change); four,
+    # so that two worker processes take two each (a fifth left one core idle for its whole run)
     conditions: list[str] = dataclasses.field(default_factory=lambda: [
-        "summer-sun", "autumn", "winter-snow", "dusk", "summer-overcast+moved-cars"])
+        "summer-sun", "winter-snow", "dusk", "summer-overcast+moved-cars"])
     spacing: float = 1.0                    # metres between frames (stereo VO wants small steps)
     resolution: tuple[int, int] = (320, 240)
     workers: int = 0                        # processes for generate / reconstruct / voxelize (0: one per core)
@@ -35,7 +36,7 @@ def register(sub):
     p = sub.add_parser("demo", help="run the whole pipeline on the embedded tiny world",
                        description="generate -> reconstruct -> voxelize -> train -> evaluate on "
                                    "scenes/worlds/tiny.toml, with settings small enough for 2 CPU "
-                                   "cores (about 6 minutes here). Run it again to resume.")
+                                   "cores (6-8 minutes, with or without AMX). Run it again to resume.")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
                                     "resolution, workers, backend, grid, ...)")
