@@ -227,13 +227,18 @@ def _plot_retrieval(config, curves, names, pairs, traversals, path):
                 side.set(color="green" if ok else "red", linewidth=4)
             ax.set_title(f"{n}: {'right' if ok else 'wrong'}, {metres:.1f} m", fontsize=6,
                          color="green" if ok else "red")
+    _save_grid(fig, axes, path)
+    return True
+
+
+def _save_grid(fig, axes, path):
+    """A figure of image tiles, without ticks, saved and closed."""
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
-    return True
+    _plt().close(fig)
 
 
 IMAGE_NOTES = """\
@@ -349,10 +354,5 @@ def _plot_image_retrieval(config, curves, names, image_set, path):
             for side in ax.spines.values():
                 side.set(color="green" if ok else "red", linewidth=4)
             ax.set_title(f"{n}: ref {r}", fontsize=6, color="green" if ok else "red")
-    for ax in axes.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    _save_grid(fig, axes, path)
     return True
