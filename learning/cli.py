@@ -25,6 +25,9 @@ def register(sub):
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
                    help="auto (the presets' default): bf16 where the CPU or GPU has it natively "
                         "(AMX, AVX512_BF16) and it measures faster, else fp32")
+    p.add_argument("--init", metavar="RUN",
+                   help="fine-tune: start every stage from that run's weights (e.g. trained on "
+                        "synthetic traversals, then trained here on real ones)")
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.set_defaults(func=_train)
 
@@ -54,7 +57,7 @@ def _train(args):
     from .config import load_config
     from .train import train_main
     config = load_config(args.config, {"device": args.device, "seed": args.seed,
-                                       "threads": args.threads})
+                                       "threads": args.threads, "init_run": args.init})
     if args.precision:              # the flag wins over the config's precision and bf16 keys
         config.precision, config.bf16 = args.precision, None
     if args.models:

@@ -51,6 +51,8 @@ class TrainConfig:
     c_f: int = 128
     depth_s: int = 9
     staged: bool = True          # composite: train each branch alone first, then the compound
+    init_run: str = ""           # fine-tune: each stage starts from this run's weights of that stage
+    #                              (<run>/<stage>/best.pt), e.g. sim pre-training -> real data
     loss: str = "margin"         # margin | contrastive | triplet
     alpha: float = 0.3
     m: float = 1.0

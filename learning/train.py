@@ -171,6 +171,8 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     model = build_model(**model_kwargs(config, stage))
     for name, state in (init or {}).items():
         getattr(model, name).load_state_dict(state)
+    if config.init_run:
+        _load_pretrained(model, stage, config)
     model.to(device)
     trained = ranks.wrap(model, device)          # averages the gradients over the ranks
     opt = _optimizer(config, scfg, model.parameters())
@@ -355,6 +357,18 @@ def _refuse_existing(config, run_dir, resume):
     if not resume and any((run_dir / s / "last.pt").exists() for s in stages_of(config)):
         raise StructVPRError(f"{run_dir} already holds a training run; pass --resume (resume=True) "
                              f"to continue it or choose another --out")
+
+
+def _load_pretrained(model, stage, config):
+    """The weights of config.init_run's `stage` into `model` (fine-tuning); the two networks must
+    be built alike."""
+    path = Path(config.init_run) / stage / "best.pt"
+    if not path.is_file():
+        raise DataError(path, f"no {stage} checkpoint to start from (init_run {config.init_run})")
+    ck = checkpoint.load(path)
+    if ck["model_kwargs"] != model_kwargs(config, stage):
+        raise DataError(path, f"a {ck['model_kwargs']} network; this run builds {model_kwargs(config, stage)}")
+    model.load_state_dict(ck["model"])
 
 
 def _branch_state(state, branch):

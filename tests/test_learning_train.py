@@ -123,3 +123,27 @@ def test_other_losses_train(tmp_path, loss):
     hist = checkpoint.load(tmp_path / "run" / "structure" / "last.pt")["state"]["history"]
     assert hist[-1]["it"] == 12 and all(np.isfinite(h["loss"]) for h in hist)
     assert hist[-1]["k"] is not None  # mined with this loss
+
+
+def test_fine_tuning_starts_from_the_other_runs_weights(tmp_path):
+    cfg = small_config(modality="structure", structure=StageConfig(10, 12, 2e-3))
+    train_samples(cfg, toy_samples(traversals=2, length_m=40, seed=0), None, tmp_path / "pre", log=quiet)
+    pre = checkpoint.load(tmp_path / "pre" / "structure" / "best.pt")["model"]
+    other = toy_samples(traversals=2, length_m=40, seed=5)          # the "real" data
+    zero = small_config(modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(0, 12, 2e-3))
+    train_samples(zero, other, None, tmp_path / "zero", log=quiet)
+    assert all(torch.equal(pre[k], v) for k, v in checkpoint.load(tmp_path / "zero" / "model.pt")["model"].items())
+    tuned = small_config(modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(4, 12, 2e-3))
+    train_samples(tuned, other, None, tmp_path / "tuned", log=quiet)
+    scratch = small_config(modality="structure", structure=StageConfig(4, 12, 2e-3))
+    train_samples(scratch, other, None, tmp_path / "scratch", log=quiet)
+    w = {r: checkpoint.load(tmp_path / r / "model.pt")["model"]["structure.convs.0.weight"] for r in ("tuned", "scratch")}
+    # trained on from the pre-trained weights: neither those nor what the same steps give from scratch
+    assert not torch.equal(w["tuned"], pre["structure.convs.0.weight"])
+    assert not torch.equal(w["tuned"], w["scratch"])
+    with pytest.raises(DataError, match="appearance/best.pt: no appearance checkpoint"):
+        train_samples(small_config(modality="appearance", init_run=str(tmp_path / "pre")), other, None,
+                      tmp_path / "bad", log=quiet)
+    with pytest.raises(DataError, match="structure/best.pt: a .* network; this run builds"):
+        train_samples(small_config(modality="structure", depth_s=6, init_run=str(tmp_path / "pre")), other,
+                      None, tmp_path / "bad2", log=quiet)
