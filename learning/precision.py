@@ -2,15 +2,15 @@
 or "bf16".
 
 bfloat16 pays only where the hardware computes it natively: AMX or AVX512_BF16 on an x86 CPU,
-a CUDA device that supports it. Elsewhere oneDNN emulates it and it is slower than fp32
-(measured: 1.7-3.4x on an AVX-512F CPU without AMX), and its emulated 3D backward-weights
-kernel reads uninitialised memory (see networks.StructureNet). "auto" therefore picks fp32
+a CUDA device that supports it. Elsewhere oneDNN emulates it: 1.4-3.3x slower than fp32
+(BENCHMARKS.md), and its emulated 3D backward-weights kernel reads uninitialised memory for
+thin inputs (see networks.StructureNet.convolve). "auto" therefore picks fp32
 unless the capability is native, and then times the network's own layer shapes both ways
 (`probe`) and keeps bf16 only when it is clearly faster. The decision is made once per process
 and per probe key; an explicit "fp32" / "bf16" is always obeyed.
 
     choice = choose("auto", device, probe=lambda: timings(...), key=("appearance", shape))
-    choice.precision, choice.reason          # "bf16", "native bf16 (amx_bf16): 11 ms vs 29 ms fp32"
+    choice.precision, choice.reason   # "bf16", "native bf16 (amx_bf16): measured 11 ms bf16 against 29 ms fp32"
     with autocast(choice, device): ...
 """
 import copy
