@@ -17,7 +17,6 @@ import faiss
 import numpy as np
 
 from structvpr.config import from_dict
-from structvpr.errors import ConfigError
 
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA

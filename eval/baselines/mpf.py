@@ -23,12 +23,11 @@ import numpy as np
 import torch
 
 from structvpr.config import from_dict
-from structvpr.errors import ConfigError
 
 from ..metrics import EvalError
 from .images import check_images, gray
 from .netvlad import load_checkpoint
-from .vgg import choose_precision, forward, in_precision, to_tensor, vgg16_features
+from .vgg import forward, set_precision, to_tensor, vgg16_features
 
 METHODS = ("cnn", "cnn_dist", "hog", "sad")     # order = tie-break order of findWorstID
 
@@ -170,8 +169,7 @@ class MultiProcessFusion:
         """The precision the CNN runs in (learning.precision.Choice), decided on first use."""
         if self._choice is None:
             c = self.config
-            self._choice = choose_precision(c.precision, self.cnn, c.cnn_size, c.batch, "mpf")
-            in_precision(self.cnn, self._choice.precision)
+            self._choice = set_precision(c.precision, self.cnn, c.cnn_size, c.batch, "mpf")
         return self._choice
 
     # -- the four processes ------------------------------------------------------------------

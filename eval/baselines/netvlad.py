@@ -27,7 +27,7 @@ from structvpr.errors import ConfigError, DataError
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA
 from .images import check_images, sequences
-from .vgg import choose_precision, conv5_parameters, forward, in_precision, to_tensor, vgg16_features
+from .vgg import conv5_parameters, forward, set_precision, to_tensor, vgg16_features
 
 
 @dataclass
@@ -134,8 +134,7 @@ class NetVLAD:
         """The precision the network runs in (learning.precision.Choice), decided on first use."""
         if self._choice is None:
             c = self.config
-            self._choice = choose_precision(c.precision, self.net, c.image_size, c.batch, "netvlad")
-            in_precision(self.net, self._choice.precision)
+            self._choice = set_precision(c.precision, self.net, c.image_size, c.batch, "netvlad")
         return self._choice
 
     @torch.inference_mode()

@@ -46,16 +46,18 @@ def to_tensor(images, size):
     return (x - mean) / std
 
 
-def choose_precision(requested, net, size, batch, name):
-    """learning.precision's Choice for running `net` on (batch, 3, h, w) images of `size` (h, w):
-    auto times both precisions on this network where bf16 is native."""
+def set_precision(requested, net, size, batch, name):
+    """learning.precision's Choice for running `net` on (batch, 3, h, w) images of `size` (h, w)
+    (auto times both precisions on this network where bf16 is native); `net` is laid out for it."""
     from learning import precision as P
     x = torch.rand(batch, 3, *size, generator=torch.Generator().manual_seed(0))
 
     def timed(p):
         m = in_precision(copy.deepcopy(net), p)
         return lambda: _no_grad_forward(m, x, p)
-    return P.choose(requested, "cpu", key=(name, tuple(size), batch), probe=lambda: P.time_both(timed))
+    choice = P.choose(requested, "cpu", key=(name, tuple(size), batch), probe=lambda: P.time_both(timed))
+    in_precision(net, choice.precision)
+    return choice
 
 
 def in_precision(net, precision):
