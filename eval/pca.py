@@ -8,8 +8,10 @@ from .metrics import EvalError
 
 
 class PCA:
-    def __init__(self, dim, whiten=True, center=True):
-        self.dim, self.whiten, self.center = int(dim), whiten, center
+    def __init__(self, dim, whiten=True, center=True, shrink=0.0):
+        # shrink: added to every eigenvalue, as a fraction of their mean, so that directions of
+        # (almost) no variance in the fitting set are not blown up when whitening
+        self.dim, self.whiten, self.center, self.shrink = int(dim), whiten, center, shrink
         self.mean = self.W = None
 
     def fit(self, x):
@@ -30,7 +32,7 @@ class PCA:
             lam, u = np.linalg.eigh(xc.T @ xc / n)
             order = np.argsort(lam)[::-1][:self.dim]
             lam, u = lam[order], u[:, order]
-        self.W = u / np.sqrt(lam + 1e-9) if self.whiten else u
+        self.W = u / np.sqrt(lam + 1e-9 + self.shrink * max(lam.mean(), 0.0)) if self.whiten else u
         return self
 
     def transform(self, x):

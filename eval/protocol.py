@@ -491,7 +491,7 @@ def study_random_init_runs(runs, roles, folder, log=print):
         ck = checkpoint.load(r / "model.pt")
         target = folder / r.name
         init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
-        state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state")},
+        state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state", "whitening")},
                  "model": init.state_dict(), "random_init_of": str(r)}
         old = (target / "model.pt").read_bytes() if (target / "model.pt").is_file() else None
         checkpoint.save(target / "model.pt", state)            # same state, same bytes

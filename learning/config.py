@@ -53,6 +53,11 @@ class TrainConfig:
     staged: bool = True          # composite: train each branch alone first, then the compound
     init_run: str = ""           # fine-tune: each stage starts from this run's weights of that stage
     #                              (<run>/<stage>/best.pt), e.g. sim pre-training -> real data
+    branches_from: str = ""      # a staged composite: take each branch stage from this run where it
+    #                              was trained alike (same seed, inputs, split and stage settings),
+    #                              train only the rest (several fusions on the same branches)
+    whiten: bool = True          # PCA-whiten the final descriptors (learning.whitening), fitted
+    whiten_samples: int = 2000   # on this many training samples after training
     loss: str = "margin"         # margin | contrastive | triplet
     alpha: float = 0.3
     m: float = 1.0

@@ -11,6 +11,7 @@ from structvpr.files import write_npz
 
 from . import checkpoint
 from . import precision as P
+from . import whitening
 from .config import DataConfig
 from .networks import build_model
 from .sparse import SparseStructure
@@ -67,6 +68,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         chunk = np.arange(s, min(s + batch, n))
         out_list.append(fn(*samples.load(padded(chunk, min(batch, n))))[:len(chunk)].numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
+    desc = whitening.apply((ck.get("whitening") or {}).get(stage or "model"), desc)
     if not np.isfinite(desc).all():
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
     ts = np.asarray(t.timestamps, dtype=np.int64)[frames]

@@ -305,8 +305,9 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
         log = log if rk.main else (lambda *a: None)
         if config.threads > 0:
             torch.set_num_threads(config.threads)
+        reused = reused_branches(config, run_dir, log)
         if rk.main:     # timed on one rank: every rank must train in the same precision
-            resolve_precision(config, train, run_dir, device, resume, log)
+            resolve_precision(config, train, run_dir, device, resume, log, reused)
             write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
         config.resolved_precision = rk.broadcast(config.resolved_precision)
         log(f"training on {device} ({torch.get_num_threads()} CPU threads"
@@ -317,11 +318,16 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
             init = None
             if stage == "composite" and best:
                 init = {b: _branch_state(checkpoint.load(best[b])["model"], b) for b in best}
+            if stage in reused:
+                best[stage] = reused[stage]
+                continue
             best[stage] = train_stage(stage, config, train, val, run_dir, device, resume, init, log, rk)
         out = run_dir / "model.pt"
+        whitening = fit_whitening(config, best, train, device, log, rk, reused)
         if rk.main:
             final = checkpoint.load(best[stages_of(config)[-1]])
-            checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {})})
+            checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {}),
+                                  "whitening": whitening})
             log(f"wrote {out}")
         rk.barrier()
         return out
@@ -329,15 +335,39 @@ def train_samples(config, train, val, run_dir, resume=False, log=print, extra=No
         rk.close()
 
 
-def resolve_precision(config, train, run_dir, device, resume=False, log=print):
+def fit_whitening(config, best, train, device, log=print, ranks=Ranks(), reused=()):
+    """stage -> learning.whitening of each trained stage's best model ("model": the final one,
+    which describe uses without a stage), or {} when config.whiten is off."""
+    from . import whitening
+    if not config.whiten:
+        return {}
+    out = {}
+    for stage, path in best.items():
+        if stage in reused:             # its descriptors are read from that run
+            continue
+        ck = checkpoint.load(path)
+        model = build_model(**ck["model_kwargs"])
+        model.load_state_dict(ck["model"])
+        model.to(device)
+        choice = config.resolved_precision.get(stage, {}).get("precision", "fp32")
+        w = whitening.fit(model, train, device, config, choice, log, ranks)
+        out["model" if stage == stages_of(config)[-1] else stage] = w
+    log("whitening: fitted on " + ", ".join(f"{k} ({w['samples']} samples)" for k, w in out.items() if w)
+        if any(out.values()) else "whitening: none")
+    return out
+
+
+def resolve_precision(config, train, run_dir, device, resume=False, log=print, reused=None):
     """Fills config.resolved_precision: per stage, the precision asked for (`precision`, or the
     older `bf16` key) and what it resolved to on this device and why (auto: the stage's network
     timed forward + backward on the samples' shapes). A resumed run keeps its earlier choice, so
-    that it continues in the precision it started in."""
+    that it continues in the precision it started in; a reused branch stage keeps its run's."""
     requested = requested_precision(config)
     earlier = {}
     if resume and (run_dir / "config.toml").is_file():
         earlier = load_config(run_dir / "config.toml").resolved_precision
+    if reused:
+        earlier.update(load_config(Path(config.branches_from) / "config.toml").resolved_precision)
     shapes = train.shapes()
     for stage in stages_of(config):
         old = earlier.get(stage)
@@ -351,6 +381,48 @@ def resolve_precision(config, train, run_dir, device, resume=False, log=print):
         config.resolved_precision[stage] = {"requested": requested, **choice.as_dict()}
     for stage, c in config.resolved_precision.items():
         log(f"[{stage}] precision {c['precision']} ({c['requested']}: {c['reason']})")
+
+
+def _branch_signature(config, stage):
+    """What training branch `stage` alone depends on (its network, data, split and schedule)."""
+    c = dataclasses.asdict(config)
+    keys = ["seed", "c_f", "loss", "alpha", "m", "optimizer", "weight_decay", "val_every",
+            "val_max_samples", "pairs", "mining", "split", stage] + (["depth_s"] if stage == "structure" else [])
+    inputs = ("image_size", "crop_bottom") if stage == "appearance" else ("grid",)
+    return {**{k: c[k] for k in keys}, "precision": requested_precision(config),
+            "data": {k: c["data"][k] for k in inputs + ("traversals", "models")}}
+
+
+def reused_branches(config, run_dir, log=print):
+    """stage -> best.pt of config.branches_from for each branch stage trained there alike (the
+    same signature, the same split.json, finished); the others are trained here."""
+    if not config.branches_from:
+        return {}
+    src = Path(config.branches_from)
+    if not (config.modality == "composite" and config.staged):
+        raise ConfigError("branches_from needs a staged composite run (modality composite, staged true)")
+    if Path(src).resolve() == Path(run_dir).resolve():
+        raise ConfigError(f"branches_from {src} is this run's own folder")
+    if not (src / "config.toml").is_file():
+        raise DataError(src, "branches_from: not a run folder (no config.toml)")
+    other = load_config(src / "config.toml")
+    same_split = ((src / "split.json").is_file() and (Path(run_dir) / "split.json").is_file()
+                  and json.loads((src / "split.json").read_text()) == json.loads((Path(run_dir) / "split.json").read_text()))
+    out = {}
+    for stage in ("appearance", "structure"):
+        if stage not in stages_of(other) or _branch_signature(other, stage) != _branch_signature(config, stage):
+            log(f"[{stage}] trained here: {src} trained it otherwise")
+            continue
+        last, best = src / stage / "last.pt", src / stage / "best.pt"
+        if not same_split:
+            log(f"[{stage}] trained here: {src} has another split")
+        elif not (last.is_file() and best.is_file()) or \
+                checkpoint.load(last)["state"]["it"] < getattr(config, stage).iterations:
+            raise DataError(src / stage, f"branches_from: the {stage} stage is not finished; train {src} first")
+        else:
+            log(f"[{stage}] taken from {best}")
+            out[stage] = best
+    return out
 
 
 def _refuse_existing(config, run_dir, resume):

@@ -16,7 +16,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from .errors import NotBuiltYet, StructVPRError, one_line_warnings
 
 # In pipeline order; each module has register(subparsers).
-STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo"]
+STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo",
+              "structvpr.benchmark"]
 
 
 def build_parser():

@@ -45,6 +45,8 @@ def _check(kind, value, where):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
         (arg,) = typing.get_args(kind) or (typing.Any,)
+        if dataclasses.is_dataclass(arg):            # a TOML array of tables
+            return [from_dict(arg, v, f"{where}[{i}]") for i, v in enumerate(value)]
         return [_check(arg, v, where) for v in value]
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         for arg in typing.get_args(kind):
@@ -86,18 +88,24 @@ def to_dict(config):
 def dumps_toml(data, _prefix=""):
     """A TOML writer for what configs hold: tables of scalars, lists of scalars, nested tables.
     None values are left out (TOML has no null; loading gives the field's default again)."""
-    lines, tables = [], []
+    lines, tables, arrays = [], [], []
     for key, value in data.items():
         if value is None:
             continue
         if isinstance(value, dict):
             tables.append((key, value))
+        elif isinstance(value, (list, tuple)) and value and all(isinstance(v, dict) for v in value):
+            arrays.append((key, value))
         else:
             lines.append(f"{key} = {_toml_value(value)}")
     out = "\n".join(lines) + ("\n" if lines else "")
     for key, value in tables:
         name = f"{_prefix}{key}"
         out += f"\n[{name}]\n" + dumps_toml(value, name + ".")
+    for key, items in arrays:           # arrays of tables, after the tables (TOML scoping)
+        name = f"{_prefix}{key}"
+        for item in items:
+            out += f"\n[[{name}]]\n" + dumps_toml(item, name + ".")
     return out
 
 

@@ -1,0 +1,245 @@
+"""`structvpr benchmark RECIPE --out DIR`: the paper's whole protocol from one recipe.
+
+A recipe (scenes/benchmarks/<name>.toml, a BenchmarkRecipe) names the world, the traversals
+(conditions, drive seed, spacing, resolution), the geographic split, the reconstruction, the
+grids, the training preset and the runs, the seeds and the evaluation. The benchmark runs
+
+    generate -> reconstruct -> voxelize (every grid) -> train (every run x seed) -> evaluate (per seed)
+    -> DIR/report/report.md (means and spreads over the seeds, the paper's findings one by one)
+
+through each stage's own `main`, so a killed benchmark resumes where it stopped: run the same
+command again. Runs whose branches were trained alike by another run (`branches_from`) only
+train their compound stage.
+
+DIR/recipe.toml        the recipe as resolved (a rerun with another recipe is refused)
+DIR/data/              the dataset (split.toml: the recipe's split)
+DIR/runs/<run>-s<seed> the training runs
+DIR/eval/seed-<seed>/  evaluate's report for the runs and baselines of one seed
+DIR/report/            report.md, results.json, dimension.png
+"""
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from learning.config import SplitConfig
+from structvpr import config as _config
+from structvpr.errors import ConfigError, DataError
+
+RECIPES = Path(__file__).resolve().parent.parent / "scenes" / "benchmarks"
+GRID_KINDS = ("bo", "so", "ptc")
+
+
+@dataclasses.dataclass
+class DataRecipe:
+    world: str = "default"
+    conditions: list[str] = dataclasses.field(default_factory=lambda: ["summer-sun", "winter-snow"])
+    seed: int = 0                           # drive seeds: lane offset, speed, stops, noise
+    spacing: float = 1.0                    # metres between frames
+    distance: float | None = None           # metres driven (default: one lap of the route)
+    resolution: tuple[int, int] = (320, 240)
+
+
+@dataclasses.dataclass
+class GridRecipe:
+    box: tuple[float, float, float] = (40.0, 40.0, 20.0)
+    shape: tuple[int, int, int] = (32, 32, 16)
+    keyframes: int = 10
+
+
+@dataclasses.dataclass
+class RunRecipe:
+    """One training run, trained once per seed. grid: a kind (bo, so, ptc) of the reconstruction's
+    grids, or "gt" for binary occupancy of the simulator's structure (the upper bound)."""
+    name: str = "concat"
+    modality: str = "composite"
+    fusion: str = "concat"
+    dim_f: int = 0
+    grid: str = "bo"
+    branches_from: str = ""                 # another run of the recipe: reuse its branch stages
+
+
+@dataclasses.dataclass
+class BenchmarkRecipe:
+    name: str = "benchmark"
+    data: DataRecipe = dataclasses.field(default_factory=DataRecipe)
+    split: SplitConfig = dataclasses.field(default_factory=SplitConfig)
+    backend: str = "stereo-dso"
+    grids: GridRecipe = dataclasses.field(default_factory=GridRecipe)
+    train_preset: str = "cpu-small"         # learning/presets/<name>.toml, or a path
+    train: dict = dataclasses.field(default_factory=dict)   # keys of TrainConfig over the preset
+    runs: list[RunRecipe] = dataclasses.field(default_factory=lambda: [RunRecipe()])
+    seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
+    eval_preset: str = "cpu-small"          # eval/presets/<name>.toml, a path, or "": the paper's
+    eval: dict = dataclasses.field(default_factory=dict)    # keys of EvalConfig over the preset
+    workers: int = 0                        # processes (0: one per core)
+    threads: int = 1                        # torch threads of each training process
+    train_workers: int = 0                  # training runs at once (0: `workers`; 1 on one GPU)
+    ray: str = ""                           # a Ray cluster for generate / reconstruct / voxelize
+
+
+def resolve(recipe):
+    """scenes/benchmarks/<recipe>.toml for a bare name, else the path."""
+    p = Path(recipe)
+    if not p.exists() and (RECIPES / f"{recipe}.toml").is_file():
+        return RECIPES / f"{recipe}.toml"
+    if not p.is_file():
+        raise ConfigError(f"{recipe}: no such benchmark recipe (names: "
+                          f"{', '.join(sorted(q.stem for q in RECIPES.glob('*.toml')))})")
+    return p
+
+
+def load_recipe(recipe, overrides=None):
+    r = _config.load(BenchmarkRecipe, resolve(recipe), overrides)
+    names = [x.name for x in r.runs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{recipe}: run names must be unique, got {names}")
+    for x in r.runs:
+        if x.grid not in GRID_KINDS + ("gt",):
+            raise ConfigError(f"{recipe}: run {x.name}: grid {x.grid!r} is not one of bo, so, ptc, gt")
+        if x.branches_from and x.branches_from not in names[:names.index(x.name)]:
+            raise ConfigError(f"{recipe}: run {x.name}: branches_from {x.branches_from!r} must name a run "
+                              "listed before it")
+    if not r.seeds:
+        raise ConfigError(f"{recipe}: seeds is empty")
+    return r
+
+
+def grid_name(recipe, grid, backend=None):
+    """The grid spec name a run of `grid` (bo / so / ptc / gt) reads."""
+    from recon.grids import GridSpec
+    g = recipe.grids
+    kind, source = ("bo", "gt") if grid == "gt" else (grid, backend or recipe.backend)
+    return GridSpec(kind, g.box, g.shape, g.keyframes, source).name
+
+
+def run_dir(out, run, seed):
+    return Path(out) / "runs" / f"{run.name}-s{seed}"
+
+
+def train_config(recipe, run, seed, out):
+    from learning.config import load_config
+    cfg = load_config(recipe.train_preset, {**recipe.train, "seed": seed, "threads": recipe.threads,
+                                            "modality": run.modality, "fusion": run.fusion,
+                                            "dim_f": run.dim_f})
+    cfg.data.grid = grid_name(recipe, run.grid)
+    if run.branches_from:
+        src = next(r for r in recipe.runs if r.name == run.branches_from)
+        cfg.branches_from = str(run_dir(out, src, seed))
+    return cfg
+
+
+def _train_job(job):
+    """One training run (a structvpr.parallel job): resumes a cut one, skips a finished one."""
+    cfg, data, run = job
+    from learning import train_main
+    if (Path(run) / "model.pt").is_file():
+        return str(run)
+    train_main(cfg, data, run, resume=True, log=lambda m: print(m, file=sys.stderr, flush=True))
+    return str(run)
+
+
+def main(recipe, out, log=None, overrides=None):
+    """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md."""
+    from eval import evaluate_main
+    from eval.protocol import load_config as load_eval_config
+    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_main
+    from simworld import generate
+    from simworld.traversal import open_dataset
+    from structvpr.files import write_text
+    from structvpr.parallel import cores, run_jobs
+
+    r = recipe if isinstance(recipe, BenchmarkRecipe) else load_recipe(recipe, overrides)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    out = Path(out)
+    data = out / "data"
+    workers = r.workers or cores()
+    text = _config.dumps_toml(dataclasses.asdict(r))
+    if (out / "recipe.toml").is_file() and _outcome(load_recipe(out / "recipe.toml")) != _outcome(r):
+        raise DataError(out / "recipe.toml", "this folder holds a benchmark of another recipe; "
+                                             "use another --out (or delete it)")
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "recipe.toml", text)
+    times = _load_times(out)
+    total = 5 + len(r.seeds)
+
+    def step(k, name, fn):
+        log(f"benchmark {r.name}: [{k}/{total}] {name}")
+        t0 = time.perf_counter()
+        result = fn()
+        times[name] = times.get(name, 0.0) + time.perf_counter() - t0
+        write_text(out / "times.json", json.dumps(times, indent=1))
+        return result
+
+    d = r.data
+    step(1, f"generate {len(d.conditions)} traversals of {d.world}", lambda: generate.main(generate.GenerateConfig(
+        world=d.world, conditions=list(d.conditions), out=str(data), spacing=d.spacing, distance=d.distance,
+        resolution=tuple(d.resolution), seed=d.seed, workers=workers, ray=r.ray)))
+    write_text(data / "split.toml", _config.dumps_toml({"split": dataclasses.asdict(r.split)}))
+    traversals = open_dataset(data)
+    names = [t.name for t in traversals]
+    step(2, f"reconstruct ({r.backend})", lambda: run_jobs(
+        reconstruct_main, [ReconstructConfig(traversal=str(t.path), backend=r.backend, quiet=True)
+                           for t in traversals], workers=workers, labels=names, log=log, ray=r.ray or None))
+    kinds = sorted({x.grid for x in r.runs}, key=(GRID_KINDS + ("gt",)).index)
+    g = r.grids
+    vox = [VoxelizeConfig(traversal=str(t.path), kind="bo" if k == "gt" else k,
+                          source="gt" if k == "gt" else r.backend, box=g.box, shape=g.shape,
+                          keyframes=g.keyframes, preview=False, quiet=True)
+           for k in kinds for t in traversals]
+    step(3, f"voxelize ({', '.join(kinds)})", lambda: run_jobs(
+        voxelize_main, vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
+        log=log, ray=r.ray or None))
+
+    # every run of every seed; a run reusing another's branches waits for that run (a second wave)
+    waves = [[x for x in r.runs if not x.branches_from], [x for x in r.runs if x.branches_from]]
+
+    def train_all():
+        for wave in waves:
+            jobs = [(train_config(r, x, s, out), str(data), str(run_dir(out, x, s))) for s in r.seeds for x in wave]
+            run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs], log=log)
+    step(4, f"train {len(r.runs)} runs x {len(r.seeds)} seeds", train_all)
+
+    for k, seed in enumerate(r.seeds):
+        target = out / "eval" / f"seed-{seed}"
+        if (target / "metrics.json").is_file():
+            log(f"benchmark {r.name}: [{5 + k}/{total}] evaluate seed {seed}: done before ({target})")
+            continue
+        ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(run_dir(out, x, seed)) for x in r.runs],
+                                                "data": str(data), "out": str(target), "workers": workers})
+        for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
+            setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
+        step(5 + k, f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log))
+    from . import benchmark_report
+    report = step(total, "report", lambda: benchmark_report.write(r, out, log))
+    log(f"benchmark {r.name}: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+    log(f"benchmark {r.name}: report {report}")
+    return report
+
+
+def _outcome(recipe):
+    """What the results depend on: the recipe but where it runs (workers, Ray)."""
+    return {k: v for k, v in dataclasses.asdict(recipe).items() if k not in ("workers", "ray")}
+
+
+def _load_times(out):
+    try:
+        return json.loads((Path(out) / "times.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def register(sub):
+    p = sub.add_parser("benchmark", help="the synthetic benchmark: the whole protocol from one recipe",
+                       description="generate -> reconstruct -> voxelize -> train every run with every seed "
+                                   "-> evaluate -> DIR/report/report.md, from a recipe in "
+                                   "scenes/benchmarks (cpu: about 90 minutes on 2 cores; tiny: minutes; "
+                                   "paper: a GPU job). Resumable: run it again after a kill.")
+    p.add_argument("recipe", help="a recipe name in scenes/benchmarks (tiny, cpu, paper) or a TOML path")
+    p.add_argument("--out", required=True, help="benchmark folder")
+    p.add_argument("--workers", type=int, help="processes (default: the recipe's; 0 = one per core)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run generate / reconstruct / voxelize as tasks on this Ray cluster (or auto: "
+                        "a local one); the folder must be on a path every node sees")
+    p.set_defaults(func=lambda a: main(a.recipe, a.out, overrides={"workers": a.workers, "ray": a.ray}))

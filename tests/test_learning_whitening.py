@@ -1,0 +1,92 @@
+"""Descriptor whitening (learning.whitening) and runs that reuse another run's branches."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from learning import describe, load_model, train_main
+from learning.data import TraversalSamples
+from learning.whitening import apply
+from simworld.traversal import Traversal
+from structvpr.errors import DataError
+from test_learning_files import config, write_dataset
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = write_dataset(tmp_path_factory.mktemp("whiten") / "data")
+    (root / "split.toml").write_text("train = [0.0, 0.5]\nval = [0.5, 0.75]\ntest = [0.75, 1.0]\n")
+    return root
+
+
+def small(**kw):
+    # 8 channels a branch: 16 dimensions, fewer than the ~150 training samples, so whitening fits
+    return dataclasses.replace(config(), c_f=8, depth_s=6, **kw)
+
+
+def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp_path):
+    train_main(small(), data, tmp_path / "run", log=lambda *a: None)
+    ck = torch.load(tmp_path / "run" / "model.pt", weights_only=False)
+    assert set(ck["whitening"]) == {"model", "appearance", "structure"}
+    assert ck["whitening"]["model"]["W"].shape == (16, 16)
+    model, ck = load_model(tmp_path / "run")
+    trav = sorted(data.iterdir())[0]
+    t = Traversal.open(trav)
+    _, desc = describe(tmp_path / "run", trav, precision="fp32", log=lambda *a: None)
+    s = TraversalSamples([t], [np.arange(len(t))], small().data)
+    with torch.no_grad():
+        raw = model(*s.load(np.arange(len(t)))).numpy()
+    assert np.allclose(desc, apply(ck["whitening"]["model"], raw), atol=1e-4)
+    assert np.allclose(np.linalg.norm(desc, axis=1), 1, atol=1e-5)
+    # on the training statistics the whitened features are decorrelated with unit variance
+    w = ck["whitening"]["model"]
+    live = raw.std(0) > 1e-6 * raw.std(0).max()             # dead ReLU channels are constant
+    y = (raw - w["mean"]) @ w["W"]
+    c = np.corrcoef(y[:, y.std(0) > 1e-6 * y.std(0).max()].T)
+    raw_c = np.corrcoef(raw[:, live].T)
+    off, raw_off = ~np.eye(len(c), dtype=bool), ~np.eye(len(raw_c), dtype=bool)
+    assert np.abs(c[off]).mean() < 0.5 * np.abs(raw_c[raw_off]).mean()
+    _, d2 = describe(tmp_path / "run", trav, stage="structure", precision="fp32", log=lambda *a: None)
+    assert np.allclose(np.linalg.norm(d2, axis=1), 1, atol=1e-5) and d2.shape[1] == 8
+
+
+def test_whiten_off_gives_the_raw_descriptors(data, tmp_path):
+    train_main(small(whiten=False, modality="structure"), data, tmp_path / "run", log=lambda *a: None)
+    model, ck = load_model(tmp_path / "run")
+    assert not ck["whitening"]
+    trav = sorted(data.iterdir())[1]
+    t = Traversal.open(trav)
+    _, desc = describe(tmp_path / "run", trav, precision="fp32", log=lambda *a: None)
+    s = TraversalSamples([t], [np.arange(len(t))], small().data, images=False)
+    with torch.no_grad():
+        assert np.allclose(desc, model(None, s.load(np.arange(len(t)))[1]).numpy(), atol=1e-5)
+
+
+def test_branches_from_reuses_branches_trained_alike(data, tmp_path):
+    lines = []
+    base = tmp_path / "concat"
+    train_main(small(), data, base, log=lambda *a: None)
+    train_main(small(fusion="weighted", branches_from=str(base)), data, tmp_path / "weighted", log=lines.append)
+    assert not (tmp_path / "weighted" / "appearance").exists() and not (tmp_path / "weighted" / "structure").exists()
+    assert any("[appearance] taken from" in m for m in lines) and any("[structure] taken from" in m for m in lines)
+    # the same network as when the weighted run trains its own branches
+    train_main(small(fusion="weighted"), data, tmp_path / "whole", log=lambda *a: None)
+    w = torch.load(tmp_path / "weighted" / "model.pt", weights_only=False)
+    whole = torch.load(tmp_path / "whole" / "model.pt", weights_only=False)
+    assert all(torch.equal(w["model"][k], whole["model"][k]) for k in whole["model"])
+    assert np.array_equal(w["whitening"]["model"]["W"], whole["whitening"]["model"]["W"])
+    # another seed trains its own branches
+    lines.clear()
+    train_main(small(seed=5, branches_from=str(base)), data, tmp_path / "other", log=lines.append)
+    assert (tmp_path / "other" / "appearance" / "best.pt").is_file()
+    assert any("[appearance] trained here" in m for m in lines)
+
+
+def test_branches_from_an_unfinished_run_is_an_error(data, tmp_path):
+    base = tmp_path / "concat"
+    train_main(small(modality="appearance"), data, base, log=lambda *a: None)
+    (base / "appearance" / "last.pt").unlink()
+    with pytest.raises(DataError, match="not finished"):
+        train_main(small(fusion="weighted", branches_from=str(base)), data, tmp_path / "w",
+                   log=lambda *a: None)
