@@ -38,7 +38,7 @@ class EvalConfig:
     mpf: dict = field(default_factory=dict)
     seqslam_lengths: list[int] = field(default_factory=lambda: [40, 80])   # frames at spacing_m
     spacing_m: float = 0.5
-    train_frames: int = 300            # training frames per traversal for fitting baselines
+    train_frames: int = 300            # training frames per traversal fitting the baselines and PCA
     dims: list[int] = field(default_factory=lambda: [64, 128, 256, 512])
     recall_ns: list[int] = field(default_factory=lambda: [1, 5, 10])
     max_pairs: int = 0                 # 0: all unique pairs
@@ -108,6 +108,14 @@ def part_frames(traversal, split, part, path="split.json"):
         raise DataError(path, f"{traversal.name}: {len(chosen) - len(idx)} {part} frame(s) of the split "
                               "are not in the traversal (was the dataset regenerated?)")
     return idx
+
+
+def fitting_frames(config, train):
+    """The training frames that fit the baselines and the dimension study's PCA: at most
+    config.train_frames a traversal, drawn at random (seed 0)."""
+    rng = np.random.default_rng(0)
+    return [np.sort(rng.choice(f, config.train_frames, replace=False)) if len(f) > config.train_frames else f
+            for f in train]
 
 
 def spaced(poses, frames, spacing_m):
@@ -262,13 +270,10 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
     out, cached = [], []
     train = [(t, f) for t, f in zip(traversals, train_frames) if len(f)]
 
-    def train_set():    # the same (sub)sample of training frames for every baseline, loaded once
+    def train_set():    # the same training frames for every baseline, loaded once
         if not cached:
-            rng = np.random.default_rng(0)
             ims, poses = [], []
             for t, f in train:
-                if len(f) > config.train_frames:
-                    f = np.sort(rng.choice(f, config.train_frames, replace=False))
                 ims.append(_images(t, f))
                 poses.append(t.poses[f])
             cached.append((ims, poses))
@@ -406,7 +411,7 @@ def evaluate_main(config, log=print):
         split = {t.name: (t.timestamps, l) for t, l in zip(traversals, labels)}
         split_path = source
     test = [part_frames(t, split, config.part, split_path) for t in traversals]
-    train = [part_frames(t, split, "train", split_path) for t in traversals]
+    train = fitting_frames(config, [part_frames(t, split, "train", split_path) for t in traversals])
     names = [t.name for t, f in zip(traversals, test) if len(f)]
     if len(names) < 2:
         raise DataError(config.data, f"{len(names)} traversal(s) with {config.part} frames; a pair needs two")
