@@ -1,0 +1,81 @@
+"""`structvpr benchmark`: the tiny recipe end to end, cut in the middle of training and resumed."""
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from structvpr import benchmark
+from structvpr.benchmark_report import compare
+from structvpr.cli import main as cli
+from structvpr.errors import ConfigError, DataError
+
+
+def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, capfd):
+    out = tmp_path / "bench"
+    # killed (SIGKILL) in the middle of training: at the second run's first checkpoint
+    proc = subprocess.Popen([sys.executable, "-m", "structvpr.cli", "benchmark", "tiny", "--out", str(out),
+                             "--workers", "1"], stderr=subprocess.PIPE, text=True)
+    seen = 0
+    last = out / "runs" / "structure-so-s0" / "structure" / "last.pt"
+    for line in proc.stderr:
+        seen += "] it 4/" in line
+        if seen == 4:      # concat-s0: appearance, structure, composite; then structure-so-s0
+            deadline = time.time() + 60
+            while not last.is_file() and time.time() < deadline:    # its first checkpoint
+                time.sleep(0.005)
+            proc.kill()
+            break
+    proc.wait()
+    assert seen == 4 and not (out / "report").exists()
+    lines = []
+    capfd.readouterr()
+    report = benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
+    assert "[structure] resumed at iteration" in capfd.readouterr().err     # the killed run
+    recipe = benchmark.load_recipe("tiny")
+    for run in recipe.runs:
+        for seed in recipe.seeds:
+            assert (benchmark.run_dir(out, run, seed) / "model.pt").is_file()
+    # runs on the concat run's branches trained only their compound stage
+    assert not (out / "runs" / "weighted-s0" / "appearance").exists()
+    assert (out / "runs" / "concat-gt-s1" / "structure" / "best.pt").is_file()
+    text = report.read_text()
+    results = json.loads((out / "report" / "results.json").read_text())
+    assert "## The paper's findings" in text and "Reconstruction quality per condition" in text
+    claims = {f["claim"].split(" (")[0]: f["verdict"] for f in results["findings"]}
+    assert "binary occupancy is the best grid" in claims and "concatenation is the best fusion" in claims
+    assert all(v in ("holds", "does not hold", "not shown (within the spread)") for v in claims.values())
+    for name in ("concat", "weighted", "appearance", "structure-bo", "structure-so", "structure-gt",
+                 "concat-gt", "linear-16", "NetVLAD", "DenseVLAD", "Multi-Process Fusion"):
+        assert results["methods"][name]["seeds"] == [0, 1], name
+    assert set(results["dimension"]) == {"ours linear", "ours PCA", "NetVLAD PCA"}
+    assert (out / "report" / "dimension.png").is_file()
+    # run again: nothing to do, the same tables
+    before = {k: v for k, v in results.items() if k != "seconds"}
+    lines.clear()
+    benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
+    again = json.loads((out / "report" / "results.json").read_text())
+    assert {k: v for k, v in again.items() if k != "seconds"} == before
+    assert "training on" not in capfd.readouterr().err
+    # another recipe into the same folder is refused
+    with pytest.raises(DataError, match="another recipe"):
+        benchmark.main("tiny", out, log=lines.append, overrides={"seeds": [3]})
+
+
+def test_recipe_errors_name_the_problem(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[runs]]\nname = "a"\nbranches_from = "b"\n\n[[runs]]\nname = "b"\n')
+    with pytest.raises(ConfigError, match="branches_from 'b' must name a run listed before it"):
+        benchmark.load_recipe(bad)
+    bad.write_text('[[runs]]\nname = "a"\ngrid = "xyz"\n')
+    with pytest.raises(ConfigError, match="grid 'xyz'"):
+        benchmark.load_recipe(bad)
+    assert cli(["benchmark", "no-such-recipe", "--out", str(tmp_path / "o")]) == 2
+
+
+def test_a_finding_holds_only_beyond_the_spread():
+    assert compare([0.90, 0.91, 0.92], [0.80, 0.81, 0.80]) == "holds"
+    assert compare([0.80, 0.81, 0.80], [0.90, 0.91, 0.92]) == "does not hold"
+    assert compare([0.90, 0.80, 0.85], [0.84, 0.86, 0.85]) == "not shown (within the spread)"
+    assert compare([0.9], [0.8]) == "holds"         # deterministic rows: no spread
