@@ -48,6 +48,9 @@ def register(sub):
                    help="render each traversal as a task on the Ray cluster at ADDRESS (HOST:PORT of `ray start "
                         "--head`), or auto: a local cluster of --workers CPUs; --out must be a path every node "
                         "sees. Needs the extra: pip install 'structvpr[distributed]'")
+    p.add_argument("--segment-frames", type=int, default=2000, metavar="N",
+                   help="render a traversal longer than N frames in segments of N frames, each a job (a task on "
+                        "Ray), joined into the same files as one process writes; 0: whole traversals (default 2000)")
     p.add_argument("--no-depth", action="store_true", help="skip ground-truth depth and masks")
     p.add_argument("--no-contact-sheet", action="store_true", help="skip the contact sheet")
     p.set_defaults(func=_generate)
@@ -61,4 +64,4 @@ def _generate(args):
     main(GenerateConfig(world=args.world, conditions=conds, randomize=args.randomize,
                         randomization=args.randomization, out=args.out, frames=args.frames, spacing=args.spacing,
                         distance=args.distance, resolution=args.resolution, seed=args.seed, workers=args.workers,
-                        ray=args.ray, depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))
+                        ray=args.ray, segment_frames=args.segment_frames, depth=not args.no_depth, contact_sheet=not args.no_contact_sheet))

@@ -44,6 +44,7 @@ class GenerateConfig:
     randomization: str = "default"            # a spec in scenes/randomize or a TOML path (simworld.randomize)
     workers: int = 1
     ray: str = ""                             # a Ray cluster's address, or "auto" (local); "": local processes
+    segment_frames: int = 2000                # a longer traversal renders in segments of this many frames, a job each (0: whole)
     depth: bool = True                        # ground-truth depth and transient masks under sim/
     contact_sheet: bool = True
     quiet: bool = False
@@ -98,52 +99,145 @@ def drive_plan(world, cfg, job):
                 start=float(rng.uniform(0.0, 1.5)), stops=stops, frames=n, spacing=float(spacing))
 
 
-def render_traversal(recipe_path, cfg, job, world=None, progress=None):
-    """Drives and renders one traversal; resumes a partial one. Returns its summary."""
-    from . import frames
-    from . import world as W
-    from .render import BASELINE, HFOV_DEG, StereoRenderer, intrinsics
-    from .traversal import Traversal
-    from .vehicle import CAMERA_HEIGHT, Vehicle
+SEGMENTS = ".segments"    # <traversal>/.segments/<first>-<end>/: segments rendered apart, until joined
 
+
+def _open(recipe_path, cfg, job, world, path):
+    """(writer of the traversal, or of a segment of it, at `path` (resumed where it exists),
+    condition, drive plan) of one job."""
+    from .render import BASELINE, HFOV_DEG, intrinsics
+    from .traversal import Traversal
+    from .vehicle import CAMERA_HEIGHT
     recipe = Rc.load(recipe_path)
-    world = world or W.build(recipe)
     cond = C.get(job.condition)
     dp = drive_plan(world, cfg, job)
     width, height = cfg.resolution
-    path = Path(cfg.out) / job.name
     meta = dict(generator=f"simworld {__version__}", world=recipe.name, world_seed=recipe.seed,
                 traversal_seed=job.seed, condition=dataclasses.asdict(cond), drive=dp, hfov_deg=HFOV_DEG,
                 camera_height=CAMERA_HEIGHT)
     w = Traversal.create(path, K=intrinsics(width, height), image_size=(width, height), baseline=BASELINE,
                          tags=cond.tags, origin=recipe.origin, utm_zone=recipe.utm_zone, sim_meta=meta, resume=True)
-    done = w.num_frames
+    return w, cond, dp
+
+
+def _render_frames(world, cfg, job, cond, dp, w, first, end, progress, label):
+    """Drives the traversal from its start and renders frames [first + what `w` holds, end) into
+    `w`: the drive before them is simulated without rendering (it is deterministic, and cheap
+    beside rendering), so a frame's pose is the same whichever segment renders it."""
+    from . import frames
+    from .render import StereoRenderer
+    from .vehicle import Vehicle
+    start = first + w.num_frames
+    if start >= end:
+        return
     t0_us = int(C.start_time(cond, job.repeat).timestamp()) * frames.US_PER_S
-    summary = dict(name=job.name, condition=job.condition, frames=dp["frames"], resumed_at=done)
-    if done >= dp["frames"] or w.complete:
-        w.close()
-        summary["seconds"] = 0.0
-        return summary
-    route = world.route(dp["lane_offset"])
-    vehicle = Vehicle(route, dp["start"], dp["speed"], dp["stops"])
+    width, height = cfg.resolution
+    vehicle = Vehicle(world.route(dp["lane_offset"]), dp["start"], dp["speed"], dp["stops"])
     renderer = StereoRenderer(world, cond, width, height, seed=job.seed)
     t = time.time()
     try:
         for i, (ts, T, v, yaw_rate, _) in enumerate(vehicle.drive(dp["frames"], dp["spacing"])):
-            if i < done:  # resume: the drive is deterministic, skip what was written
+            if i >= end:
+                break
+            if i < start:  # resume, or a later segment: the drive is deterministic, skip what was written
                 continue
             out = renderer.render(T, frame=i, speed=v, yaw_rate=yaw_rate)
             w.append(t0_us + int(round(ts * frames.US_PER_S)), T, out["left"], out["right"],
                      depth=(out["depth_left"], out["depth_right"]) if cfg.depth else None,
                      masks={"transient": (out["mask_left"], out["mask_right"])} if cfg.depth else None)
             if progress:
-                progress(job.name, i + 1, dp["frames"], time.time() - t)
+                progress(label, i + 1 - first, end - first, time.time() - t)
     finally:
         renderer.close()
         vehicle.close()
+
+
+def render_traversal(recipe_path, cfg, job, world=None, progress=None):
+    """Drives and renders one traversal; resumes a partial one. Returns its summary."""
+    from . import world as W
+    world = world or W.build(Rc.load(recipe_path))
+    w, cond, dp = _open(recipe_path, cfg, job, world, Path(cfg.out) / job.name)
+    done = w.num_frames
+    summary = dict(name=job.name, condition=job.condition, frames=dp["frames"], resumed_at=done)
+    if done >= dp["frames"] or w.complete:
+        w.close()
+        summary["seconds"] = 0.0
+        return summary
+    t = time.time()
+    _render_frames(world, cfg, job, cond, dp, w, 0, dp["frames"], progress, job.name)
     w.close()
     summary["seconds"] = time.time() - t
     return summary
+
+
+def segments(cfg, frames):
+    """The frame ranges [(first, end)] a traversal of `frames` frames is rendered in, each a job;
+    None: it is rendered whole (not longer than cfg.segment_frames, or segment_frames 0)."""
+    n = cfg.segment_frames
+    if not n or frames <= n:
+        return None
+    return [(a, min(a + n, frames)) for a in range(0, frames, n)]
+
+
+def _segment_path(cfg, job, first, end):
+    return Path(cfg.out) / job.name / SEGMENTS / f"{first:07d}-{end:07d}"
+
+
+def render_segment(recipe_path, cfg, job, first, end, world=None, progress=None):
+    """Renders frames [first, end) of a traversal into their own segment folder (a traversal
+    being written, resumed where it exists) for join_segments. Returns a summary: frames
+    rendered now, `resumed_at` the frames found written already."""
+    from . import world as W
+    from .traversal import JOURNAL, read_journal
+    path = Path(cfg.out) / job.name
+    label = f"{job.name}[{first}:{end}]"
+    summary = dict(name=job.name, label=label, condition=job.condition, frames=end - first, seconds=0.0)
+    joined = len(read_journal(path)) if (path / JOURNAL).exists() else 0
+    part = _segment_path(cfg, job, first, end)
+    written = len(read_journal(part))
+    if joined >= end or written >= end - first:    # joined already, or rendered (and maybe half-joined)
+        return dict(summary, resumed_at=end - first)
+    world = world or W.build(Rc.load(recipe_path))
+    w, cond, dp = _open(recipe_path, cfg, job, world, part)
+    summary["resumed_at"] = w.num_frames
+    t = time.time()
+    _render_frames(world, cfg, job, cond, dp, w, first, end, progress, label)
+    summary["seconds"] = time.time() - t
+    return summary
+
+
+def join_segments(recipe_path, cfg, job, ranges, world):
+    """Moves the frames of the rendered segments, in order, into the traversal through its writer
+    (the files are those one process would have written); then removes the segment folders and
+    completes the traversal. Resumes a join that was interrupted."""
+    import shutil
+
+    from .traversal import read_journal
+    w, _, _ = _open(recipe_path, cfg, job, world, Path(cfg.out) / job.name)
+    if not w.complete:
+        for first, end in ranges:
+            if w.num_frames >= end:
+                continue
+            part = _segment_path(cfg, job, first, end)
+            frames = read_journal(part)
+            if len(frames) < end - first:
+                raise DataError(part, f"segment not rendered ({len(frames)} of {end - first} frames)")
+            for i, (ts, pose) in enumerate(frames, first):
+                if i >= w.num_frames:     # frames before were joined by an interrupted join
+                    w.adopt(part, ts, pose)
+    shutil.rmtree(Path(cfg.out) / job.name / SEGMENTS, ignore_errors=True)
+    w.close()
+
+
+def _segments_done(cfg, job, ranges):
+    """Whether every segment of a traversal is rendered (or joined already)."""
+    from .traversal import JOURNAL, read_journal
+    path = Path(cfg.out) / job.name
+    if not (path / JOURNAL).exists() and (path / "stereo.timestamps").exists():
+        return True
+    joined = len(read_journal(path))
+    return all(joined >= end or len(read_journal(_segment_path(cfg, job, first, end))) >= end - first
+               for first, end in ranges)
 
 
 @functools.lru_cache(maxsize=1)
@@ -154,11 +248,19 @@ def _world(recipe_path, mtime_ns):
     return W.build(Rc.load(recipe_path))
 
 
+def _cached_world(recipe_path):
+    return _world(recipe_path, Path(recipe_path).stat().st_mtime_ns)
+
+
 def _render_job(job):
-    """One traversal, as structvpr.parallel.run_jobs runs it (in this process, a worker process
-    or a Ray task): job = (recipe path, GenerateConfig, Job)."""
-    recipe_path, cfg, j = job
-    return render_traversal(recipe_path, cfg, j, _world(recipe_path, Path(recipe_path).stat().st_mtime_ns), None if cfg.quiet else _progress_log())
+    """One traversal, or one segment of it, as structvpr.parallel.run_jobs runs it (in this
+    process, a worker process or a Ray task): job = (recipe path, GenerateConfig, Job) or
+    (recipe path, GenerateConfig, Job, first, end)."""
+    recipe_path, cfg, j, *segment = job
+    progress = None if cfg.quiet else _progress_log()
+    if segment:
+        return render_segment(recipe_path, cfg, j, *segment, _cached_world(recipe_path), progress)
+    return render_traversal(recipe_path, cfg, j, _cached_world(recipe_path), progress)
 
 
 def _progress_log():
@@ -193,8 +295,33 @@ def main(config=None, **overrides):
     done = [j for j in jobs if (out / j.name / "stereo.timestamps").exists() and not (out / j.name / JOURNAL).exists()]
     todo = [j for j in jobs if j not in done]
     results = [_complete(out / j.name, cfg, j) for j in done]
-    results += run_jobs(_render_job, [(recipe_path, cfg, j) for j in todo], workers=max(1, cfg.workers),
-                        labels=[j.name for j in todo], log=log, ray=cfg.ray or None)
+    tasks, labels, split = [], [], {}
+    for j in todo:
+        ranges = segments(cfg, cfg.frames or drive_plan(_cached_world(recipe_path), cfg, j)["frames"]) \
+            if cfg.segment_frames else None
+        if ranges:
+            split[j.name] = (j, ranges)
+            tasks += [(recipe_path, cfg, j, a, b) for a, b in ranges]
+            labels += [f"{j.name}[{a}:{b}]" for a, b in ranges]
+        else:
+            tasks.append((recipe_path, cfg, j))
+            labels.append(j.name)
+    if split:
+        log(f"generate: {len(split)} traversal(s) longer than {cfg.segment_frames} frames rendered in "
+            f"segments: {len(tasks)} jobs")
+    try:
+        rendered = run_jobs(_render_job, tasks, workers=max(1, cfg.workers), labels=labels, log=log,
+                            ray=cfg.ray or None)
+    finally:    # the traversals whose segments are all rendered, even when another job failed
+        for name, (j, ranges) in split.items():
+            if _segments_done(cfg, j, ranges):
+                join_segments(recipe_path, cfg, j, ranges, _cached_world(recipe_path))
+    results += [r for r in rendered if "label" not in r]
+    for name, (j, ranges) in split.items():
+        parts = [r for r in rendered if r.get("label") and r["name"] == name]
+        results.append(dict(name=name, condition=j.condition, frames=sum(r["frames"] for r in parts),
+                            resumed_at=sum(r["resumed_at"] for r in parts),
+                            seconds=sum(r["seconds"] for r in parts)))
     order = [j.name for j in jobs]
     results.sort(key=lambda r: order.index(r["name"]))
     summary = dict(dataset=str(out), world=recipe.name, traversals=results, seconds=time.time() - t0,
@@ -234,6 +361,8 @@ def _check(cfg):
             raise ConfigError(f"{key} must be positive, got {v}")
     if cfg.frames is not None and cfg.spacing is not None:
         raise ConfigError("give frames or spacing, not both")
+    if cfg.segment_frames < 0:
+        raise ConfigError(f"segment_frames must be a number of frames >= 0 (0: whole traversals), got {cfg.segment_frames}")
     if cfg.randomize < 0:
         raise ConfigError(f"randomize must be a number of traversals >= 0, got {cfg.randomize}")
     if not cfg.conditions and not cfg.randomize:

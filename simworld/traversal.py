@@ -482,6 +482,21 @@ def open_dataset(path, models=None, **kw):
 
 # --- writing ------------------------------------------------------------------------------------
 
+def read_journal(folder):
+    """[(timestamp, pose)] of the whole lines of the journal of a traversal being written in
+    `folder` (empty where it has none), up to a line cut short by an interruption."""
+    path = Path(folder) / JOURNAL
+    out = []
+    if not path.is_file():
+        return out
+    for line in path.read_text().splitlines():
+        values = line.split()
+        if len(values) != 17:  # a line cut short by the interruption
+            break
+        out.append((int(values[0]), np.array([float(v) for v in values[1:]]).reshape(4, 4)))
+    return out
+
+
 class TraversalWriter:
     """Appends frames to a traversal being written. Every file is written atomically and each
     frame is recorded in a journal after its files, so an interrupted writer resumes at the
@@ -538,15 +553,11 @@ class TraversalWriter:
             self.timestamps, self.poses = list(t.timestamps), list(t.poses)
             return
         remove_temporaries(self.path)   # files a killed writer had not finished
-        for line in (self.path / JOURNAL).read_text().splitlines():
-            values = line.split()
-            if len(values) != 17:  # a line cut short by the interruption
-                break
-            ts = int(values[0])
+        for ts, pose in read_journal(self.path):
             if not all((self.path / "stereo" / c / f"{ts}.png").is_file() for c in CAMERAS):
                 break
             self.timestamps.append(ts)
-            self.poses.append(np.array([float(v) for v in values[1:]]).reshape(4, 4))
+            self.poses.append(pose)
         # rewrite the journal without a torn tail
         write_text(self.path / JOURNAL, "".join(self._journal_line(t, p) for t, p in zip(self.timestamps, self.poses)))
 
@@ -587,6 +598,34 @@ class TraversalWriter:
             for cam, m in zip(CAMERAS, pair):
                 _encode_png(self.path / "sim" / "masks" / name / cam / f"{timestamp}.png",
                             np.asarray(m, dtype=bool).astype(np.uint8) * 255)
+        self._record(timestamp, pose)
+
+    def adopt(self, part, timestamp, pose):
+        """Appends a frame that another writer of the same settings wrote into the folder `part`
+        (a segment of this traversal rendered apart, simworld.generate): its files are moved
+        here, not encoded again, so the frame is byte for byte what `append` would have written.
+        A frame interrupted half-moved is adopted again: files already here are not looked for."""
+        if self.complete:
+            raise DataError(self.path, "traversal is complete; nothing more can be appended")
+        timestamp, part = int(timestamp), Path(part)
+        if self.timestamps and timestamp <= self.timestamps[-1]:
+            raise ValueError(f"timestamps must increase: {timestamp} after {self.timestamps[-1]}")
+        folders = [Path("stereo") / c for c in CAMERAS]
+        folders += [Path("sim", "depth", c) for c in CAMERAS if (part / "sim" / "depth" / c).is_dir()]
+        if (part / "sim" / "masks").is_dir():
+            folders += [Path("sim", "masks", m.name, c) for m in sorted((part / "sim" / "masks").iterdir())
+                        if m.is_dir() for c in CAMERAS]
+        for folder in folders:
+            src, dst = part / folder / f"{timestamp}.png", self.path / folder / f"{timestamp}.png"
+            if src.is_file():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
+            elif not dst.is_file():
+                raise DataError(src, "frame file missing from the segment")
+        self._record(timestamp, np.asarray(pose, dtype=np.float64))
+
+    def _record(self, timestamp, pose):
+        """The frame's line in the journal, after its files: from then on it counts as written."""
         with open(self.path / JOURNAL, "a") as f:
             f.write(self._journal_line(timestamp, pose))
             f.flush()

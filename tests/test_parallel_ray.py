@@ -74,6 +74,13 @@ def test_ray_gives_the_same_dataset_byte_for_byte(cluster, reference, tmp_path):
                 assert a[k] == b[k], (t, k)
 
 
+def test_segments_of_a_traversal_on_ray_give_the_same_dataset(cluster, reference, tmp_path):
+    out = tmp_path / "data"
+    assert cli([*GEN, "--out", str(out), "--ray", "auto", "--segment-frames", "8"]) == 0   # 4 segments a traversal
+    assert not list(out.rglob(".segments"))
+    _assert_same(reference, out)
+
+
 def _descendants(pid):
     """Process ids below `pid` (the Ray processes this test's cluster started)."""
     children = {}
