@@ -34,7 +34,7 @@ def load_model(run, stage=None, device="cpu"):
 
 
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="auto",
-             sparse=False, compile=False, models=None, frames=None, log=print):
+             sparse=False, compile=False, models=None, frames=None, whiten=True, log=print):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
     SDK's models/ folder for a real RobotCar path) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
@@ -46,7 +46,9 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
     1 % occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
     descriptor_fn; batches are padded to one shape so that it compiles once). `frames`: indices
-    of the frames to describe (default all; the file then holds only theirs)."""
+    of the frames to describe (default all; the file then holds only theirs). The descriptors
+    are PCA-whitened when the run fitted a whitening (learning.whitening); whiten=False gives
+    the network's raw output."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
@@ -68,7 +70,8 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
         chunk = np.arange(s, min(s + batch, n))
         out_list.append(fn(*samples.load(padded(chunk, min(batch, n))))[:len(chunk)].numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
-    desc = whitening.apply((ck.get("whitening") or {}).get(stage or "model"), desc)
+    if whiten:
+        desc = whitening.apply((ck.get("whitening") or {}).get(stage or "model"), desc)
     if not np.isfinite(desc).all():
         raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
     ts = np.asarray(t.timestamps, dtype=np.int64)[frames]
