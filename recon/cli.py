@@ -10,7 +10,7 @@ from .export import main as export_main
 from .reconstruct import BACKENDS, ReconstructConfig
 from .reconstruct import main as reconstruct_main
 from .submaps import VoxelizeConfig
-from .submaps import main as voxelize_main
+from .submaps import voxelize_all
 from .voxelize import KINDS
 
 
@@ -69,6 +69,9 @@ def register(sub):
                                     "the simulator's ground-truth structure")
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
     p.add_argument("--config", help="TOML file with VoxelizeConfig keys")
+    p.add_argument("--segment-frames", type=int, metavar="N",
+                   help="voxelize a traversal longer than N frames in segments of N frames, each a job (a task "
+                        "on Ray), joined into the one grid file; 0: whole traversals (default 2000)")
     p.add_argument("--overwrite", action="store_true", default=None, help="redo existing grids")
     p.add_argument("--no-preview", dest="preview", action="store_false", default=None,
                    help="do not write the PNG of submaps")
@@ -132,13 +135,12 @@ def _reconstruct(args):
 
 
 def _voxelize(args):
-    from structvpr.parallel import run_jobs
     cfg = load(VoxelizeConfig, args.config, dict(
         models=args.models, kind=args.grid, box=args.box, shape=args.shape,
         keyframes=args.keyframes, source=args.source, overwrite=args.overwrite,
-        preview=args.preview, quiet=args.quiet))
+        preview=args.preview, quiet=args.quiet, segment_frames=args.segment_frames))
     jobs, labels = for_each(cfg, args.traversal)
-    for path in run_jobs(voxelize_main, jobs, workers=args.workers, labels=labels, ray=args.ray):
+    for path in voxelize_all(jobs, workers=args.workers, labels=labels, ray=args.ray):
         print(path)
 
 

@@ -64,7 +64,7 @@ def test_ray_gives_the_same_dataset_byte_for_byte(cluster, reference, tmp_path):
     assert cli(["reconstruct", str(local), "--workers", "1", "--frames", "8", "--quiet"]) == 0
     assert cli(["voxelize", str(local), "--workers", "1", *grid]) == 0
     assert cli(["reconstruct", str(distributed), "--ray", "auto", "--frames", "8", "--quiet"]) == 0
-    assert cli(["voxelize", str(distributed), "--ray", "auto", *grid]) == 0
+    assert cli(["voxelize", str(distributed), "--ray", "auto", "--segment-frames", "3", *grid]) == 0  # 3 a traversal
     for t in sorted(p.name for p in local.iterdir() if p.is_dir()):
         for sub in ("recon", "grids"):
             a, b = _tree(local / t / sub), _tree(distributed / t / sub)
@@ -79,6 +79,20 @@ def test_segments_of_a_traversal_on_ray_give_the_same_dataset(cluster, reference
     assert cli([*GEN, "--out", str(out), "--ray", "auto", "--segment-frames", "8"]) == 0   # 4 segments a traversal
     assert not list(out.rglob(".segments"))
     _assert_same(reference, out)
+
+
+def test_voxelize_in_segments_gives_the_same_grids(cluster, reference, tmp_path, capsys):
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    for d in (whole, split):
+        shutil.copytree(reference, d)
+    grid = ["--source", "gt", "--grid", "so", "--shape", "16", "16", "8", "--keyframes", "4", "--no-preview", "--quiet"]
+    assert cli(["voxelize", str(whole), "--workers", "1", "--segment-frames", "0", *grid]) == 0
+    assert cli(["voxelize", str(split), "--ray", "auto", "--segment-frames", "8", *grid]) == 0   # 4 a traversal
+    assert capsys.readouterr().err.count("[24:30]] done") == 2
+    for t in sorted(p.name for p in whole.iterdir() if p.is_dir()):
+        a, b = _tree(whole / t / "grids"), _tree(split / t / "grids")
+        assert a.keys() == b.keys() and len(a) == 1       # the grid file, no parts left
+        assert a == b, t
 
 
 def _descendants(pid):
