@@ -1,5 +1,6 @@
 """Descriptor whitening (learning.whitening) and runs that reuse another run's branches."""
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ def data(tmp_path_factory):
 
 def small(**kw):
     # 8 channels a branch: 16 dimensions, fewer than the ~150 training samples, so whitening fits
-    return dataclasses.replace(config(), c_f=8, depth_s=6, **kw)
+    return dataclasses.replace(config(), c_f=8, depth_s=6, precision="fp32", **kw)
 
 
 def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp_path):
@@ -39,14 +40,21 @@ def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp
         raw = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, apply(ck["whitening"]["model"], raw), atol=1e-4)
     assert np.allclose(np.linalg.norm(desc, axis=1), 1, atol=1e-5)
-    # on the training statistics the whitened features are decorrelated with unit variance
+    # the training samples it was fitted on come out decorrelated, each direction's variance
+    # lambda / (lambda + floor) <= 1
+    split = json.loads((tmp_path / "run" / "split.json").read_text())["traversals"]
+    travs = [Traversal.open(p) for p in sorted(data.iterdir()) if p.name in split]
+    frames = [np.flatnonzero(np.isin(t.timestamps, [ts for ts, part in zip(split[t.name]["timestamps"],
+                                                                          split[t.name]["part"]) if part == "train"]))
+              for t in travs]
+    train = TraversalSamples(travs, frames, small().data)
+    with torch.no_grad():
+        x = model(*train.load(np.arange(len(train)))).numpy().astype(np.float64)
     w = ck["whitening"]["model"]
-    live = raw.std(0) > 1e-6 * raw.std(0).max()             # dead ReLU channels are constant
-    y = (raw - w["mean"]) @ w["W"]
-    c = np.corrcoef(y[:, y.std(0) > 1e-6 * y.std(0).max()].T)
-    raw_c = np.corrcoef(raw[:, live].T)
-    off, raw_off = ~np.eye(len(c), dtype=bool), ~np.eye(len(raw_c), dtype=bool)
-    assert np.abs(c[off]).mean() < 0.5 * np.abs(raw_c[raw_off]).mean()
+    assert w["samples"] == len(train)
+    cov = np.cov(((x - w["mean"]) @ w["W"]).T, bias=True)
+    assert np.abs(cov - np.diag(np.diag(cov))).max() < 1e-3 and np.diag(cov).max() < 1 + 1e-3
+    assert np.abs(np.cov(x.T) - np.diag(np.diag(np.cov(x.T)))).max() > 1e-2     # the raw ones are not
     _, d2 = describe(tmp_path / "run", trav, stage="structure", precision="fp32", log=lambda *a: None)
     assert np.allclose(np.linalg.norm(d2, axis=1), 1, atol=1e-5) and d2.shape[1] == 8
 
