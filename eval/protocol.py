@@ -294,14 +294,13 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
             meta = {"params": params, "pretrained": getattr(b, "pretrained", False), "baseline": b,
                     "raw": {}, "train_raw": getattr(b, "train_raw", None)}
             src = Source({"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric, meta)
-            for t, f in zip(traversals, test_frames):
-                if not len(f):
-                    continue
-                raw = b.raw_descriptors(_images(t, f))
-                final = raw if b.pca is None else b.pca.transform(raw)
+            described = [(t, f) for t, f in zip(traversals, test_frames) if len(f)]
+            for (t, f), d in zip(described, _describe_baseline(config, name, b, described, log)):
+                raw = d if name == "netvlad" else None      # NetVLAD's jobs give the raw vectors
+                final = d if raw is None or b.pca is None else b.pca.transform(raw)
                 src.descriptors[t.name] = np.full((len(t), final.shape[1]), np.nan, np.float32)
                 src.descriptors[t.name][f] = final     # only test frames are ever read
-                if name == "netvlad":
+                if raw is not None:
                     src.meta["raw"][t.name] = raw
             out.append(src)
         else:       # the sequence methods: seqslam, mpf
@@ -316,7 +315,49 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
         if src.kind == "sequence":
             for t, f in zip(traversals, test_frames):
                 src.frames[t.name] = spaced(t.poses, f, config.spacing_m)
+            if src.metric == "mpf" and _distributed(config):    # else described per pair, as needed
+                described = [(t, src.frames[t.name]) for t in traversals if len(src.frames[t.name])]
+                feats = _describe_baseline(config, "mpf", src.meta["baseline"], described, log)
+                src.meta["features"] = {t.name: x for (t, _), x in zip(described, feats)}
     return out
+
+
+def _distributed(config):
+    """Whether jobs go to other processes (worker processes or Ray tasks)."""
+    return bool(config.ray) or config.workers != 1
+
+
+def _describe_baseline(config, name, b, described, log):
+    """What a fitted baseline computes on the frames of each traversal of `described` [(traversal,
+    frames)] (_baseline_job), one job per traversal, through structvpr.parallel.run_jobs in
+    config.workers processes or on config.ray: the baseline sent once to each worker, without
+    what only fitting used (NetVLAD's training vectors), its precision decided here first so
+    that every job runs the same one."""
+    import copy
+
+    from structvpr.parallel import run_jobs
+    if not described:
+        return []
+    if _distributed(config):
+        if hasattr(b, "choice"):
+            b.choice        # noqa: B018 (decided once, here, and shipped)
+        if getattr(b, "train_raw", None) is not None:
+            b = copy.copy(b)
+            b.train_raw = None
+    return run_jobs(_baseline_job, [(name, t, f) for t, f in described], workers=config.workers,
+                    labels=[f"{name} {t.name}" for t, _ in described], log=log, ray=config.ray or None, shared=b)
+
+
+def _baseline_job(b, job):
+    """(structvpr.parallel job) a fitted baseline on the frames of one traversal: NetVLAD's raw
+    vectors (the protocol keeps them for the dimension study), DenseVLAD's final descriptors, MPF's
+    features of its four processes."""
+    name, t, frames = job
+    images = _images(t, frames)
+    if name == "mpf":
+        return b.features(images)
+    raw = b.raw_descriptors(images)
+    return raw if name == "netvlad" or b.pca is None else b.pca.transform(raw)
 
 
 # -- evaluation ---------------------------------------------------------------------------------

@@ -36,17 +36,20 @@ def cores():
         return os.cpu_count() or 1
 
 
-def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None):
+def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None, shared=None):
     """[fn(job) for job in jobs], run by `workers` processes (0: cores(); 1 or a single job: in
     this process), or with `ray` (a cluster address, or "auto": a local cluster of `workers`
-    CPUs) as Ray tasks. `fn` must be importable by name (a module-level function)."""
+    CPUs) as Ray tasks. `fn` must be importable by name (a module-level function). With
+    `shared` (an object every job reads, e.g. a fitted model): [fn(shared, job) ...], the object
+    sent once to each worker process, or put once in Ray's object store, not once per job."""
     jobs = list(jobs)
     labels = list(labels) if labels is not None else [str(i) for i in range(len(jobs))]
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    extra = () if shared is None else (shared,)
     if ray:
-        outcomes = _run_ray(fn, jobs, labels, log, ray, workers)
+        outcomes = _run_ray(fn, jobs, labels, log, ray, workers, extra)
     else:
-        outcomes = _run_local(fn, jobs, labels, log, workers)
+        outcomes = _run_local(fn, jobs, labels, log, workers, extra)
     errors = [(k, e) for k, (ok, e) in enumerate(outcomes) if not ok]
     if errors:
         raise errors[0][1]
@@ -57,18 +60,18 @@ def _done(log, labels, k, count, n, error=None):
     log(f"[{labels[k]}] " + (f"failed: {error}" if error is not None else "done") + f" ({count}/{n} jobs)")
 
 
-def _run_local(fn, jobs, labels, log, workers):
+def _run_local(fn, jobs, labels, log, workers, extra=()):
     """[(True, result) or (False, exception)] per job, in worker processes."""
     workers = min(workers or cores(), len(jobs))
     if workers <= 1:
-        return [(True, fn(job)) for job in jobs]
+        return [(True, fn(*extra, job)) for job in jobs]
     threads = max(1, cores() // workers)
     log(f"{len(jobs)} jobs in {workers} worker processes, {threads} thread(s) each")
     outcomes = [None] * len(jobs)
     with _thread_env(threads), concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_limit_threads, initargs=(threads,)) as pool:
-        futures = {pool.submit(_labelled, fn, job, label): k for k, (job, label) in enumerate(zip(jobs, labels))}
+            initializer=_init_worker, initargs=(threads, extra)) as pool:
+        futures = {pool.submit(_local_job, fn, job, label): k for k, (job, label) in enumerate(zip(jobs, labels))}
         for count, done in enumerate(concurrent.futures.as_completed(futures), 1):
             k = futures[done]
             try:
@@ -80,7 +83,7 @@ def _run_local(fn, jobs, labels, log, workers):
     return outcomes
 
 
-def _run_ray(fn, jobs, labels, log, address, workers):
+def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
     """[(True, result) or (False, exception)] per job, as Ray tasks."""
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")    # progress lines differ only in numbers: keep them all
     try:
@@ -104,7 +107,8 @@ def _run_ray(fn, jobs, labels, log, address, workers):
         cpus = int(ray.cluster_resources().get("CPU", 1))
         log(f"{len(jobs)} jobs on the Ray cluster at {address} ({cpus} CPUs, one thread per job)")
         task = ray.remote(_ray_job).options(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)
-        refs = {task.remote(fn, job, label, os.getcwd()): k
+        extra = tuple(ray.put(x) for x in extra)     # once; a task's ObjectRef argument arrives as the object
+        refs = {task.remote(fn, job, label, os.getcwd(), *extra): k
                 for k, (job, label) in enumerate(zip(jobs, labels))}
         outcomes, pending = [None] * len(jobs), list(refs)
         while pending:
@@ -137,14 +141,27 @@ def _reachable(address, timeout=5.0):
         return False
 
 
-def _ray_job(fn, job, label, cwd):
+def _ray_job(fn, job, label, cwd, *extra):
     """One job in a Ray worker: relative paths as on the driver (the shared file system is
     mounted at the same place on every node), one thread (the task holds one CPU)."""
     if os.path.isdir(cwd):
         os.chdir(cwd)
     os.environ["LP_NUM_THREADS"] = "1"     # Ray sets OMP_NUM_THREADS from the task's CPUs, not this
     _limit_threads(1)
-    return _labelled(fn, job, label)
+    return _labelled(fn, job, label, extra)
+
+
+_worker_extra = ()      # in a local worker process: run_jobs' (shared,) or ()
+
+
+def _init_worker(threads, extra):
+    global _worker_extra
+    _worker_extra = extra
+    _limit_threads(threads)
+
+
+def _local_job(fn, job, label):
+    return _labelled(fn, job, label, _worker_extra)
 
 
 @contextlib.contextmanager
@@ -188,13 +205,13 @@ class _Prefixed:
         self.stream.flush()
 
 
-def _labelled(fn, job, label):
+def _labelled(fn, job, label, extra=()):
     from .errors import one_line_warnings
     stderr = sys.stderr
     sys.stderr = _Prefixed(stderr, label)
     try:
         with one_line_warnings():
-            return fn(job)
+            return fn(*extra, job)
     finally:
         sys.stderr.flush()
         sys.stderr = stderr

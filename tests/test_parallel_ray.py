@@ -183,6 +183,39 @@ def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
             (tmp_path / "ray" / "descriptors" / f"{name}.npz").read_bytes()
 
 
+# the fitted baselines, small: a few seconds to fit on 2 x 15 images of 160x120
+BASELINES = dict(netvlad=dict(image_size=(48, 64), num_clusters=8, pca_dim=8, iterations=0, kmeans_descriptors=2000),
+                 densevlad=dict(max_side=160, bin_sizes=(4, 6), step=4, vocabulary=8, pca_dim=8,
+                                kmeans_descriptors=4000),
+                 mpf=dict(cnn_size=(64, 64), hog_size=(64, 128)))
+
+
+def test_baselines_describe_in_workers_and_on_ray_as_in_the_driver(cluster, reference):
+    from eval.protocol import EvalConfig, _images, baseline_sources
+    from simworld.traversal import open_dataset
+    travs = open_dataset(reference)
+    train, test = [np.arange(0, len(t), 2) for t in travs], [np.arange(1, len(t), 2) for t in travs]
+
+    def sources(**kw):
+        cfg = EvalConfig(baselines=["netvlad", "densevlad", "mpf"], precision="fp32", **BASELINES, **kw)
+        return {s.name: s for s in baseline_sources(cfg, travs, train, test, log=lambda *a: None)}
+    driver = sources()          # workers=1: described in this process, MPF's features when a pair needs them
+    for other in (sources(workers=2), sources(ray="auto")):
+        for name in ("NetVLAD", "DenseVLAD"):
+            for t in travs:
+                np.testing.assert_allclose(other[name].descriptors[t.name], driver[name].descriptors[t.name],
+                                           rtol=1e-5, atol=1e-6)
+        for t in travs:
+            np.testing.assert_allclose(other["NetVLAD"].meta["raw"][t.name], driver["NetVLAD"].meta["raw"][t.name],
+                                       rtol=1e-5, atol=1e-6)
+            mpf = driver["Multi-Process Fusion"]
+            want = mpf.meta["baseline"].features(_images(t, mpf.frames[t.name]))
+            got = other["Multi-Process Fusion"].meta["features"][t.name]
+            assert want.keys() == got.keys()
+            for k in want:
+                np.testing.assert_allclose(got[k], want[k], rtol=1e-5, atol=1e-6)
+
+
 def test_ray_without_ray_says_how_to_install(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)       # as if the extra were not installed
     assert cli([*GEN, "--out", str(tmp_path / "d"), "--ray", "auto"]) == 2

@@ -66,6 +66,13 @@ class DenseVLAD:
         self.sift = cv2.SIFT_create()
         self.centres = self.pca = None
 
+    def __getstate__(self):      # OpenCV's SIFT does not pickle: the fitted state without it
+        return {k: v for k, v in self.__dict__.items() if k != "sift"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.sift = cv2.SIFT_create()
+
     def local_descriptors(self, image):
         """(n x 128) dense RootSIFT of one RGB image, all scales together."""
         c = self.config
