@@ -181,18 +181,26 @@ def _plot_pr(curves, names, q, db, path):
 
 
 def _plot_dims(study, path):
-    pts = {v: {int(d): p for d, p in s.items() if "skipped" not in p and p.get("ap") is not None}
-           for v, s in study.items()}
-    pts = {v: s for v, s in pts.items() if s}
-    if not pts:
+    return plot_dims({v: {int(d): {"ap": (p["ap"], None), "recall@1": (p["recall@1"], None)}
+                          for d, p in s.items() if "skipped" not in p and p.get("ap") is not None}
+                      for v, s in study.items()}, path)
+
+
+def plot_dims(curves, path):
+    """Fig. 4: mAP and Recall@1 against the dimension; curves = {name: {dim: {"ap": (mean,
+    spread or None), "recall@1": (mean, spread or None)}}} (spreads drawn as error bars)."""
+    curves = {v: s for v, s in curves.items() if s}
+    if not curves:
         return False
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    for v, s in pts.items():
+    for v, s in curves.items():
         d = sorted(s)
-        axes[0].plot(d, [s[k]["ap"] for k in d], "o-", label=v)
-        axes[1].plot(d, [100 * s[k]["recall@1"] for k in d], "o-", label=v)
-    dims = sorted({d for s in pts.values() for d in s})
+        for ax, key, k in ((axes[0], "ap", 1), (axes[1], "recall@1", 100)):
+            spread = [s[x][key][1] for x in d]
+            ax.errorbar(d, [k * s[x][key][0] for x in d], fmt="o-", capsize=3, label=v,
+                        yerr=None if None in spread else [k * e for e in spread])
+    dims = sorted({d for s in curves.values() for d in s})
     for ax, label in zip(axes, ("mAP", "Recall@1 [%]")):
         ax.set(xlabel="dim_f", ylabel=label, xscale="log")
         ax.set_xticks(dims, [str(d) for d in dims])

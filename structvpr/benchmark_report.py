@@ -240,7 +240,9 @@ def write(recipe, out, log=print):
     md.append(_table(["curve"] + [f"{d}: mAP / R@1" for d in all_dims],
                      [[c] + [f"{_fmt(pts[d]['ap'], False)} / {_fmt(pts[d]['r1'])}" if d in pts else "-"
                              for d in all_dims] for c, pts in dims.items()]))
-    if _plot_dims(dims, rep / "dimension.png"):
+    from eval.report import plot_dims
+    if plot_dims({c: {d: {"ap": stat(v["ap"]), "recall@1": stat(v["r1"])} for d, v in pts.items()}
+                  for c, pts in dims.items()}, rep / "dimension.png"):
         md.append("![dimension study](dimension.png)\n")
     md.append("\n## Reconstruction quality per condition\n")
     md.append(_table(["traversal", "condition", "frames", "tracked without a loss [%]", "median error within 20 m [%]",
@@ -275,29 +277,3 @@ def _num(x):
 
 def _num0(x):
     return "-" if x is None else f"{x:.0f}"
-
-
-def _plot_dims(dims, path):
-    pts = {c: {d: v for d, v in s.items() if v["ap"]} for c, s in dims.items()}
-    pts = {c: s for c, s in pts.items() if s}
-    if not pts:
-        return False
-    from eval.report import _plt, _save
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    for c, s in pts.items():
-        d = sorted(s)
-        for ax, key, k in ((axes[0], "ap", 1), (axes[1], "r1", 100)):
-            m = [k * stat(s[x][key])[0] for x in d]
-            e = [k * stat(s[x][key])[1] for x in d]
-            ax.errorbar(d, m, yerr=e, fmt="o-", capsize=3, label=c)
-    every = sorted({d for s in pts.values() for d in s})
-    for ax, label in zip(axes, ("mAP", "Recall@1 [%]")):
-        ax.set(xlabel="dimensions", ylabel=label, xscale="log")
-        ax.set_xticks(every, [str(d) for d in every])
-        ax.minorticks_off()
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return True
