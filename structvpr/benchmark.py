@@ -76,7 +76,7 @@ class BenchmarkRecipe:
     workers: int = 0                        # processes (0: one per core)
     threads: int = 1                        # torch threads of each training process
     train_workers: int = 0                  # training runs at once (0: `workers`; 1 on one GPU)
-    ray: str = ""                           # a Ray cluster for generate / reconstruct / voxelize
+    ray: str = ""                           # a Ray cluster ("auto": a local one) for every stage's tasks
 
 
 def resolve(recipe):
@@ -198,7 +198,8 @@ def main(recipe, out, log=None, overrides=None):
     def train_all():
         for wave in waves:
             jobs = [(train_config(r, x, s, out), str(data), str(run_dir(out, x, s))) for s in r.seeds for x in wave]
-            run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs], log=log)
+            run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs],
+                     log=log, ray=r.ray or None)
     step(4, f"train {len(r.runs)} runs x {len(r.seeds)} seeds", train_all)
 
     for k, seed in enumerate(r.seeds):
@@ -207,7 +208,8 @@ def main(recipe, out, log=None, overrides=None):
             log(f"benchmark {r.name}: [{5 + k}/{total}] evaluate seed {seed}: done before ({target})")
             continue
         ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(run_dir(out, x, seed)) for x in r.runs],
-                                                "data": str(data), "out": str(target), "workers": workers})
+                                                "data": str(data), "out": str(target), "workers": workers,
+                                                "ray": r.ray})
         for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
             setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
         step(5 + k, f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log))
@@ -240,6 +242,7 @@ def register(sub):
     p.add_argument("--out", required=True, help="benchmark folder")
     p.add_argument("--workers", type=int, help="processes (default: the recipe's; 0 = one per core)")
     p.add_argument("--ray", metavar="ADDRESS",
-                   help="run generate / reconstruct / voxelize as tasks on this Ray cluster (or auto: "
-                        "a local one); the folder must be on a path every node sees")
+                   help="run the traversals of generate / reconstruct / voxelize, the training runs and "
+                        "the descriptors of evaluate as tasks on this Ray cluster (or auto: a local one); "
+                        "the folder must be on a path every node sees")
     p.set_defaults(func=lambda a: main(a.recipe, a.out, overrides={"workers": a.workers, "ray": a.ray}))
