@@ -80,8 +80,16 @@ def main(config):
     rec = load_source(t, config.source, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
     offsets, index, value, empty = build_grids(rec, spec)
     save_grids(path, spec, rec.timestamps, offsets, index, value, empty)
+    _remove_parts(t.path, spec)      # of an earlier run in segments, voxelized whole now
     _finish(config, t, spec, path, empty, index, log)
     return path
+
+
+def _remove_parts(traversal_dir, spec):
+    folder = _part_path(traversal_dir, spec, 0, 0).parent
+    shutil.rmtree(folder, ignore_errors=True)
+    with contextlib.suppress(OSError):      # grids/.parts once no spec has parts left
+        folder.parent.rmdir()
 
 
 def _finish(config, t, spec, path, empty, index, log):
@@ -216,9 +224,7 @@ def join_segments(config, ranges):
     index, empty = np.concatenate(arrays["index"]), np.concatenate(arrays["empty"])
     save_grids(path, spec, np.concatenate(arrays["timestamps"]), offsets, index,
                np.concatenate(arrays["value"]), empty)
-    shutil.rmtree(_part_path(t.path, spec, 0, 0).parent, ignore_errors=True)
-    with contextlib.suppress(OSError):      # grids/.parts once no spec has parts left
-        _part_path(t.path, spec, 0, 0).parent.parent.rmdir()
+    _remove_parts(t.path, spec)
     _finish(config, t, spec, path, empty, index, _logger(config))
     return path
 

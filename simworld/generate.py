@@ -166,8 +166,14 @@ def render_traversal(recipe_path, cfg, job, world=None, progress=None):
     t = time.time()
     _render_frames(world, cfg, job, cond, dp, w, 0, dp["frames"], progress, job.name)
     w.close()
+    _remove_segments(cfg, job)      # of an earlier run in segments, rendered whole now
     summary["seconds"] = time.time() - t
     return summary
+
+
+def _remove_segments(cfg, job):
+    import shutil
+    shutil.rmtree(Path(cfg.out) / job.name / SEGMENTS, ignore_errors=True)
 
 
 def segments(cfg, frames):
@@ -210,8 +216,6 @@ def join_segments(recipe_path, cfg, job, ranges, world):
     """Moves the frames of the rendered segments, in order, into the traversal through its writer
     (the files are those one process would have written); then removes the segment folders and
     completes the traversal. Resumes a join that was interrupted."""
-    import shutil
-
     from .traversal import read_journal
     w, _, _ = _open(recipe_path, cfg, job, world, Path(cfg.out) / job.name)
     if not w.complete:
@@ -225,7 +229,7 @@ def join_segments(recipe_path, cfg, job, ranges, world):
             for i, (ts, pose) in enumerate(frames, first):
                 if i >= w.num_frames:     # frames before were joined by an interrupted join
                     w.adopt(part, ts, pose)
-    shutil.rmtree(Path(cfg.out) / job.name / SEGMENTS, ignore_errors=True)
+    _remove_segments(cfg, job)
     w.close()
 
 

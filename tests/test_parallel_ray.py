@@ -81,6 +81,40 @@ def test_segments_of_a_traversal_on_ray_give_the_same_dataset(cluster, reference
     _assert_same(reference, out)
 
 
+def test_an_interrupted_segment_and_an_interrupted_join_resume_to_the_same_files(tmp_path, monkeypatch):
+    from simworld import generate as G
+    from simworld.traversal import TraversalWriter, read_journal
+    small = dict(world="tiny", conditions=["summer-sun"], frames=20, distance=20.0, resolution=(96, 72), quiet=True,
+                 contact_sheet=False)
+    G.main(G.GenerateConfig(out=str(tmp_path / "whole"), segment_frames=0, **small))
+    cfg = G.GenerateConfig(out=str(tmp_path / "split"), segment_frames=6, **small)     # 0-6, 6-12, 12-18, 18-20
+    job = G.plan(cfg)[0]
+
+    def interrupt(label, i, n, secs):
+        if i == 3:
+            raise KeyboardInterrupt
+    G._write_world(tmp_path / "split", G.Rc.load("tiny"))
+    with pytest.raises(KeyboardInterrupt):      # a segment killed after 3 of its frames
+        G.render_segment(G.Rc.resolve("tiny"), cfg, job, 6, 12, progress=interrupt)
+    adopt, calls = TraversalWriter.adopt, []
+
+    def adopt_then_interrupt(self, *args):
+        calls.append(args)
+        if len(calls) == 9:
+            raise KeyboardInterrupt
+        return adopt(self, *args)
+    monkeypatch.setattr(TraversalWriter, "adopt", adopt_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):      # the segments rendered (one resumed), the join killed
+        G.main(cfg)
+    monkeypatch.undo()
+    path = tmp_path / "split" / job.name
+    assert len(read_journal(path)) == 8 and len(list((path / G.SEGMENTS).iterdir())) == 4
+    summary = G.main(cfg)
+    assert summary["traversals"][0]["resumed_at"] == 20      # nothing rendered again
+    assert not (path / G.SEGMENTS).exists()
+    _assert_same(tmp_path / "whole", tmp_path / "split")
+
+
 def test_voxelize_in_segments_gives_the_same_grids(cluster, reference, tmp_path, capsys):
     whole, split = tmp_path / "whole", tmp_path / "split"
     for d in (whole, split):
