@@ -182,6 +182,34 @@ def test_a_worker_killed_mid_traversal_is_retried_and_nothing_is_lost(cluster, r
     _assert_same(reference, out)           # every frame once: none lost, none duplicated
 
 
+def test_a_worker_killed_mid_segment_is_retried_and_nothing_is_lost(cluster, reference, tmp_path, capsys):
+    from simworld.generate import SEGMENTS
+    out = tmp_path / "data"
+    killed = {}
+
+    def kill_one_busy_worker():
+        deadline = time.time() + 120
+        while time.time() < deadline and not killed:
+            # two segments half-written: whichever worker dies, its segment is
+            counts = [len(j.read_text().splitlines()) for j in out.glob(f"*/{SEGMENTS}/*/{JOURNAL}")]
+            busy = [p for p in _descendants(os.getpid()) if _cmdline(p).startswith("ray::_ray_job")]
+            if sum(3 <= n < 12 for n in counts) == 2 and busy:
+                os.kill(busy[0], signal.SIGKILL)
+                killed.update(pid=busy[0], frames=counts)
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_one_busy_worker)
+    killer.start()
+    try:       # 2 segments of 15 frames a traversal, 4 jobs on 2 CPUs
+        assert cli([*GEN, "--out", str(out), "--ray", "auto", "--segment-frames", "15"]) == 0
+    finally:
+        killer.join()
+    assert killed, "no worker was caught mid-segment"
+    assert not list(out.rglob(".*.tmp*")) and not list(out.rglob(SEGMENTS))
+    assert "(resumed at frame" in capsys.readouterr().err   # the retried segment went on from its journal
+    _assert_same(reference, out)
+
+
 def test_a_failing_job_reports_its_own_error(cluster, reference, tmp_path, capsys):
     data = tmp_path / "data"
     shutil.copytree(reference, data)
