@@ -9,7 +9,9 @@ Each traversal is one drive of the route (or `distance` metres of it) by the sim
 vehicle, its lane offset, speed and stops drawn from the traversal's seed, rendered in stereo
 and written through `simworld.traversal` in the RobotCar layout. Traversals render in
 parallel processes or as Ray tasks (structvpr.parallel; one EGL renderer each); a killed run,
-or a killed worker whose task Ray retries, resumes where it stopped.
+or a killed worker whose task Ray retries, resumes where it stopped. A traversal longer than
+`segment_frames` renders in segments, a job each, joined into the same files (render_segment,
+join_segments).
 """
 import dataclasses
 import functools
