@@ -13,8 +13,9 @@ from .reconstruct import BACKENDS, ReconstructConfig
 from .reconstruct import main as reconstruct_main
 from .submaps import VoxelizeConfig
 from .submaps import main as voxelize_main
+from .submaps import voxelize_all
 from .voxelize import voxelize, voxelize_sparse
 
 __all__ = ["voxelize", "voxelize_sparse", "GridSpec", "GridSet", "load_grids", "ReconstructConfig",
-           "reconstruct_main", "VoxelizeConfig", "voxelize_main", "BACKENDS",
+           "reconstruct_main", "VoxelizeConfig", "voxelize_main", "voxelize_all", "BACKENDS",
            "ExportConfig", "export_main"]

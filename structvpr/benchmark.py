@@ -144,7 +144,7 @@ def main(recipe, out, log=None, overrides=None):
     """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md."""
     from eval import evaluate_main
     from eval.protocol import load_config as load_eval_config
-    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_main
+    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
     from structvpr.files import write_text
@@ -188,8 +188,8 @@ def main(recipe, out, log=None, overrides=None):
                           source="gt" if k == "gt" else r.backend, box=g.box, shape=g.shape,
                           keyframes=g.keyframes, preview=False, quiet=True)
            for k in kinds for t in traversals]
-    step(3, f"voxelize ({', '.join(kinds)})", lambda: run_jobs(
-        voxelize_main, vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
+    step(3, f"voxelize ({', '.join(kinds)})", lambda: voxelize_all(
+        vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
         log=log, ray=r.ray or None))
 
     # every run of every seed; a run reusing another's branches waits for that run (a second wave)

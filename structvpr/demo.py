@@ -49,7 +49,7 @@ def main(config=None, log=None):
     from eval.protocol import load_config as load_eval_config
     from learning import train_main
     from learning.config import load_config as load_train_config
-    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_main
+    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
     from structvpr.parallel import cores, run_jobs
@@ -76,7 +76,7 @@ def main(config=None, log=None):
         names = [t.name for t in traversals]
         run_jobs(reconstruct_main, [ReconstructConfig(traversal=str(t.path), backend=cfg.backend)
                                     for t in traversals], workers=cfg.workers, labels=names)
-        run_jobs(voxelize_main, [VoxelizeConfig(traversal=str(t.path), kind=cfg.grid, source=cfg.backend,
+        voxelize_all([VoxelizeConfig(traversal=str(t.path), kind=cfg.grid, source=cfg.backend,
                                                 shape=tuple(cfg.grid_shape), keyframes=cfg.keyframes)
                                  for t in traversals], workers=cfg.workers, labels=names)
     step("reconstruct + voxelize", reconstruct_and_voxelize)
