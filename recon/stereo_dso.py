@@ -29,8 +29,8 @@ from simworld.frames import invert_se3, make_rigid
 
 from .cloud import Reconstruction
 from .depth_refine import refine_keyframe
-from .pixels import backproject, grey, index_intrinsics, pyramid, sample, select_pixels
-from .stereo import depth_at
+from .pixels import backproject, gradient_magnitude, grey, index_intrinsics, pyramid, sample, select_pixels
+from .stereo import PATCH, depth_at
 
 
 @dataclasses.dataclass
@@ -62,6 +62,20 @@ class StereoDSOConfig:
     stereo_sigma_px: float = 0.3    # disparity accuracy of static stereo (the refinement's prior)
     photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
     max_point_rmse: float = 10.0    # refined points with a larger photometric error are dropped
+    # tracking aligns local-contrast-normalised images: at every pyramid level each pixel's
+    # difference from its Gaussian neighbourhood (sigma in that level's pixels) over the
+    # neighbourhood's standard deviation plus `contrast_floor` grey levels, times `contrast_scale`:
+    # smooth illumination that moves with the car (headlights, lamp glow, vignetting) and local gain
+    # drop out, and dark images get the contrast of bright ones. 0 aligns raw grey levels.
+    contrast_sigma: float = 2.0
+    contrast_floor: float = 4.0
+    contrast_scale: float = 32.0
+    # rain streaks (one or two pixels wide, vertical, different in every frame) are removed by a
+    # horizontal median of this many pixels before anything else sees the images; 1 turns it off
+    streak_median: int = 3
+    # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
+    # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks
+    max_stereo_dissimilarity: float = 0.05
 
 
 @dataclasses.dataclass
@@ -90,6 +104,50 @@ def _references(pyr, xy):
     """Intensities of full-resolution pixels xy at every pyramid level."""
     return [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
             for lv, p in enumerate(pyr)]
+
+
+def horizontal_median(img, width):
+    """Median over `width` (odd) horizontally adjacent pixels: removes vertical lines narrower
+    than width / 2 + 1 pixels and keeps edges of every direction."""
+    if width <= 1:
+        return img
+    r = width // 2
+    pad = np.pad(img, ((0, 0), (r, r)), mode="edge")
+    shifted = [pad[:, k:k + img.shape[1]] for k in range(width)]
+    if width == 3:
+        a, b, c = shifted
+        return np.maximum(np.minimum(a, b), np.minimum(np.maximum(a, b), c))
+    return np.median(np.stack(shifted), axis=0).astype(img.dtype)
+
+
+def normalise_contrast(img, sigma, floor, scale):
+    """Local contrast normalisation: scale * (I - G*I) / (sqrt(G*(I - G*I)^2) + floor) + 128."""
+    mu = cv2.GaussianBlur(img, (0, 0), sigma)
+    d = img - mu
+    sd = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma))
+    return (d * (scale / (sd + floor)) + 128.0).astype(np.float32)
+
+
+def tracking_pyramid(image, config):
+    """The pyramid the tracker aligns and keyframe references are sampled from."""
+    pyr = pyramid(image, config.levels)
+    if config.contrast_sigma <= 0:
+        return pyr
+    return [normalise_contrast(p, config.contrast_sigma, config.contrast_floor, config.contrast_scale)
+            for p in pyr]
+
+
+def _stereo_dissimilarity(left, right, xy, disparity):
+    """1 - ZNCC of the 5x5 patches around pixels xy in the left image and xy - (disparity, 0) in
+    the right (0: identical up to gain and offset, 1: uncorrelated)."""
+    pts = xy[:, None, :] + PATCH[None]
+    q = pts.copy()
+    q[..., 0] = np.clip(q[..., 0] - disparity[:, None], 0, right.shape[1] - 2.001)
+    a = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)
+    b = sample(right, q.reshape(-1, 2)).reshape(len(xy), -1)
+    a = a - a.mean(1, keepdims=True)
+    b = b - b.mean(1, keepdims=True)
+    return 1.0 - np.sum(a * b, 1) / np.sqrt(np.sum(a * a, 1) * np.sum(b * b, 1) + 1e-6)
 
 
 def _gradients(img):
@@ -248,9 +306,12 @@ class StereoDSO:
         self.last_valid = None
 
     # -- public ----------------------------------------------------------------------------------
+    def _grey(self, i, camera="left"):
+        return horizontal_median(grey(self.t.image(i, camera)), self.cfg.streak_median)
+
     def process(self, i):
-        left = grey(self.t.image(i, "left"))
-        pyr = pyramid(left, self.cfg.levels)
+        left = self._grey(i)
+        pyr = tracking_pyramid(left, self.cfg)
         if not self.keyframes:
             self._initialise(i, left, pyr, reason="start" if self.last_valid is None else "lost")
         else:
@@ -298,14 +359,14 @@ class StereoDSO:
         self.keyframes = []
         for j, k in enumerate(st["window_index"]):
             k = int(k)
-            left = grey(self.t.image(k, "left"))
-            pyr = pyramid(left, self.cfg.levels)
+            left = self._grey(k)
+            pyr = tracking_pyramid(left, self.cfg)
             xy = st["window_xy"][off[j]:off[j + 1]]
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
                                            left, _references(pyr, xy), index_intrinsics(self.K)))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
-            kf.followers = [(j, grey(self.t.image(j, "left")), invert_se3(self.poses[j])) for j in followers]
+            kf.followers = [(j, self._grey(j), invert_se3(self.poses[j])) for j in followers]
             kf.refined = bool(refined)
         self.affine = tuple(float(v) for v in st["affine"])
         self.last_valid = None if int(st["last_valid"]) < 0 else int(st["last_valid"])
@@ -341,9 +402,12 @@ class StereoDSO:
         if len(xy) < self.cfg.min_points:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
-        right = grey(self.t.image(i, "right"))
+        right = self._grey(i, "right")
         z = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth)
         ok = np.isfinite(z)
+        if self.cfg.max_stereo_dissimilarity < 2:
+            ok[ok] = _stereo_dissimilarity(left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
+                <= self.cfg.max_stereo_dissimilarity
         if ok.sum() < self.cfg.min_points:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
@@ -368,6 +432,11 @@ class StereoDSO:
             T_guess = motion @ T_prev if i - j == 1 else T_prev
         else:
             T_guess = T_prev
+        textured = int(np.count_nonzero(gradient_magnitude(left) > cfg.gradient_threshold))
+        if textured < cfg.min_points:
+            # a black or textureless frame: normalised, it is flat and would match many points
+            self._lost(i, left, pyr, f"only {textured} textured pixels")
+            return
         pts, refs = self._window_points()
         # hypotheses: constant velocity and no motion (DSO tries more)
         T, affine, st = self.tracker.align(pyr, pts, refs, [T_guess, T_prev], self.affine)
@@ -393,12 +462,7 @@ class StereoDSO:
             if gap > cfg.check_distance + cfg.check_fraction * np.linalg.norm(theirs[:3, 3]):
                 reason = f"motion disagrees with the traversal's by {gap:.2f} m"
         if reason is not None:
-            self._event(i, "tracking lost", reason)
-            for kf in self.keyframes:
-                self._retire(kf, lost=True)
-            self.keyframes = []
-            self.affine = (1.0, 0.0)
-            self._initialise(i, left, pyr, reason="lost")
+            self._lost(i, left, pyr, reason)
             return
         self.affine = affine
         last = self.keyframes[-1]
@@ -412,6 +476,14 @@ class StereoDSO:
                 self._accept(i, pose, left, keyframe=kf)
                 return
         self._accept(i, pose, left)
+
+    def _lost(self, i, left, pyr, reason):
+        self._event(i, "tracking lost", reason)
+        for kf in self.keyframes:
+            self._retire(kf, lost=True)
+        self.keyframes = []
+        self.affine = (1.0, 0.0)
+        self._initialise(i, left, pyr, reason="lost")
 
     def _accept(self, i, pose, left, keyframe=None):
         self.poses[i] = pose

@@ -109,6 +109,19 @@ def test_night_is_tracked_or_reported(tiny_dataset, tmp_path):
     assert report["tracked_frames"] + len([e for e in report["events"] if e["event"] == "unusable"]) >= 20
 
 
+def test_night_keeps_tracking(tiny_dataset, tmp_path):
+    """Dark, noisy frames lit by headlights that move with the car: aligning raw grey levels lost
+    tracking at 5 of these 40 frames (8.4 % drift); local contrast normalisation keeps it."""
+    path = copy_traversal(tiny_dataset, "night", tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = reconstruct_main(quiet(traversal=str(path)))
+    lost = [e["frame"] for e in report["events"] if e["event"] in ("tracking lost", "unusable")]
+    assert len(lost) <= 0.05 * report["frames"], lost
+    assert report["trajectory"]["relative_drift"] < 0.05
+    assert report["accuracy"]["median_relative_error_within_20m"] < 0.03
+
+
 def test_black_frames_are_reported_by_frame_and_give_empty_grids(tiny_dataset, tmp_path):
     path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
     t = Traversal.open(path)
