@@ -58,6 +58,7 @@ class RunRecipe:
     dim_f: int = 0
     grid: str = "bo"
     branches_from: str = ""                 # another run of the recipe: reuse its branch stages
+    train: dict = dataclasses.field(default_factory=dict)   # TrainConfig keys for this run alone
 
 
 @dataclasses.dataclass
@@ -119,15 +120,32 @@ def run_dir(out, run, seed):
 
 
 def train_config(recipe, run, seed, out):
-    from learning.config import load_config
-    cfg = load_config(recipe.train_preset, {**recipe.train, "seed": seed, "threads": recipe.threads,
-                                            "modality": run.modality, "fusion": run.fusion,
-                                            "dim_f": run.dim_f})
+    import tomllib
+
+    from learning.config import TrainConfig, preset_path
+    path = Path(recipe.train_preset)
+    path = path if path.is_file() else preset_path(recipe.train_preset)
+    try:
+        preset = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"{path}: training preset {recipe.train_preset!r}: {e}") from None
+    # the preset, then the recipe's [train], then the run's own keys, table by table
+    cfg = _config.from_dict(TrainConfig, _merged(_merged(preset, recipe.train), {
+        **run.train, "seed": seed, "threads": recipe.threads, "modality": run.modality,
+        "fusion": run.fusion, "dim_f": run.dim_f}), f"{recipe.name}: run {run.name}")
     cfg.data.grid = grid_name(recipe, run.grid)
     if run.branches_from:
         src = next(r for r in recipe.runs if r.name == run.branches_from)
         cfg.branches_from = str(run_dir(out, src, seed))
     return cfg
+
+
+def _merged(base, over):
+    """`over` on top of `base`, table by table (a run's [runs.train] over the recipe's [train])."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def _train_job(job):

@@ -79,3 +79,13 @@ def test_a_finding_holds_only_beyond_the_spread():
     assert compare([0.80, 0.81, 0.80], [0.90, 0.91, 0.92]) == "does not hold"
     assert compare([0.90, 0.80, 0.85], [0.84, 0.86, 0.85]) == "not shown (within the spread)"
     assert compare([0.9], [0.8]) == "holds"         # deterministic rows: no spread
+
+
+def test_a_run_overrides_the_preset_key_by_key(tmp_path):
+    r = benchmark.load_recipe("cpu-budget")
+    base, long = benchmark.train_config(r, r.runs[0], 2, tmp_path), benchmark.train_config(r, r.runs[2], 2, tmp_path)
+    assert (base.appearance.iterations, long.appearance.iterations) == (120, 960)
+    assert long.appearance.batch_size == base.appearance.batch_size == 12       # the preset's, kept
+    assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
+    cpu = benchmark.load_recipe("cpu")
+    assert (cpu.data, cpu.split, cpu.grids) == (r.data, r.split, r.grids)       # it can share cpu's data
