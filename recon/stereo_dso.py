@@ -53,6 +53,7 @@ class StereoDSOConfig:
     # tracking is also lost when its motion since the last keyframe disagrees with the traversal's
     # own relative motion (INS/odometry, as an IMU-aided VO checks) by more than this many metres
     # plus `check_fraction` of the distance; 0 turns the check off
+    hypothesis_margin: float = 0.9  # a later motion hypothesis wins only below this times the cost of the first
     check_distance: float = 0.3
     check_fraction: float = 0.2
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
@@ -71,8 +72,12 @@ class StereoDSOConfig:
     contrast_floor: float = 4.0
     contrast_scale: float = 32.0
     # rain streaks (one or two pixels wide, vertical, different in every frame) are removed by a
-    # horizontal median of this many pixels before anything else sees the images; 1 turns it off
+    # horizontal median of this many pixels before anything else sees the images (1: never), in
+    # frames where more than `streak_fraction` of the left image's pixels lie on such lines (more
+    # than 8 grey levels off the median, three pixels in a column): 0.023-0.04 in rain, under
+    # 0.009 in sun, snow, dusk and night, where the median would only blur thin details
     streak_median: int = 3
+    streak_fraction: float = 0.012
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks
     max_stereo_dissimilarity: float = 0.05
@@ -118,6 +123,13 @@ def horizontal_median(img, width):
         a, b, c = shifted
         return np.maximum(np.minimum(a, b), np.minimum(np.maximum(a, b), c))
     return np.median(np.stack(shifted), axis=0).astype(img.dtype)
+
+
+def streak_fraction(img, width, level=8.0):
+    """Fraction of pixels on thin vertical lines: more than `level` grey levels off the
+    horizontal median, and so are the pixels above and below."""
+    off = np.abs(img - horizontal_median(img, width)) > level
+    return float(np.count_nonzero(off[1:-1] & off[:-2] & off[2:])) / off.size
 
 
 def normalise_contrast(img, sigma, floor, scale):
@@ -182,7 +194,9 @@ class Tracker:
         best = None
         for T0 in guesses:
             T, a, b, cost = self._levels(pyr, grads, points, refs, T0, affine, range(top, split - 1, -1))
-            if best is None or cost < best[3]:
+            # a later hypothesis must do clearly better: the no-motion one otherwise wins where
+            # light moving with the car (headlights) or rain favours standing still
+            if best is None or cost < best[3] * self.cfg.hypothesis_margin:
                 best = (T, a, b, cost)
         T, a, b, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
                                   start=best[1:3])
@@ -304,10 +318,18 @@ class StereoDSO:
         self.events = []           # tracking losses, re-initialisations, unusable frames
         self.affine = (1.0, 0.0)
         self.last_valid = None
+        self._streaks = (None, False)  # (frame, whether its images get the streak median)
 
     # -- public ----------------------------------------------------------------------------------
     def _grey(self, i, camera="left"):
-        return horizontal_median(grey(self.t.image(i, camera)), self.cfg.streak_median)
+        """Grey image of frame i, rain streaks removed where the left image has them."""
+        img = grey(self.t.image(i, camera))
+        if self.cfg.streak_median <= 1:
+            return img
+        if self._streaks[0] != i:
+            left = img if camera == "left" else grey(self.t.image(i, "left"))
+            self._streaks = (i, streak_fraction(left, self.cfg.streak_median) > self.cfg.streak_fraction)
+        return horizontal_median(img, self.cfg.streak_median) if self._streaks[1] else img
 
     def process(self, i):
         left = self._grey(i)
