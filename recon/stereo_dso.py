@@ -1,13 +1,19 @@
 """`stereo-dso`: semi-dense stereo visual odometry in the spirit of stereo DSO (Engel et al.; Wang
 et al.), in numpy/OpenCV.
 
+- Images: in frames with rain streaks (thin vertical lines, new in every frame) a horizontal
+  median removes them before anything else sees the images.
 - Keyframes: pixels selected on image gradients (edges included), depth from the stereo pair
-  (SGBM + sub-pixel refinement), then refined by temporal stereo against the frames tracked
-  while the keyframe is in the window (recon.depth_refine).
+  (SGBM + sub-pixel refinement; points whose left and right patches correlate poorly are
+  dropped), then refined by temporal stereo against the frames tracked while the keyframe is in
+  the window (recon.depth_refine).
 - Tracking: direct photometric alignment, coarse to fine over an image pyramid, of the current
   frame against the points of a sliding window of keyframes, with an affine brightness model and
   Huber weights (Levenberg-Marquardt on SE(3) x (a, b)); two motion hypotheses (constant
-  velocity and none) are aligned on the coarse levels and the better one refined.
+  velocity and none) are aligned on the coarse levels and the better one (the no-motion one only
+  when clearly better) refined. Every pyramid level is local-contrast normalised first, so that
+  light that moves with the car (headlights, lamp glow) and dark, low-contrast images do not
+  pull the alignment towards standing still.
 - A new keyframe when the camera moved or turned enough since the last one, or too few window
   points remain in view.
 - Tracking loss (too few inliers, too large residuals, an implausible jump, or a motion that
