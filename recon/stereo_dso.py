@@ -56,10 +56,10 @@ class StereoDSOConfig:
     max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
     min_inliers: float = 0.4        # fraction of visible points with residual under 2 huber
     max_jump: float = 3.0           # metres of disagreement with the motion prediction
+    hypothesis_margin: float = 0.9  # a later motion hypothesis wins only below this times the cost of the first
     # tracking is also lost when its motion since the last keyframe disagrees with the traversal's
     # own relative motion (INS/odometry, as an IMU-aided VO checks) by more than this many metres
     # plus `check_fraction` of the distance; 0 turns the check off
-    hypothesis_margin: float = 0.9  # a later motion hypothesis wins only below this times the cost of the first
     check_distance: float = 0.3
     check_fraction: float = 0.2
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
@@ -85,7 +85,7 @@ class StereoDSOConfig:
     streak_median: int = 3
     streak_fraction: float = 0.012
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
-    # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks
+    # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
     max_stereo_dissimilarity: float = 0.05
 
 
