@@ -51,7 +51,7 @@ class StereoDSOConfig:
     max_points: int = 3000          # tracking points drawn from the window
     max_depth: float = 40.0         # metres; farther stereo points are dropped
     min_depth: float = 2.0          # metres; sets the stereo disparity range (and its cost)
-    huber: float = 8.0              # grey levels
+    huber: float = 8.0              # grey levels (of the contrast-normalised images when contrast_sigma > 0)
     affine_prior: float = 100.0     # pull of (a, b) to the previous frame's, relative to the data
     max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
     min_inliers: float = 0.4        # fraction of visible points with residual under 2 huber
