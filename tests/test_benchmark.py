@@ -89,3 +89,27 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")
     assert (cpu.data, cpu.split, cpu.grids) == (r.data, r.split, r.grids)       # it can share cpu's data
+
+
+def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
+    pytest.importorskip("ray")
+    text = (benchmark.RECIPES / "tiny.toml").read_text()
+    text = text.replace('seeds = [0, 1]', 'seeds = [0]').replace(
+        'conditions = ["summer-sun", "winter-snow", "dusk+moved-cars"]', 'conditions = ["summer-sun", "winter-snow"]')
+    text = text[:text.index("[[runs]]")] + '[[runs]]\nname = "concat"\n\n[eval]\nbaselines = ["seqslam"]\n' \
+        'seqslam_lengths = [5]\ndims = [8]\ntrain_frames = 10\n'
+    (tmp_path / "small.toml").write_text(text)
+    local = benchmark.main(tmp_path / "small.toml", tmp_path / "local", log=lambda *a: None, overrides={"workers": 1})
+    on_ray = benchmark.main(tmp_path / "small.toml", tmp_path / "ray", log=lambda *a: None,
+                            overrides={"workers": 2, "ray": "auto"})
+    for name in ("report.md", "results.json"):
+        a = (local.parent / name).read_text().replace(str(tmp_path / "local"), "DIR")
+        b = (on_ray.parent / name).read_text().replace(str(tmp_path / "ray"), "DIR")
+        if name == "results.json":
+            a, b = ({k: v for k, v in json.loads(x).items() if k != "seconds"} for x in (a, b))
+        else:
+            a, b = (x[:x.index("## Time")] for x in (a, b))
+        assert a == b, name
+    for run in ("model.pt",):
+        assert (tmp_path / "local" / "runs" / "concat-s0" / run).read_bytes() == \
+            (tmp_path / "ray" / "runs" / "concat-s0" / run).read_bytes()
