@@ -254,7 +254,7 @@ def register(sub):
     p = sub.add_parser("benchmark", help="the synthetic benchmark: the whole protocol from one recipe",
                        description="generate -> reconstruct -> voxelize -> train every run with every seed "
                                    "-> evaluate -> DIR/report/report.md, from a recipe in "
-                                   "scenes/benchmarks (cpu: about 90 minutes on 2 cores; tiny: minutes; "
+                                   "scenes/benchmarks (cpu: sized for 90 minutes on 2 idle cores; tiny: minutes; "
                                    "paper: a GPU job). Resumable: run it again after a kill.")
     p.add_argument("recipe", help="a recipe name in scenes/benchmarks (tiny, cpu, paper) or a TOML path")
     p.add_argument("--out", required=True, help="benchmark folder")

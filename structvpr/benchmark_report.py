@@ -154,7 +154,8 @@ def findings(rows, dims, recon, names):
         def gain(d, key):
             return stat(lin[d][key])[0] / stat(nv[d][key])[0] - 1
         lo, hi = common[0], common[-1]
-        verdict = "holds" if gain(lo, "ap") > gain(hi, "ap") else "does not hold"
+        # an advantage must be there to grow: ahead of NetVLAD at the smallest dimension
+        verdict = "holds" if gain(lo, "ap") > max(gain(hi, "ap"), 0.0) else "does not hold"
         out.append(("the composite's advantage over NetVLAD grows as dim_f shrinks (paper at 64: +90.5 % mAP, "
                     "+23.6 % R@1)", verdict,
                     f"linear against NetVLAD + PCA: {lo} dims {100 * gain(lo, 'ap'):+.1f} % mAP, "
