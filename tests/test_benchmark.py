@@ -96,8 +96,11 @@ def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
     text = (benchmark.RECIPES / "tiny.toml").read_text()
     text = text.replace('seeds = [0, 1]', 'seeds = [0]').replace(
         'conditions = ["summer-sun", "winter-snow", "dusk+moved-cars"]', 'conditions = ["summer-sun", "winter-snow"]')
+    # precision pinned: `auto` times bf16 against fp32, and at these tiny shapes the answer can
+    # flip with the load of the machine (each answer is reproducible, the two are not equal)
+    text = text.replace("[train]\n", '[train]\nprecision = "fp32"\n')
     text = text[:text.index("[[runs]]")] + '[[runs]]\nname = "concat"\n\n[eval]\nbaselines = ["seqslam"]\n' \
-        'seqslam_lengths = [5]\ndims = [8]\ntrain_frames = 10\n'
+        'seqslam_lengths = [5]\ndims = [8]\ntrain_frames = 10\nprecision = "fp32"\n'
     (tmp_path / "small.toml").write_text(text)
     local = benchmark.main(tmp_path / "small.toml", tmp_path / "local", log=lambda *a: None, overrides={"workers": 1})
     on_ray = benchmark.main(tmp_path / "small.toml", tmp_path / "ray", log=lambda *a: None,
