@@ -240,7 +240,7 @@ def main(recipe, out, log=None, overrides=None):
 
 def _outcome(recipe):
     """What the results depend on: the recipe but where it runs (workers, Ray)."""
-    return {k: v for k, v in dataclasses.asdict(recipe).items() if k not in ("workers", "ray")}
+    return {k: v for k, v in dataclasses.asdict(recipe).items() if k not in ("workers", "train_workers", "ray")}
 
 
 def _load_times(out):
