@@ -140,6 +140,15 @@ def train_config(recipe, run, seed, out):
     return cfg
 
 
+def waves(runs):
+    """The runs in waves of independent ones: a run reusing another's branches trains in a wave
+    after that run's (runs name only runs listed before them, see load_recipe)."""
+    depth = {}
+    for x in runs:
+        depth[x.name] = depth[x.branches_from] + 1 if x.branches_from else 0
+    return [[x for x in runs if depth[x.name] == d] for d in range(max(depth.values()) + 1)]
+
+
 def _merged(base, over):
     """`over` on top of `base`, table by table (a run's [runs.train] over the recipe's [train])."""
     out = dict(base)
@@ -210,11 +219,8 @@ def main(recipe, out, log=None, overrides=None):
         vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
         log=log, ray=r.ray or None))
 
-    # every run of every seed; a run reusing another's branches waits for that run (a second wave)
-    waves = [[x for x in r.runs if not x.branches_from], [x for x in r.runs if x.branches_from]]
-
     def train_all():
-        for wave in waves:
+        for wave in waves(r.runs):
             jobs = [(train_config(r, x, s, out), str(data), str(run_dir(out, x, s))) for s in r.seeds for x in wave]
             run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs],
                      log=log, ray=r.ray or None)

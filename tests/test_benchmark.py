@@ -116,3 +116,11 @@ def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
     for run in ("model.pt",):
         assert (tmp_path / "local" / "runs" / "concat-s0" / run).read_bytes() == \
             (tmp_path / "ray" / "runs" / "concat-s0" / run).read_bytes()
+
+
+def test_runs_train_after_the_runs_whose_branches_they_reuse():
+    R = benchmark.RunRecipe
+    runs = [R("a"), R("b", branches_from="a"), R("c", branches_from="b"), R("d")]
+    assert [[x.name for x in w] for w in benchmark.waves(runs)] == [["a", "d"], ["b"], ["c"]]
+    cpu = benchmark.load_recipe("cpu")
+    assert [len(w) for w in benchmark.waves(cpu.runs)] == [3, 7]
