@@ -38,6 +38,11 @@ class _Branch(nn.Module):
         self.convs = nn.ModuleList()
         for out_ch in channels:
             self.convs.append(conv(in_ch, out_ch, 3, padding=1))
+            # He initialisation: with PyTorch's default the activations shrink about 2.5x a
+            # layer, so a 12-layer ReLU stack without normalisation starts (and after a short
+            # training stays) near a constant output (BENCHMARKS.md, "initialisation").
+            nn.init.kaiming_normal_(self.convs[-1].weight, mode="fan_in", nonlinearity="relu")
+            nn.init.zeros_(self.convs[-1].bias)
             in_ch = out_ch
         self.pool = pool
         self.dim = channels[-1]

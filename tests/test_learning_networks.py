@@ -107,3 +107,16 @@ def test_gradients_reach_both_branches(fusion):
         assert branch.convs[0].weight.grad.abs().sum() > 0
     if fusion == "weighted":
         assert (m.w.grad != 0).all()
+
+
+@pytest.mark.parametrize("branch", ["appearance", "structure"])
+def test_initial_descriptors_tell_inputs_apart(branch):
+    # Without normalisation layers, PyTorch's default initialisation shrinks the activations
+    # layer by layer: a fresh branch then gives nearly the same descriptor for every input (the
+    # spread across inputs is 1e-5 of the descriptor's size; He initialisation: about 3e-2).
+    torch.manual_seed(0)
+    net = build_model(modality=branch)
+    x = torch.rand(16, 3, 96, 72) if branch == "appearance" else (torch.rand(16, 32, 32, 16) < 0.1).float()
+    with torch.no_grad():
+        d = net(x, None) if branch == "appearance" else net(None, x)
+    assert d.std(0).mean() > 3e-3 * d.abs().mean()
