@@ -18,7 +18,9 @@ DIR/eval/seed-<seed>/  evaluate's report for the runs and baselines of one seed
 DIR/report/            report.md, results.json, dimension.png
 """
 import dataclasses
+import hashlib
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -157,14 +159,53 @@ def _merged(base, over):
     return out
 
 
+def _digest(paths):
+    """sha256 over the files' names and bytes: what a run or an evaluation was made from."""
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(Path(p).name.encode())
+        h.update(Path(p).read_bytes())
+    return h.hexdigest()
+
+
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _run_inputs(cfg, data):
+    """The grid files a run reads and the model it takes its branches from (their digests)."""
+    inputs = {"grids": _digest(sorted(Path(data).glob(f"*/grids/{cfg.data.grid}.npz")))}
+    if cfg.branches_from:
+        inputs["branches_from"] = _digest([Path(cfg.branches_from) / "model.pt"])
+    return inputs
+
+
 def _train_job(job):
-    """One training run (a structvpr.parallel job): resumes a cut one, skips a finished one."""
-    cfg, data, run = job
+    """One training run (a structvpr.parallel job): resumes a cut one, skips a finished one, and
+    trains again from the start one whose grids or reused branches changed since (run/inputs.json;
+    a run without that record is of an older benchmark and is trained again too)."""
     from learning import train_main
-    if (Path(run) / "model.pt").is_file():
+    from structvpr.files import write_text
+    cfg, data, run = job
+    run = Path(run)
+    inputs = _run_inputs(cfg, data)
+    if run.exists() and _read_json(run / "inputs.json") != inputs:
+        _log(f"{run}: its grids or reused branches changed since it was trained (or it has no "
+            f"inputs.json): training it again from the start")
+        shutil.rmtree(run)
+    if (run / "model.pt").is_file():
         return str(run)
-    train_main(cfg, data, run, resume=True, log=lambda m: print(m, file=sys.stderr, flush=True))
+    run.mkdir(parents=True, exist_ok=True)
+    write_text(run / "inputs.json", json.dumps(inputs, indent=1))
+    train_main(cfg, data, run, resume=True, log=_log)
     return str(run)
+
+
+def _log(msg):
+    print(msg, file=sys.stderr, flush=True)
 
 
 def main(recipe, out, log=None, overrides=None):
@@ -228,15 +269,18 @@ def main(recipe, out, log=None, overrides=None):
 
     for k, seed in enumerate(r.seeds):
         target = out / "eval" / f"seed-{seed}"
-        if (target / "metrics.json").is_file():
+        runs = [run_dir(out, x, seed) for x in r.runs]
+        inputs = {"models": {p.name: _digest([p / "model.pt"]) for p in runs}}
+        if (target / "metrics.json").is_file() and _read_json(target / "inputs.json") == inputs:
             log(f"benchmark {r.name}: [{5 + k}/{total}] evaluate seed {seed}: done before ({target})")
             continue
-        ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(run_dir(out, x, seed)) for x in r.runs],
+        ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(p) for p in runs],
                                                 "data": str(data), "out": str(target), "workers": workers,
                                                 "ray": r.ray})
         for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
             setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
         step(5 + k, f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log))
+        write_text(target / "inputs.json", json.dumps(inputs, indent=1))
     from . import benchmark_report
     report = step(total, "report", lambda: benchmark_report.write(r, out, log))
     log(f"benchmark {r.name}: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))

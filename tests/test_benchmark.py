@@ -4,12 +4,14 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from structvpr import benchmark
 from structvpr.benchmark_report import compare
 from structvpr.cli import main as cli
 from structvpr.errors import ConfigError, DataError
+from structvpr.files import write_npz
 
 
 def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, capfd):
@@ -58,6 +60,22 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
     again = json.loads((out / "report" / "results.json").read_text())
     assert {k: v for k, v in again.items() if k != "seconds"} == before
     assert "training on" not in capfd.readouterr().err
+    # the soft-occupancy grids change (as after a change to the reconstruction): the runs that
+    # read them train again, the others are kept, and every seed is evaluated again
+    kept = {p.parent.name: p.read_bytes() for p in (out / "runs").glob("*/model.pt")}
+    grid = sorted((out / "data").glob("*/grids/so_*.npz"))[0]
+    with np.load(grid) as f:
+        arrays = dict(f)
+    arrays["value"] = arrays["value"] * 0.5
+    write_npz(grid, **arrays)
+    lines.clear()
+    benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
+    err = capfd.readouterr().err
+    now = {p.parent.name: p.read_bytes() for p in (out / "runs").glob("*/model.pt")}
+    changed = sorted(k for k in kept if now[k] != kept[k])
+    assert changed == ["structure-so-s0", "structure-so-s1"], changed
+    assert err.count("training it again from the start") == 2
+    assert sum("evaluate seed" in m and "done before" not in m for m in lines) == 2
     # another recipe into the same folder is refused
     with pytest.raises(DataError, match="another recipe"):
         benchmark.main("tiny", out, log=lines.append, overrides={"seeds": [3]})
