@@ -75,7 +75,8 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
     changed = sorted(k for k in kept if now[k] != kept[k])
     assert changed == ["structure-so-s0", "structure-so-s1"], changed
     assert err.count("training it again from the start") == 2
-    assert sum("evaluate seed" in m and "done before" not in m for m in lines) == 2
+    assert sum(m.startswith("benchmark tiny: [") and "] evaluate seed" in m and "done before" not in m
+               for m in lines) == 2
     # another recipe into the same folder is refused
     with pytest.raises(DataError, match="another recipe"):
         benchmark.main("tiny", out, log=lines.append, overrides={"seeds": [3]})
@@ -102,7 +103,8 @@ def test_a_finding_holds_only_beyond_the_spread():
 def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     r = benchmark.load_recipe("cpu-budget")
     base, long = benchmark.train_config(r, r.runs[0], 2, tmp_path), benchmark.train_config(r, r.runs[2], 2, tmp_path)
-    assert (base.appearance.iterations, long.appearance.iterations) == (120, 960)
+    assert (base.appearance.iterations, long.appearance.iterations) == (360, 2880)
+    assert long.appearance.lr == base.appearance.lr == 3e-4                     # the recipe's [train], kept
     assert long.appearance.batch_size == base.appearance.batch_size == 12       # the preset's, kept
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")

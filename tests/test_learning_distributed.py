@@ -20,11 +20,12 @@ HERE = Path(__file__).resolve().parent
 
 def config():
     # SGD: Adam's first steps are lr * sign(gradient), so rounding-level differences between the
-    # two ways of summing a near-zero gradient would flip whole steps; 6 layers: SGD moves them
+    # two ways of summing a near-zero gradient would flip whole steps; 6 layers: SGD moves them.
+    # At 0.1 the He-initialised network's steps are large enough to amplify rounding (chaotic).
     return TrainConfig(modality="structure", depth_s=6, optimizer="sgd", precision="fp32", threads=1,
                        log_every=3, val_every=6, checkpoint_every=4,
                        mining=MiningConfig(k_start=12, k_max=24, n_start=4),
-                       structure=StageConfig(12, 12, 0.1))
+                       structure=StageConfig(12, 12, 0.01))
 
 
 def data():

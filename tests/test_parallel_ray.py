@@ -193,10 +193,10 @@ def test_a_worker_killed_mid_segment_is_retried_and_nothing_is_lost(cluster, ref
             # two segments half-written: whichever worker dies, its segment is
             counts = [len(j.read_text().splitlines()) for j in out.glob(f"*/{SEGMENTS}/*/{JOURNAL}")]
             busy = [p for p in _descendants(os.getpid()) if _cmdline(p).startswith("ray::_ray_job")]
-            if sum(3 <= n < 12 for n in counts) == 2 and busy:
+            if sum(1 <= n < 14 for n in counts) == 2 and busy:
                 os.kill(busy[0], signal.SIGKILL)
                 killed.update(pid=busy[0], frames=counts)
-            time.sleep(0.05)
+            time.sleep(0.01)   # a 15-frame segment takes well under a second: look often
 
     killer = threading.Thread(target=kill_one_busy_worker)
     killer.start()
