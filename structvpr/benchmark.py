@@ -188,7 +188,7 @@ def _train_job(job):
     trains again from the start one whose grids or reused branches changed since (run/inputs.json;
     a run without that record is of an older benchmark and is trained again too)."""
     from learning import train_main
-    from structvpr.files import write_text
+    from structvpr.files import write_json
     cfg, data, run = job
     run = Path(run)
     inputs = _run_inputs(cfg, data)
@@ -199,7 +199,7 @@ def _train_job(job):
     if (run / "model.pt").is_file():
         return str(run)
     run.mkdir(parents=True, exist_ok=True)
-    write_text(run / "inputs.json", json.dumps(inputs, indent=1))
+    write_json(run / "inputs.json", inputs)
     train_main(cfg, data, run, resume=True, log=_log)
     return str(run)
 
@@ -215,11 +215,11 @@ def main(recipe, out, log=None, overrides=None):
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
-    from structvpr.files import write_text
+    from structvpr.files import write_json, write_text
     from structvpr.parallel import cores, run_jobs
 
     r = recipe if isinstance(recipe, BenchmarkRecipe) else load_recipe(recipe, overrides)
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    log = log or _log
     out = Path(out)
     data = out / "data"
     workers = r.workers or cores()
@@ -229,7 +229,7 @@ def main(recipe, out, log=None, overrides=None):
                                              "use another --out (or delete it)")
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "recipe.toml", text)
-    times = _load_times(out)
+    times = _read_json(out / "times.json") or {}
     total = 5 + len(r.seeds)
 
     def step(k, name, fn):
@@ -280,7 +280,7 @@ def main(recipe, out, log=None, overrides=None):
         for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
             setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
         step(5 + k, f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log))
-        write_text(target / "inputs.json", json.dumps(inputs, indent=1))
+        write_json(target / "inputs.json", inputs)
     from . import benchmark_report
     report = step(total, "report", lambda: benchmark_report.write(r, out, log))
     log(f"benchmark {r.name}: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
@@ -291,13 +291,6 @@ def main(recipe, out, log=None, overrides=None):
 def _outcome(recipe):
     """What the results depend on: the recipe but where it runs (workers, Ray)."""
     return {k: v for k, v in dataclasses.asdict(recipe).items() if k not in ("workers", "train_workers", "ray")}
-
-
-def _load_times(out):
-    try:
-        return json.loads((Path(out) / "times.json").read_text())
-    except (OSError, ValueError):
-        return {}
 
 
 def register(sub):

@@ -133,9 +133,8 @@ def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
         else:
             a, b = (x[:x.index("## Time")] for x in (a, b))
         assert a == b, name
-    for run in ("model.pt",):
-        assert (tmp_path / "local" / "runs" / "concat-s0" / run).read_bytes() == \
-            (tmp_path / "ray" / "runs" / "concat-s0" / run).read_bytes()
+    assert (tmp_path / "local" / "runs" / "concat-s0" / "model.pt").read_bytes() == \
+        (tmp_path / "ray" / "runs" / "concat-s0" / "model.pt").read_bytes()
 
 
 def test_runs_train_after_the_runs_whose_branches_they_reuse():
