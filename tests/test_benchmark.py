@@ -143,3 +143,15 @@ def test_runs_train_after_the_runs_whose_branches_they_reuse():
     assert [[x.name for x in w] for w in benchmark.waves(runs)] == [["a", "d"], ["b"], ["c"]]
     cpu = benchmark.load_recipe("cpu")
     assert [len(w) for w in benchmark.waves(cpu.runs)] == [3, 7]
+
+
+def test_the_dimension_finding_needs_a_lead_that_grows():
+    from structvpr.benchmark_report import findings
+
+    def verdict(ours64, ours512):
+        dims = {"ours linear": {64: {"ap": [ours64], "r1": [0.5]}, 512: {"ap": [ours512], "r1": [0.5]}},
+                "NetVLAD PCA": {64: {"ap": [0.4], "r1": [0.5]}, 512: {"ap": [0.5], "r1": [0.5]}}}
+        return next(v for claim, v, _ in findings({}, dims, {}, {}) if "grows as dim_f shrinks" in claim)
+    assert verdict(0.6, 0.55) == "holds"            # +50 % at 64, +10 % at 512
+    assert verdict(0.3, 0.3) == "does not hold"     # behind at both ends, less so at 64: no advantage
+    assert verdict(0.44, 0.6) == "does not hold"    # +10 % at 64, +20 % at 512: it shrinks
