@@ -1,9 +1,9 @@
 """Temporal-stereo refinement of a keyframe's point depths (DSO's inverse-depth update with poses
 held fixed): each point's inverse depth minimises the mean-free photometric error of a 3x3 pattern
 between the keyframe and every frame tracked while it was the newest keyframe, plus a prior that
-holds it to its static-stereo estimate (whose disparity is good to `stereo_sigma_px`), so that
-points whose gradient runs along the motion keep their stereo depth. Points whose error stays
-large (occlusions, mismatches) are dropped."""
+holds it to its static-stereo estimate (within that disparity's accuracy), so that points whose
+gradient runs along the motion keep their stereo depth; afterwards each point's accuracy is the
+posterior's. Points whose error stays large (occlusions, mismatches) are dropped."""
 import cv2
 import numpy as np
 
@@ -26,12 +26,13 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
                      np.ones(pix.shape[:2])], axis=-1)              # (N, 9, 3)
     rho = rho0 = 1.0 / kf.depth
     # prior weight in squared grey levels per unit inverse depth^2: sigma_rho = sigma_d / (f b)
-    prior = (config.photometric_sigma * K[0, 0] * baseline / config.stereo_sigma_px) ** 2
+    fb = K[0, 0] * baseline
+    prior = (config.photometric_sigma * fb / kf.sigma) ** 2
     # (image, x gradient, y gradient): smoothed for the first iterations (a wider basin), then sharp
     smooth = [_with_gradients(cv2.GaussianBlur(img, (5, 5), 1.0)) for img, _ in views]
     sharp = [_with_gradients(img) for img, _ in views]
     for it in range(iterations):
-        H = np.full(n, prior)
+        H = prior.copy()
         g = prior * (rho - rho0)
         cost = np.zeros(n)
         count = np.zeros(n)
@@ -46,6 +47,7 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     rms = np.sqrt(cost / np.maximum(count, 1))
     keep = (count >= 1) & (rms < config.max_point_rmse) & np.isfinite(rho)
     kf.xy, kf.depth = kf.xy[keep], 1.0 / rho[keep]
+    kf.sigma = config.photometric_sigma * fb / np.sqrt(H[keep])  # the posterior's, in disparity pixels
     kf.refs = [r[keep] for r in kf.refs]
 
 

@@ -17,13 +17,14 @@ def pyramid(image, levels):
 
 def index_intrinsics(K, level=0):
     """Intrinsics for array-index pixel coordinates at a pyramid level. The traversal's K puts
-    pixel centres at +0.5 (COLMAP's convention); pyrDown halves around pixel centres."""
+    pixel centres at +0.5 (COLMAP's convention); pyrDown's pixel j sits on pixel 2j of the level
+    below (its kernel is centred there), so index coordinates halve."""
     s = 2.0 ** level
     Kl = np.array(K, dtype=np.float64)
     Kl[0, 0] /= s
     Kl[1, 1] /= s
-    Kl[0, 2] = K[0, 2] / s - 0.5
-    Kl[1, 2] = K[1, 2] / s - 0.5
+    Kl[0, 2] = (K[0, 2] - 0.5) / s
+    Kl[1, 2] = (K[1, 2] - 0.5) / s
     return Kl
 
 

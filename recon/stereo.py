@@ -1,5 +1,6 @@
 """Depth at selected pixels of a rectified stereo pair: semi-global matching for the integer
-disparity, then a sub-pixel Gauss-Newton refinement of each pixel's disparity on a small patch."""
+disparity, then a sub-pixel Gauss-Newton refinement of each pixel's disparity on a small patch,
+whose curvature gives each disparity's accuracy (image noise over the patch's x gradients)."""
 import cv2
 import numpy as np
 
@@ -22,7 +23,8 @@ def disparity_map(left, right, max_disparity=128):
 
 def refine_disparity(left, right, xy, disparity, iterations=6):
     """Sub-pixel disparities at integer pixels xy (N, 2) minimising the squared difference of a
-    5x5 patch between left(x) and right(x - d); NaN where it diverges or leaves the image."""
+    5x5 patch between left(x) and right(x - d), NaN where it diverges or leaves the image; and
+    the sum of squared x gradients of the right patch there (the fit's curvature)."""
     w = left.shape[1]
     gx_right = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3) / 8
     pts = xy[:, None, :] + PATCH[None]                                # (N, 25, 2)
@@ -42,12 +44,15 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
         d += np.clip(step, -1, 1)
     ok &= np.abs(d - disparity) < 1.5
     d[~ok] = np.nan
-    return d
+    return d, (g * g).sum(1)
 
 
-def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_jump=1.0):
-    """Depth (N,) at integer pixels xy of the left image from a rectified pair; NaN where the
-    pair gives none or it falls outside [min_depth, max_depth]."""
+def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_jump=1.0, noise=4.0,
+             sigma_floor=0.1):
+    """Depth (N,) at integer pixels xy of the left image from a rectified pair, NaN where the
+    pair gives none or it falls outside [min_depth, max_depth]; and the accuracy of each
+    disparity in pixels: `noise` grey levels over the root of the patch's squared x gradients,
+    with `sigma_floor` added in quadrature (what noise does not explain: sampling, shading)."""
     xi = xy.astype(np.intp)
     dmap = disparity_map(left, right, K[0, 0] * baseline / min_depth)
     disp = dmap[xi[:, 1], xi[:, 0]]
@@ -58,9 +63,11 @@ def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_ju
     hi = cv2.dilate(np.nan_to_num(valid, nan=-1e6), np.ones((3, 3)))
     have = (disp > 0) & ((hi - lo)[xi[:, 1], xi[:, 0]] < max_jump)
     d = np.full(len(xy), np.nan)
+    energy = np.zeros(len(xy))
     if have.any():
-        d[have] = refine_disparity(left, right, xy[have], disp[have])
+        d[have], energy[have] = refine_disparity(left, right, xy[have], disp[have])
     with np.errstate(divide="ignore", invalid="ignore"):
         z = K[0, 0] * baseline / d
     z[~((z >= min_depth) & (z <= max_depth))] = np.nan
-    return z
+    sigma = np.sqrt(sigma_floor ** 2 + noise ** 2 / np.maximum(energy, 1e-6))
+    return z, sigma

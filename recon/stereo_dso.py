@@ -9,7 +9,12 @@ et al.), in numpy/OpenCV.
   the window (recon.depth_refine).
 - Tracking: direct photometric alignment, coarse to fine over an image pyramid, of the current
   frame against the points of a sliding window of keyframes, with an affine brightness model and
-  Huber weights (Levenberg-Marquardt on SE(3) x (a, b)); two motion hypotheses (constant
+  Huber weights (Levenberg-Marquardt on SE(3) x (a, b)). Each point's inverse depth is a
+  parameter of the alignment too, held to its keyframe's estimate within that point's accuracy
+  (from the stereo fit, or the temporal refinement's posterior) and eliminated by a Schur
+  complement: with the depths taken as exact, their noise shortens every estimated step (errors
+  in variables; 4-9 % of the distance at night at 320x240, where far points have 2-3 px of
+  disparity and dark patches give it to 0.3 px). Two motion hypotheses (constant
   velocity and none) are aligned on the coarse levels and the better one (the no-motion one only
   when clearly better) refined. Every pyramid level is local-contrast normalised first, so that
   light that moves with the car (headlights, lamp glow) and dark, low-contrast images do not
@@ -41,7 +46,7 @@ from .stereo import PATCH, depth_at
 
 @dataclasses.dataclass
 class StereoDSOConfig:
-    levels: int = 4                 # pyramid levels for coarse-to-fine tracking
+    levels: int = 3                 # pyramid levels for coarse-to-fine tracking (a 4th, 40x30 at 320x240, pulls dark frames off)
     iterations: int = 10            # Gauss-Newton iterations per level at most
     window: int = 5                 # keyframes whose points the tracker aligns against
     keyframe_distance: float = 1.0  # metres moved since the last keyframe
@@ -66,7 +71,10 @@ class StereoDSOConfig:
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
     refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
-    stereo_sigma_px: float = 0.3    # disparity accuracy of static stereo (the refinement's prior)
+    # each stereo point's disparity accuracy (the depth prior of tracking and refinement):
+    # photometric_sigma over the root of its patch's squared x gradients, and this many pixels
+    # added in quadrature for what image noise does not explain
+    stereo_sigma_px: float = 0.3
     photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
     max_point_rmse: float = 10.0    # refined points with a larger photometric error are dropped
     # tracking aligns local-contrast-normalised images: at every pyramid level each pixel's
@@ -95,6 +103,7 @@ class Keyframe:
     pose: np.ndarray        # camera-to-world
     xy: np.ndarray          # (N, 2) pixel index coordinates in the keyframe
     depth: np.ndarray       # (N,) metres along the optical axis
+    sigma: np.ndarray       # (N,) accuracy of each depth as a stereo disparity, pixels
     image: np.ndarray       # grey float32, full resolution
     refs: list              # per pyramid level: reference intensities (N,)
     K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
@@ -108,7 +117,7 @@ class Keyframe:
 
 
 def _to_level(xy, level):
-    return (xy + 0.5) / 2.0 ** level - 0.5
+    return xy / 2.0 ** level  # index coordinates, as index_intrinsics
 
 
 def _references(pyr, xy):
@@ -182,38 +191,45 @@ def _exp_se3(xi):
 
 
 class Tracker:
-    """Direct image alignment of one frame against 3D points with reference intensities."""
+    """Direct image alignment of one frame against 3D points with reference intensities. A point is
+    its keyframe's camera centre c, the ray r of its pixel (world frame, unit depth), its inverse
+    depth rho (X = c + r / rho) and the weight of rho's prior."""
 
     def __init__(self, K, config):
         self.K = K
         self.cfg = config
 
     def align(self, pyr, points, refs, guesses, affine=(1.0, 0.0)):
-        """Refines T_cw (world -> camera) and (a, b) so that I(project(T_cw X)) = a*ref + b.
-        `guesses`: one T_cw or a list of them (DSO's motion hypotheses); each is aligned on the
-        coarse levels and the one with the lowest cost is refined on the fine levels.
-        Returns (T_cw, (a, b), stats dict)."""
+        """Refines T_cw (world -> camera) and (a, b) so that I(project(T_cw X)) = a*ref + b, with
+        the points' inverse depths free within their prior. `points`: (centres, rays, rho, prior):
+        (N, 3), (N, 3), (N,), (N,). `guesses`: one T_cw or a list of them (DSO's motion hypotheses);
+        each is aligned on the coarse levels and the one with the lowest cost is refined on the
+        fine levels. Returns (T_cw, (a, b), stats dict); the adjusted depths are not kept (the
+        keyframes' own refinement sets them)."""
         guesses = [guesses] if np.ndim(guesses) == 2 else list(guesses)
         grads = [_gradients(img) for img in pyr]
         top = len(pyr) - 1
         split = max(top - 1, 0)  # levels top..split are coarse
         best = None
         for T0 in guesses:
-            T, a, b, cost = self._levels(pyr, grads, points, refs, T0, affine, range(top, split - 1, -1))
+            T, a, b, rho, cost = self._levels(pyr, grads, points, refs, T0, affine, range(top, split - 1, -1))
             # a later hypothesis must do clearly better: the no-motion one otherwise wins where
             # light moving with the car (headlights) or rain favours standing still
-            if best is None or cost < best[3] * self.cfg.hypothesis_margin:
-                best = (T, a, b, cost)
-        T, a, b, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
-                                  start=best[1:3])
+            if best is None or cost < best[4] * self.cfg.hypothesis_margin:
+                best = (T, a, b, rho, cost)
+        T, a, b, rho, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
+                                       start=best[1:4])
         T = make_rigid(T)  # rounding off SO(3) would otherwise grow ~2.4x a frame
-        return T, (a, b), self._quality(pyr[0], points, refs[0], T, a, b)
+        centres, rays = points[:2]
+        return T, (a, b), self._quality(pyr[0], centres + rays / rho[:, None], refs[0], T, a, b)
 
     def _levels(self, pyr, grads, points, refs, T_cw, affine, levels, start=None):
-        """Gauss-Newton / Levenberg-Marquardt over the given pyramid levels; returns T, a, b and the
-        mean robust cost at the last level."""
+        """Gauss-Newton / Levenberg-Marquardt over the given pyramid levels, the inverse depths
+        eliminated from each step by the Schur complement (each is one point's alone); returns
+        T, a, b, the inverse depths and the mean robust cost at the last level."""
         cfg = self.cfg
-        a, b = start if start is not None else affine
+        centres, rays, rho0, prior = points
+        a, b, rho = start if start is not None else (*affine, rho0)
         T = T_cw.copy()
         cost = np.inf
         for level in levels:
@@ -222,24 +238,30 @@ class Tracker:
             Kl = index_intrinsics(self.K, level)
             ref = refs[level]
             lam = 1e-4
-            cost_prev = None
+            previous = None
             for _ in range(cfg.iterations):
-                res = self._residuals(img, gx, gy, Kl, points, ref, T, a, b, jacobian=True)
+                res = self._residuals(img, gx, gy, Kl, centres, rays, rho, ref, T, a, b)
                 if res is None:
                     cost = np.inf
                     break
-                r, J, w = res
-                cost = float(np.sum(w * r * r)) / len(r)
-                if cost_prev is not None and cost > cost_prev * 1.0001:
+                seen, r, J, J_rho, w = res
+                off = rho[seen] - rho0[seen]
+                cost = (float(np.sum(w * r * r)) + float(np.sum(prior[seen] * off * off))) / len(r)
+                if previous is not None and cost > previous[0] * 1.0001:
                     # the step made it worse: undo it and damp more
-                    T, a, b, cost = T_prev, a_prev, b_prev, cost_prev
-                    r, J, w = res_prev
+                    cost, T, a, b, rho, (seen, r, J, J_rho, w) = previous
+                    off = rho[seen] - rho0[seen]
                     lam *= 10
                 else:
                     lam = max(lam / 2, 1e-6)
+                # per point: H_dd (scalar), g_d and the coupling H_pd (8) with pose and brightness
+                H_dd = (w * J_rho * J_rho + prior[seen]) * (1 + lam)
+                g_d = w * J_rho * r + prior[seen] * off
+                H_pd = J * (w * J_rho)[:, None]
                 H = J.T @ (J * w[:, None])
-                g = J.T @ (w * r)
                 H[np.diag_indices(8)] *= 1 + lam
+                H -= (H_pd / H_dd[:, None]).T @ H_pd
+                g = J.T @ (w * r) - H_pd.T @ (g_d / H_dd)
                 # brightness prior: (a, b) stay near the previous frame's unless the data insist
                 n = len(r)
                 H[6, 6] += cfg.affine_prior * n * 1e4
@@ -250,12 +272,15 @@ class Tracker:
                     delta = -np.linalg.solve(H, g)
                 except np.linalg.LinAlgError:
                     break
-                T_prev, a_prev, b_prev, cost_prev, res_prev = T, a, b, cost, (r, J, w)
+                previous = (cost, T, a, b, rho, res)
                 T = _exp_se3(delta[:6]) @ T
                 a, b = a + delta[6], b + delta[7]
+                rho = rho.copy()
+                rho[seen] = np.clip(rho[seen] - (g_d + H_pd @ delta) / H_dd,
+                                    1.0 / (4 * cfg.max_depth), 1.0 / (0.25 * cfg.min_depth))
                 if np.abs(delta[:6]).max() < 1e-5:
                     break
-        return T, a, b, cost
+        return T, a, b, rho, cost
 
     def _project(self, Kl, points, T, shape):
         Xc = points @ T[:3, :3].T + T[:3, 3]
@@ -268,17 +293,18 @@ class Tracker:
         inside = front & (u >= 1) & (u < w - 2) & (v >= 1) & (v < h - 2)
         return Xc, np.stack([u, v], axis=1), inside
 
-    def _residuals(self, img, gx, gy, Kl, points, ref, T, a, b, jacobian):
-        Xc, uv, inside = self._project(Kl, points, T, img.shape)
+    def _residuals(self, img, gx, gy, Kl, centres, rays, rho, ref, T, a, b):
+        """Indices of the points in view, their residuals, Huber weights and derivatives by
+        (pose, a, b) (N, 8) and by their inverse depth (N,)."""
+        Xc, uv, inside = self._project(Kl, centres + rays / rho[:, None], T, img.shape)
         if inside.sum() < 8:
             return None
-        Xc, uv, ref = Xc[inside], uv[inside], ref[inside]
+        seen = np.flatnonzero(inside)
+        Xc, uv, ref = Xc[seen], uv[seen], ref[seen]
         r = sample(img, uv) - (a * ref + b)
         k = self.cfg.huber
         ar = np.abs(r)
         w = np.where(ar <= k, 1.0, k / np.maximum(ar, 1e-9))
-        if not jacobian:
-            return r, None, w
         x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
         u = sample(gx, uv) * Kl[0, 0] / z
         v = sample(gy, uv) * Kl[1, 1] / z
@@ -290,7 +316,8 @@ class Tracker:
         J[:, 5] = x * v - y * u
         J[:, 6] = -ref
         J[:, 7] = -1.0
-        return r, J, w
+        dX = -(rays[seen] @ T[:3, :3].T) / (rho[seen] ** 2)[:, None]  # camera-frame d X / d rho
+        return seen, r, J, u * dX[:, 0] + v * dX[:, 1] + c * dX[:, 2], w
 
     def _quality(self, img, points, ref, T, a, b):
         Kl = index_intrinsics(self.K, 0)
@@ -372,6 +399,7 @@ class StereoDSO:
             window_count=np.array([len(k.xy) for k in win], np.int64),
             window_xy=np.concatenate([k.xy for k in win]) if win else np.zeros((0, 2)),
             window_depth=np.concatenate([k.depth for k in win]) if win else np.zeros(0),
+            window_sigma=np.concatenate([k.sigma for k in win]) if win else np.zeros(0),
             window_followers=np.array(json.dumps([[f[0] for f in k.followers] for k in win])),
             window_refined=np.array([k.refined for k in win], bool),
             affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
@@ -391,7 +419,8 @@ class StereoDSO:
             pyr = tracking_pyramid(left, self.cfg)
             xy = st["window_xy"][off[j]:off[j + 1]]
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
-                                           left, _references(pyr, xy), index_intrinsics(self.K)))
+                                           st["window_sigma"][off[j]:off[j + 1]], left, _references(pyr, xy),
+                                           index_intrinsics(self.K)))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
             kf.followers = [(j, self._grey(j), invert_se3(self.poses[j])) for j in followers]
@@ -431,7 +460,8 @@ class StereoDSO:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
         right = self._grey(i, "right")
-        z = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth)
+        z, sigma = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth,
+                            noise=self.cfg.photometric_sigma, sigma_floor=self.cfg.stereo_sigma_px)
         ok = np.isfinite(z)
         if self.cfg.max_stereo_dissimilarity < 2:
             ok[ok] = _stereo_dissimilarity(left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
@@ -440,16 +470,23 @@ class StereoDSO:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
         xy, z = xy[ok], z[ok]
-        return Keyframe(i, pose.copy(), xy, z, left, _references(pyr, xy), index_intrinsics(self.K))
+        return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K))
 
     def _window_points(self):
-        pts = np.concatenate([kf.world.T for kf in self.keyframes])
+        """(centres, rays, inverse depths, depth priors) of the window's points, and their references."""
+        centres = np.concatenate([np.broadcast_to(kf.pose[:3, 3], (len(kf.xy), 3)) for kf in self.keyframes])
+        rays = np.concatenate([backproject(kf.K, kf.xy, np.ones(len(kf.xy))) @ kf.pose[:3, :3].T
+                               for kf in self.keyframes])
+        rho = np.concatenate([1.0 / kf.depth for kf in self.keyframes])
+        # each inverse depth's prior in squared grey levels per unit rho^2: sigma_rho = sigma_d / (f b)
+        prior = np.concatenate([(self.cfg.photometric_sigma * self.K[0, 0] * self.baseline / kf.sigma) ** 2
+                                for kf in self.keyframes])
         refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]
-        if len(pts) > self.cfg.max_points:
+        if len(rho) > self.cfg.max_points:
             # the newest keyframe's points first, the rest evenly thinned: deterministic
-            keep = np.linspace(0, len(pts) - 1, self.cfg.max_points).astype(int)
-            pts, refs = pts[keep], [r[keep] for r in refs]
-        return pts, refs
+            keep = np.linspace(0, len(rho) - 1, self.cfg.max_points).astype(int)
+            centres, rays, rho, prior, refs = centres[keep], rays[keep], rho[keep], prior[keep], [r[keep] for r in refs]
+        return (centres, rays, rho, prior), refs
 
     def _track(self, i, left, pyr):
         cfg = self.cfg
