@@ -46,7 +46,12 @@ from .stereo import PATCH, depth_at
 
 @dataclasses.dataclass
 class StereoDSOConfig:
-    levels: int = 3                 # pyramid levels for coarse-to-fine tracking (a 4th, 40x30 at 320x240, pulls dark frames off)
+    # pyramid levels for coarse-to-fine tracking; the coarsest (40x30 at 320x240) only in turns
+    # (a predicted rotation of `coarsest_turn` degrees a frame or more) and for a second try at a
+    # frame the others lost: it widens the basin for turns of 4-6 degrees a frame, but pulls dark
+    # frames off on the straight (night drift 3.1 against 2.5 % with it always on)
+    levels: int = 4
+    coarsest_turn: float = 2.0
     iterations: int = 10            # Gauss-Newton iterations per level at most
     window: int = 5                 # keyframes whose points the tracker aligns against
     keyframe_distance: float = 1.0  # metres moved since the last keyframe
@@ -492,20 +497,46 @@ class StereoDSO:
         cfg = self.cfg
         j = self.last_valid
         T_prev = invert_se3(self.poses[j])
+        T_guess, turn = T_prev, 0.0
         if j is not None and j - 1 >= 0 and self.valid[j - 1]:
             motion = T_prev @ self.poses[j - 1]   # camera j-1 -> camera j, per frame
-            T_guess = motion @ T_prev if i - j == 1 else T_prev
-        else:
-            T_guess = T_prev
+            turn = np.degrees(np.arccos(np.clip((np.trace(motion[:3, :3]) - 1) / 2, -1, 1)))
+            if i - j == 1:
+                T_guess = motion @ T_prev
         textured = int(np.count_nonzero(gradient_magnitude(left) > cfg.gradient_threshold))
         if textured < cfg.min_points:
             # a black or textureless frame: normalised, it is flat and would match many points
             self._lost(i, left, pyr, f"only {textured} textured pixels")
             return
         pts, refs = self._window_points()
-        # hypotheses: constant velocity and no motion (DSO tries more)
-        T, affine, st = self.tracker.align(pyr, pts, refs, [T_guess, T_prev], self.affine)
-        pose = invert_se3(T)
+        # hypotheses: constant velocity and no motion (DSO tries more); the coarsest level in turns
+        # and for a second try (see StereoDSOConfig.levels)
+        straight = cfg.levels > 2 and turn < cfg.coarsest_turn
+        for top in (cfg.levels - 1, cfg.levels) if straight else (cfg.levels,):
+            T, affine, st = self.tracker.align(pyr[:top], pts, refs[:top], [T_guess, T_prev], self.affine)
+            pose = invert_se3(T)
+            reason = self._failure(i, pose, T_guess, affine, st)
+            if reason is None:
+                break
+        if reason is not None:
+            self._lost(i, left, pyr, reason)
+            return
+        self.affine = affine
+        last = self.keyframes[-1]
+        moved = np.linalg.norm(pose[:3, 3] - last.pose[:3, 3])
+        R_rel = last.pose[:3, :3].T @ pose[:3, :3]
+        turned = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
+        if moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle \
+                or st["visible_fraction"] < cfg.keyframe_visible:
+            kf = self._make_keyframe(i, left, pyr, pose)
+            if kf is not None:
+                self._accept(i, pose, left, keyframe=kf)
+                return
+        self._accept(i, pose, left)
+
+    def _failure(self, i, pose, T_guess, affine, st):
+        """Why the alignment of frame i to `pose` counts as tracking lost, or None."""
+        cfg = self.cfg
         jump = float(np.linalg.norm(pose[:3, 3] - invert_se3(T_guess)[:3, 3]))
         reason = None
         if st["visible"] < cfg.min_points:
@@ -526,21 +557,7 @@ class StereoDSO:
             gap = float(np.linalg.norm(ours[:3, 3] - theirs[:3, 3]))
             if gap > cfg.check_distance + cfg.check_fraction * np.linalg.norm(theirs[:3, 3]):
                 reason = f"motion disagrees with the traversal's by {gap:.2f} m"
-        if reason is not None:
-            self._lost(i, left, pyr, reason)
-            return
-        self.affine = affine
-        last = self.keyframes[-1]
-        moved = np.linalg.norm(pose[:3, 3] - last.pose[:3, 3])
-        R_rel = last.pose[:3, :3].T @ pose[:3, :3]
-        turned = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
-        if moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle \
-                or st["visible_fraction"] < cfg.keyframe_visible:
-            kf = self._make_keyframe(i, left, pyr, pose)
-            if kf is not None:
-                self._accept(i, pose, left, keyframe=kf)
-                return
-        self._accept(i, pose, left)
+        return reason
 
     def _lost(self, i, left, pyr, reason):
         self._event(i, "tracking lost", reason)

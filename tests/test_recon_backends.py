@@ -1,6 +1,7 @@
 """Every reconstruction backend on the tiny simulated dataset, measured against its ground truth;
 bad input (too few frames, a missing image, black frames, an absent or crashing DSO binary);
-resuming; voxelizing the result and the ground-truth structure."""
+resuming; voxelizing the result and the ground-truth structure; stereo-dso's tracker on its own
+(pyramid coordinates, the step it estimates from points with noisy depths)."""
 import shutil
 import sys
 import textwrap
@@ -13,8 +14,10 @@ from scipy.ndimage import binary_dilation
 
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
+from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
-from recon.stereo_dso import StereoDSO
+from recon.stereo_dso import StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, tracking_pyramid
+from simworld.frames import invert_se3
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
 from structvpr.errors import DataError
@@ -251,3 +254,64 @@ def test_voxelize_command_line_options(summer, capsys):
     assert out.endswith("so_b30x30x10_s48x48x16_n3_stereo-dso.npz")
     g = load_grids(path, "so_b30x30x10_s48x48x16_n3_stereo-dso")
     assert g.dense([20]).shape == (1, 48, 48, 16) and not (path / "grids" / (g.spec.name + ".png")).exists()
+
+
+def test_pyramid_levels_share_index_coordinates():
+    # a ramp survives pyrDown unchanged away from the border, so every level must give back the
+    # full-resolution value at a pixel's level coordinates, and a point must project there
+    h, w = 240, 320
+    ramp = (np.arange(w)[None, :] + 2.0 * np.arange(h)[:, None]).astype(np.float32)
+    pyr = pyramid(ramp, 4)
+    xy = np.stack(np.meshgrid(np.arange(40.0, 280.0, 7), np.arange(40.0, 200.0, 7)), -1).reshape(-1, 2)
+    K = np.array([[250.0, 0, 160.0], [0, 250.0, 120.0], [0, 0, 1]])
+    X = backproject(index_intrinsics(K), xy, np.full(len(xy), 7.0))
+    for level, img in enumerate(pyr):
+        assert np.abs(sample(img, _to_level(xy, level)) - ramp[xy[:, 1].astype(int), xy[:, 0].astype(int)]).max() < 1e-3
+        Kl = index_intrinsics(K, level)
+        uv = np.stack([Kl[0, 0] * X[:, 0] / X[:, 2] + Kl[0, 2], Kl[1, 1] * X[:, 1] / X[:, 2] + Kl[1, 2]], 1)
+        assert np.abs(uv - _to_level(xy, level)).max() < 1e-9
+
+
+def _forward_errors(t, cfg, sigma_px, noise_px, seed=0):
+    """Estimated minus true forward step (metres) of frame k+1 against keyframe k, for keyframes
+    along the traversal; depths from the simulator with `noise_px` of disparity noise, held to
+    within `sigma_px` by the tracker."""
+    rng = np.random.default_rng(seed)
+    vo = StereoDSO(t, cfg)
+    K, fb = vo.K, vo.K[0, 0] * vo.baseline
+    errors = []
+    for k in range(len(t) - 1):
+        left = vo._grey(k)
+        xy = select_pixels(left, 3, threshold=cfg.gradient_threshold)
+        z = t.depth(k)[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+        ok = (z > cfg.min_depth) & (z < cfg.max_depth)
+        xy, disparity = xy[ok], fb / z[ok] + rng.normal(0, noise_px, ok.sum())
+        keep = disparity > 0.5
+        xy, z = xy[keep], fb / disparity[keep]
+        pose = t.poses[k]
+        rays = backproject(index_intrinsics(K), xy, np.ones(len(xy))) @ pose[:3, :3].T
+        points = (np.broadcast_to(pose[:3, 3], rays.shape), rays, 1.0 / z,
+                  np.full(len(z), (cfg.photometric_sigma * fb / sigma_px) ** 2))
+        refs = _references(tracking_pyramid(left, cfg), xy)
+        T, _, _ = Tracker(K, cfg).align(tracking_pyramid(vo._grey(k + 1), cfg), points, refs,
+                                        [invert_se3(t.poses[k + 1])])
+        true = invert_se3(pose) @ t.poses[k + 1]
+        est = invert_se3(pose) @ invert_se3(T)
+        step = true[:3, 3] / np.linalg.norm(true[:3, 3])
+        errors.append((est[:3, 3] - true[:3, 3]) @ step)
+    return np.array(errors)
+
+
+def test_noisy_depths_do_not_shorten_the_estimated_step(tiny_dataset):
+    # Depths taken as exact make direct alignment an errors-in-variables fit: their noise shortens
+    # every step it estimates (on the default world at night by 4-9 %, which was most of
+    # stereo-dso's drift there). With each inverse depth estimated with the pose, within its
+    # accuracy, the step is not shortened (here it comes out 1-1.5 % long instead).
+    t = Traversal.open(_by_condition(tiny_dataset, "night"))
+    cfg = StereoDSOConfig()
+    exact = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.3).mean()
+    joint = _forward_errors(t, cfg, sigma_px=0.3, noise_px=0.3).mean()
+    clean = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.0).mean()
+    print(f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m")
+    assert exact < clean - 0.01
+    assert clean - 0.003 < joint < clean + 0.025
