@@ -72,6 +72,7 @@ class StereoDSOConfig:
     # plus `check_fraction` of the distance; 0 turns the check off
     check_distance: float = 0.3
     check_fraction: float = 0.2
+    check_angle: float = 1.5        # ... or its rotation by more than this many degrees (a gyro's check)
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
@@ -80,6 +81,7 @@ class StereoDSOConfig:
     # photometric_sigma over the root of its patch's squared x gradients, and this many pixels
     # added in quadrature for what image noise does not explain
     stereo_sigma_px: float = 0.3
+    joint_depth: bool = True        # False: tracking holds the depths fixed (as exact)
     photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
     max_point_rmse: float = 10.0    # refined points with a larger photometric error are dropped
     # tracking aligns local-contrast-normalised images: at every pyramid level each pixel's
@@ -486,6 +488,8 @@ class StereoDSO:
         # each inverse depth's prior in squared grey levels per unit rho^2: sigma_rho = sigma_d / (f b)
         prior = np.concatenate([(self.cfg.photometric_sigma * self.K[0, 0] * self.baseline / kf.sigma) ** 2
                                 for kf in self.keyframes])
+        if not self.cfg.joint_depth:
+            prior = np.full(len(prior), 1e30)  # too stiff for any step to move them
         refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]
         if len(rho) > self.cfg.max_points:
             # the newest keyframe's points first, the rest evenly thinned: deterministic
@@ -555,8 +559,12 @@ class StereoDSO:
             ours = invert_se3(last.pose) @ pose
             theirs = invert_se3(tp[last.index]) @ tp[i]
             gap = float(np.linalg.norm(ours[:3, 3] - theirs[:3, 3]))
+            R = theirs[:3, :3].T @ ours[:3, :3]
+            angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
             if gap > cfg.check_distance + cfg.check_fraction * np.linalg.norm(theirs[:3, 3]):
                 reason = f"motion disagrees with the traversal's by {gap:.2f} m"
+            elif cfg.check_angle > 0 and angle > cfg.check_angle:
+                reason = f"rotation disagrees with the traversal's by {angle:.1f} degrees"
         return reason
 
     def _lost(self, i, left, pyr, reason):

@@ -1,0 +1,92 @@
+"""stereo-dso per condition and settings: drift, step-length error and losses, printed as a table.
+
+    .venv/bin/python bench/bench_stereo_dso.py DATASET [--traversals NAME,...] [--frames 0:720]
+        [--variant LABEL:key=value,key=value ...]
+
+Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each traversal of a dataset
+(a benchmark's DIR/data, say), starting at the traversal's pose at FIRST, once with the default
+StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
+reconstruction report), step-length error (the estimated minus the true forward motion between
+consecutive frames, summed, as % of the distance: errors in variables show up here as a negative
+number), frames with a tracking loss, and frames/s.
+"""
+import argparse
+import dataclasses
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from recon.quality import trajectory_errors  # noqa: E402
+from recon.stereo_dso import StereoDSO, StereoDSOConfig  # noqa: E402
+from simworld.frames import invert_se3  # noqa: E402
+from simworld.traversal import Traversal  # noqa: E402
+
+
+def parse_variant(text):
+    label, _, settings = text.partition(":")
+    fields = {f.name: f for f in dataclasses.fields(StereoDSOConfig)}
+    kw = {}
+    for item in filter(None, settings.split(",")):
+        key, value = item.split("=")
+        kind = type(fields[key].default)
+        kw[key] = value in ("1", "true") if kind is bool else kind(value)
+    return label, kw
+
+
+def run(t, first, last, config):
+    vo = StereoDSO(t, config)
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for i in range(first, last):
+            vo.process(i)
+        vo.finish()
+    seconds = time.perf_counter() - start
+    rec = vo.reconstruction(last)
+    valid = rec.valid.copy()
+    valid[:first] = False
+    ref = t.poses[:last]
+    drift = trajectory_errors(rec.poses, ref, valid)["relative_drift"]
+    along, distance = 0.0, 0.0
+    for i in range(first + 1, last):
+        if valid[i] and valid[i - 1]:
+            est = invert_se3(rec.poses[i - 1]) @ rec.poses[i]
+            true = invert_se3(ref[i - 1]) @ ref[i]
+            step = np.linalg.norm(true[:3, 3])
+            along += (est[:3, 3] - true[:3, 3]) @ true[:3, 3] / max(step, 1e-9)
+            distance += step
+    lost = len({e["frame"] for e in vo.events if e["event"] == "tracking lost"})
+    return drift, along / max(distance, 1e-9), lost, (last - first) / seconds
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dataset")
+    ap.add_argument("--traversals", default="", help="folder names, comma-separated (default: all)")
+    ap.add_argument("--frames", default="0:720", help="FIRST:LAST")
+    ap.add_argument("--variant", action="append", default=[], help="LABEL:key=value,key=value")
+    args = ap.parse_args(argv)
+    first, last = (int(v) for v in args.frames.split(":"))
+    names = [n for n in args.traversals.split(",") if n]
+    folders = [p for p in sorted(Path(args.dataset).iterdir()) if (p / "stereo.timestamps").exists()
+               and (not names or p.name in names)]
+    variants = [("default", {})] + [parse_variant(v) for v in args.variant]
+    print(f"stereo-dso on frames {first}-{last} of each traversal")
+    print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | lost | frames/s |")
+    print("|---|---|---|---|---|---|---|")
+    for folder in folders:
+        t = Traversal.open(folder)
+        condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
+        for label, kw in variants:
+            drift, along, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw))
+            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | "
+                  f"{lost} | {fps:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
