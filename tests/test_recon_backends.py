@@ -315,3 +315,19 @@ def test_noisy_depths_do_not_shorten_the_estimated_step(tiny_dataset):
     print(f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m")
     assert exact < clean - 0.01
     assert clean - 0.003 < joint < clean + 0.025
+
+
+def test_a_turn_the_traversal_did_not_make_is_a_loss(tiny_dataset):
+    # a frame aligned to a wrong rotation whose position still agrees with the traversal's (3
+    # degrees off in a turn, before the check) must count as lost, as a gyro would flag it
+    t = Traversal.open(_by_condition(tiny_dataset, "summer-sun"))
+    vo = StereoDSO(t)
+    for i in range(3):
+        vo.process(i)
+    truth = vo.poses[2] @ invert_se3(t.poses[2]) @ t.poses[3]   # the traversal's motion, from our frame 2
+    good = dict(visible=1000, visible_fraction=1.0, inliers=1.0, rmse=1.0)
+    guess = invert_se3(truth)
+    assert vo._failure(3, truth, guess, (1.0, 0.0), good) is None
+    turned = truth.copy()
+    turned[:3, :3] = truth[:3, :3] @ cv2.Rodrigues(np.array([0.0, np.radians(3.0), 0.0]))[0]
+    assert "rotation disagrees" in vo._failure(3, turned, guess, (1.0, 0.0), good)
