@@ -4,6 +4,7 @@ turn, on a regular pixel lattice (so that it does not depend on the light or the
 transient objects (masks/transient) left out. The upper bound for sim-to-real studies."""
 import numpy as np
 
+from simworld.frames import rotation_angle_deg
 from structvpr.errors import DataError
 
 from .cloud import Reconstruction
@@ -18,7 +19,7 @@ def select_keyframes(poses, distance, angle_deg):
         last = poses[keep[-1]]
         moved = np.linalg.norm(poses[i][:3, 3] - last[:3, 3])
         R = last[:3, :3].T @ poses[i][:3, :3]
-        turned = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        turned = rotation_angle_deg(R)
         if moved >= distance or turned >= angle_deg:
             keep.append(i)
     return np.array(keep)

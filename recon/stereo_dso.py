@@ -36,7 +36,7 @@ import warnings
 import cv2
 import numpy as np
 
-from simworld.frames import invert_se3, make_rigid
+from simworld.frames import invert_se3, make_rigid, rotation_angle_deg
 
 from .cloud import Reconstruction
 from .depth_refine import refine_keyframe
@@ -504,7 +504,7 @@ class StereoDSO:
         T_guess, turn = T_prev, 0.0
         if j is not None and j - 1 >= 0 and self.valid[j - 1]:
             motion = T_prev @ self.poses[j - 1]   # camera j-1 -> camera j, per frame
-            turn = np.degrees(np.arccos(np.clip((np.trace(motion[:3, :3]) - 1) / 2, -1, 1)))
+            turn = rotation_angle_deg(motion[:3, :3])
             if i - j == 1:
                 T_guess = motion @ T_prev
         textured = int(np.count_nonzero(gradient_magnitude(left) > cfg.gradient_threshold))
@@ -529,7 +529,7 @@ class StereoDSO:
         last = self.keyframes[-1]
         moved = np.linalg.norm(pose[:3, 3] - last.pose[:3, 3])
         R_rel = last.pose[:3, :3].T @ pose[:3, :3]
-        turned = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
+        turned = rotation_angle_deg(R_rel)
         if moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle \
                 or st["visible_fraction"] < cfg.keyframe_visible:
             kf = self._make_keyframe(i, left, pyr, pose)
@@ -560,7 +560,7 @@ class StereoDSO:
             theirs = invert_se3(tp[last.index]) @ tp[i]
             gap = float(np.linalg.norm(ours[:3, 3] - theirs[:3, 3]))
             R = theirs[:3, :3].T @ ours[:3, :3]
-            angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+            angle = rotation_angle_deg(R)
             if gap > cfg.check_distance + cfg.check_fraction * np.linalg.norm(theirs[:3, 3]):
                 reason = f"motion disagrees with the traversal's by {gap:.2f} m"
             elif cfg.check_angle > 0 and angle > cfg.check_angle:

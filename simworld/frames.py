@@ -77,6 +77,11 @@ def make_rigid(T):
     return out
 
 
+def rotation_angle_deg(R):
+    """Angle of a rotation matrix, in degrees (0..180)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
 def so3_to_quaternion(R):
     """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
     R = np.asarray(R, dtype=np.float64)
