@@ -1,14 +1,16 @@
 """stereo-dso per condition and settings: drift, step-length error and losses, printed as a table.
 
     .venv/bin/python bench/bench_stereo_dso.py DATASET [--traversals NAME,...] [--frames 0:720]
-        [--variant LABEL:key=value,key=value ...]
+        [--variant LABEL:key=value,key=value ...] [--gt-depth]
 
 Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each traversal of a dataset
 (a benchmark's DIR/data, say), starting at the traversal's pose at FIRST, once with the default
 StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
 reconstruction report), step-length error (the estimated minus the true forward motion between
 consecutive frames, summed, as % of the distance: errors in variables show up here as a negative
-number), frames with a tracking loss, and frames/s.
+number), frames with a tracking loss, and frames/s. With --gt-depth every run is repeated with
+the keyframes' depths taken from the simulator (where stereo found one), which leaves the
+alignment's own errors.
 """
 import argparse
 import dataclasses
@@ -38,8 +40,18 @@ def parse_variant(text):
     return label, kw
 
 
-def run(t, first, last, config):
-    vo = StereoDSO(t, config)
+class GTDepthStereoDSO(StereoDSO):
+    """stereo-dso with the simulator's depth at every keyframe pixel that stereo gave one."""
+
+    def _stereo_depth(self, i, left, right, xy):
+        z, sigma = super()._stereo_depth(i, left, right, xy)
+        xi = xy.astype(np.intp)
+        gt = self.t.depth(i)[xi[:, 1], xi[:, 0]].astype(np.float64)
+        return np.where(np.isfinite(z) & (gt > 0), gt, np.nan), sigma
+
+
+def run(t, first, last, config, gt_depth=False):
+    vo = (GTDepthStereoDSO if gt_depth else StereoDSO)(t, config)
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -70,20 +82,23 @@ def main(argv=None):
     ap.add_argument("--traversals", default="", help="folder names, comma-separated (default: all)")
     ap.add_argument("--frames", default="0:720", help="FIRST:LAST")
     ap.add_argument("--variant", action="append", default=[], help="LABEL:key=value,key=value")
+    ap.add_argument("--gt-depth", action="store_true", help="also run each variant on the simulator's depths")
     args = ap.parse_args(argv)
     first, last = (int(v) for v in args.frames.split(":"))
     names = [n for n in args.traversals.split(",") if n]
     folders = [p for p in sorted(Path(args.dataset).iterdir()) if (p / "stereo.timestamps").exists()
                and (not names or p.name in names)]
-    variants = [("default", {})] + [parse_variant(v) for v in args.variant]
+    variants = [("default", {}, False)] + [(*parse_variant(v), False) for v in args.variant]
+    if args.gt_depth:
+        variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
     print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | lost | frames/s |")
     print("|---|---|---|---|---|---|---|")
     for folder in folders:
         t = Traversal.open(folder)
         condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
-        for label, kw in variants:
-            drift, along, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw))
+        for label, kw, gt_depth in variants:
+            drift, along, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
             print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | "
                   f"{lost} | {fps:.1f} |", flush=True)
 

@@ -9,6 +9,13 @@ import numpy as np
 
 from .pixels import sample
 
+def inverse_depth_prior(sigma_px, fb, photometric_sigma):
+    """Weight of an inverse depth's prior, in squared grey levels per unit inverse depth squared,
+    for a disparity accurate to `sigma_px` pixels (sigma_rho = sigma_px / (f b)), so that it adds
+    to photometric terms of `photometric_sigma` grey levels of noise."""
+    return (photometric_sigma * fb / sigma_px) ** 2
+
+
 PATTERN = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), axis=-1).reshape(-1, 2)
 
 
@@ -25,9 +32,8 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     rays = np.stack([(pix[..., 0] - K[0, 2]) / K[0, 0], (pix[..., 1] - K[1, 2]) / K[1, 1],
                      np.ones(pix.shape[:2])], axis=-1)              # (N, 9, 3)
     rho = rho0 = 1.0 / kf.depth
-    # prior weight in squared grey levels per unit inverse depth^2: sigma_rho = sigma_d / (f b)
     fb = K[0, 0] * baseline
-    prior = (config.photometric_sigma * fb / kf.sigma) ** 2
+    prior = inverse_depth_prior(kf.sigma, fb, config.photometric_sigma)
     # (image, x gradient, y gradient): smoothed for the first iterations (a wider basin), then sharp
     smooth = [_with_gradients(cv2.GaussianBlur(img, (5, 5), 1.0)) for img, _ in views]
     sharp = [_with_gradients(img) for img, _ in views]

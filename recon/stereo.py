@@ -48,7 +48,7 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
 
 
 def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_jump=1.0, noise=4.0,
-             sigma_floor=0.1):
+             sigma_floor=0.3):
     """Depth (N,) at integer pixels xy of the left image from a rectified pair, NaN where the
     pair gives none or it falls outside [min_depth, max_depth]; and the accuracy of each
     disparity in pixels: `noise` grey levels over the root of the patch's squared x gradients,

@@ -39,7 +39,7 @@ import numpy as np
 from simworld.frames import invert_se3, make_rigid, rotation_angle_deg
 
 from .cloud import Reconstruction
-from .depth_refine import refine_keyframe
+from .depth_refine import inverse_depth_prior, refine_keyframe
 from .pixels import backproject, gradient_magnitude, grey, index_intrinsics, pyramid, sample, select_pixels
 from .stereo import PATCH, depth_at
 
@@ -467,8 +467,7 @@ class StereoDSO:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
         right = self._grey(i, "right")
-        z, sigma = depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth,
-                            noise=self.cfg.photometric_sigma, sigma_floor=self.cfg.stereo_sigma_px)
+        z, sigma = self._stereo_depth(i, left, right, xy)
         ok = np.isfinite(z)
         if self.cfg.max_stereo_dissimilarity < 2:
             ok[ok] = _stereo_dissimilarity(left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
@@ -479,15 +478,21 @@ class StereoDSO:
         xy, z = xy[ok], z[ok]
         return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K))
 
+    def _stereo_depth(self, i, left, right, xy):
+        """Depth and disparity accuracy of frame i's pixels xy (bench/bench_stereo_dso.py puts the
+        simulator's in, to tell the alignment's errors from the stereo's)."""
+        return depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth,
+                        noise=self.cfg.photometric_sigma, sigma_floor=self.cfg.stereo_sigma_px)
+
     def _window_points(self):
         """(centres, rays, inverse depths, depth priors) of the window's points, and their references."""
         centres = np.concatenate([np.broadcast_to(kf.pose[:3, 3], (len(kf.xy), 3)) for kf in self.keyframes])
         rays = np.concatenate([backproject(kf.K, kf.xy, np.ones(len(kf.xy))) @ kf.pose[:3, :3].T
                                for kf in self.keyframes])
         rho = np.concatenate([1.0 / kf.depth for kf in self.keyframes])
-        # each inverse depth's prior in squared grey levels per unit rho^2: sigma_rho = sigma_d / (f b)
-        prior = np.concatenate([(self.cfg.photometric_sigma * self.K[0, 0] * self.baseline / kf.sigma) ** 2
-                                for kf in self.keyframes])
+        fb = self.K[0, 0] * self.baseline
+        prior = inverse_depth_prior(np.concatenate([kf.sigma for kf in self.keyframes]), fb,
+                                    self.cfg.photometric_sigma)
         if not self.cfg.joint_depth:
             prior = np.full(len(prior), 1e30)  # too stiff for any step to move them
         refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]

@@ -14,6 +14,7 @@ from scipy.ndimage import binary_dilation
 
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
+from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
 from recon.stereo_dso import StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, tracking_pyramid
@@ -291,7 +292,7 @@ def _forward_errors(t, cfg, sigma_px, noise_px, seed=0):
         pose = t.poses[k]
         rays = backproject(index_intrinsics(K), xy, np.ones(len(xy))) @ pose[:3, :3].T
         points = (np.broadcast_to(pose[:3, 3], rays.shape), rays, 1.0 / z,
-                  np.full(len(z), (cfg.photometric_sigma * fb / sigma_px) ** 2))
+                  np.full(len(z), inverse_depth_prior(sigma_px, fb, cfg.photometric_sigma)))
         refs = _references(tracking_pyramid(left, cfg), xy)
         T, _, _ = Tracker(K, cfg).align(tracking_pyramid(vo._grey(k + 1), cfg), points, refs,
                                         [invert_se3(t.poses[k + 1])])
