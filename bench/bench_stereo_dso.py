@@ -8,18 +8,21 @@ Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each trav
 StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
 reconstruction report), step-length error (the estimated minus the true forward motion between
 consecutive frames, summed, as % of the distance: errors in variables show up here as a negative
-number), frames with a tracking loss, and frames/s. With --gt-depth every run is repeated with
+number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, and
+frames/s (one BLAS thread, as in the pipeline's workers). With --gt-depth every run is repeated with
 the keyframes' depths taken from the simulator (where stereo found one), which leaves the
 alignment's own errors.
 """
 import argparse
 import dataclasses
+import os
 import sys
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pipeline's workers; set before numpy loads
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -63,7 +66,7 @@ def run(t, first, last, config, gt_depth=False):
     valid = rec.valid.copy()
     valid[:first] = False
     ref = t.poses[:last]
-    drift = trajectory_errors(rec.poses, ref, valid)["relative_drift"]
+    traj = trajectory_errors(rec.poses, ref, valid)
     along, distance = 0.0, 0.0
     for i in range(first + 1, last):
         if valid[i] and valid[i - 1]:
@@ -73,7 +76,7 @@ def run(t, first, last, config, gt_depth=False):
             along += (est[:3, 3] - true[:3, 3]) @ true[:3, 3] / max(step, 1e-9)
             distance += step
     lost = len({e["frame"] for e in vo.events if e["event"] == "tracking lost"})
-    return drift, along / max(distance, 1e-9), lost, (last - first) / seconds
+    return traj["relative_drift"], along / max(distance, 1e-9), traj["ate_aligned_m"], lost, (last - first) / seconds
 
 
 def main(argv=None):
@@ -92,14 +95,15 @@ def main(argv=None):
     if args.gt_depth:
         variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
-    print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | lost | frames/s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | ATE aligned [m] | lost "
+          "| frames/s |")
+    print("|---|---|---|---|---|---|---|---|")
     for folder in folders:
         t = Traversal.open(folder)
         condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
         for label, kw, gt_depth in variants:
-            drift, along, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
-            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | "
+            drift, along, ate, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
+            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | {ate:.2f} | "
                   f"{lost} | {fps:.1f} |", flush=True)
 
 

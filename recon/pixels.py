@@ -57,13 +57,17 @@ def select_pixels(image, cell=6, block=32, threshold=7.0, border=8):
 
 
 def sample(image, xy):
-    """Bilinear samples of a single-channel float image at (N, 2) pixel coordinates (x, y);
-    coordinates must lie in [0, w-1) x [0, h-1)."""
+    """Bilinear samples of a float image at (N, 2) pixel coordinates (x, y): (N,) of a
+    single-channel image, (N, C) of an (H, W, C) one; coordinates must lie in [0, w-1) x [0, h-1)."""
     x, y = xy[:, 0], xy[:, 1]
     x0, y0 = np.floor(x).astype(np.intp), np.floor(y).astype(np.intp)
     fx, fy = x - x0, y - y0
     w = image.shape[1]
-    flat = image.ravel()
+    if image.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+        flat = image.reshape(-1, image.shape[2])
+    else:
+        flat = image.ravel()
     i = y0 * w + x0
     top = flat[i] * (1 - fx) + flat[i + 1] * fx
     bottom = flat[i + w] * (1 - fx) + flat[i + w + 1] * fx

@@ -20,7 +20,9 @@ et al.), in numpy/OpenCV.
   light that moves with the car (headlights, lamp glow) and dark, low-contrast images do not
   pull the alignment towards standing still.
 - A new keyframe when the camera moved or turned enough since the last one, or too few window
-  points remain in view.
+  points remain in view. After each, the poses of the window's keyframes and their points'
+  depths are adjusted jointly against every keyframe of the window (recon.window_ba, DSO's
+  windowed bundle adjustment without marginalisation).
 - Tracking loss (too few inliers, too large residuals, an implausible jump, or a motion that
   disagrees grossly with the traversal's INS/odometry, as an IMU-aided VO checks) and frames where no
   keyframe can be made (black or textureless images) are detected, warned about by frame, and
@@ -42,6 +44,7 @@ from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe
 from .pixels import backproject, gradient_magnitude, grey, index_intrinsics, pyramid, sample, select_pixels
 from .stereo import PATCH, depth_at
+from .window_ba import adjust_window, exp_se3
 
 
 @dataclasses.dataclass
@@ -75,6 +78,12 @@ class StereoDSOConfig:
     check_angle: float = 1.5        # ... or its rotation by more than this many degrees (a gyro's check)
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
+    # Levenberg-Marquardt iterations of the joint adjustment of the window's keyframe poses and
+    # depths after each new keyframe (recon.window_ba; 0: none): halves the turn accumulated over
+    # 10 m and the ATE by day and at night, at a quarter of the frame rate
+    window_iterations: int = 4
+    window_levels: int = 1          # ... on this many of the finest pyramid levels, coarse to fine
+    window_points: int = 1500       # ... with at most this many of the window's points
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
     refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
     # each stereo point's disparity accuracy (the depth prior of tracking and refinement):
@@ -116,6 +125,8 @@ class Keyframe:
     K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
     followers: list = dataclasses.field(default_factory=list)  # (index, image, T_cw) tracked after it
     refined: bool = False
+    levels: list = None     # per tracking-pyramid level (H, W, 3): the level, its x and y gradients
+    affine: tuple = (1.0, 0.0)  # its brightness (a, b) as tracking estimated it
 
     @property
     def world(self):
@@ -184,17 +195,14 @@ def _stereo_dissimilarity(left, right, xy, disparity):
     return 1.0 - np.sum(a * b, 1) / np.sqrt(np.sum(a * a, 1) * np.sum(b * b, 1) + 1e-6)
 
 
+def _with_gradients(img):
+    return np.dstack([img, *_gradients(img)])
+
+
 def _gradients(img):
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5
     return gx, gy
-
-
-def _exp_se3(xi):
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(xi[3:6])[0]
-    T[:3, 3] = xi[:3]
-    return T
 
 
 class Tracker:
@@ -280,7 +288,7 @@ class Tracker:
                 except np.linalg.LinAlgError:
                     break
                 previous = (cost, T, a, b, rho, res)
-                T = _exp_se3(delta[:6]) @ T
+                T = exp_se3(delta[:6]) @ T
                 a, b = a + delta[6], b + delta[7]
                 rho = rho.copy()
                 rho[seen] = np.clip(rho[seen] - (g_d + H_pd @ delta) / H_dd,
@@ -409,6 +417,7 @@ class StereoDSO:
             window_sigma=np.concatenate([k.sigma for k in win]) if win else np.zeros(0),
             window_followers=np.array(json.dumps([[f[0] for f in k.followers] for k in win])),
             window_refined=np.array([k.refined for k in win], bool),
+            window_affine=np.array([k.affine for k in win], np.float64).reshape(-1, 2),
             affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
             events=np.array(json.dumps(self.events)))
 
@@ -427,7 +436,8 @@ class StereoDSO:
             xy = st["window_xy"][off[j]:off[j + 1]]
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
                                            st["window_sigma"][off[j]:off[j + 1]], left, _references(pyr, xy),
-                                           index_intrinsics(self.K)))
+                                           index_intrinsics(self.K), levels=[_with_gradients(p) for p in pyr],
+                                           affine=tuple(float(v) for v in st["window_affine"][j])))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
             kf.followers = [(j, self._grey(j), invert_se3(self.poses[j])) for j in followers]
@@ -476,7 +486,8 @@ class StereoDSO:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
         xy, z = xy[ok], z[ok]
-        return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K))
+        return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),
+                        levels=[_with_gradients(p) for p in pyr])
 
     def _stereo_depth(self, i, left, right, xy):
         """Depth and disparity accuracy of frame i's pixels xy (bench/bench_stereo_dso.py puts the
@@ -592,10 +603,23 @@ class StereoDSO:
                         self._refine(kf)
         if keyframe is None:
             return
+        keyframe.affine = self.affine
         self.keyframes.append(keyframe)
         self.kf_indices.append(i)
         while len(self.keyframes) > self.cfg.window:
             self._retire(self.keyframes.pop(0))
+        if self.cfg.window_iterations > 0 and len(self.keyframes) > 1:
+            self._adjust_window()
+
+    def _adjust_window(self):
+        poses = adjust_window(self.keyframes, self.baseline, self.cfg, self.cfg.window_iterations,
+                              self.cfg.window_levels)
+        for kf, pose in zip(self.keyframes, poses):
+            kf.pose = pose
+            self.poses[kf.index] = pose
+        moved = {kf.index for kf in self.keyframes}
+        for kf in self.keyframes:
+            kf.followers = [(j, img, invert_se3(self.poses[j]) if j in moved else T) for j, img, T in kf.followers]
 
     def _refine(self, kf):
         if kf.followers and not kf.refined:

@@ -331,16 +331,17 @@ class Post:
 
     def _night(self, img, depth, tag, T, cam):
         """Deferred lighting on the albedo: ambient, street lamps and headlights (Lambert with
-        1/d^2 falloff, normals from depth), at quarter resolution (light varies smoothly);
-        lamps themselves glow."""
+        1/d^2 falloff, normals from depth), at every pixel: lighting computed on a coarser grid
+        and upsampled has edges (at silhouettes, where the grid's depth and normals straddle two
+        surfaces) that stay put in the image while the scene moves, which pulls visual odometry
+        towards standing still (stereo-dso's steps came out 1-3 % short at night); lamps
+        themselves glow."""
         lk = self.look
-        h, w = self.H // 4, self.W // 4
-        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
-        P = cv2.resize(self.rays, (w, h), interpolation=cv2.INTER_NEAREST) * d[..., None]  # camera frame
+        P = self.rays * depth[..., None]  # camera frame
         n = np.cross(np.gradient(P, axis=0), np.gradient(P, axis=1))
         n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-9
         n *= np.where(np.sum(n * P, -1, keepdims=True) > 0, -1.0, 1.0)  # towards the camera
-        E = np.full((h, w, 3), lk.night_ambient, np.float32)
+        E = np.full(depth.shape + (3,), lk.night_ambient, np.float32)
         Rt, t = T[:3, :3].T, T[:3, 3]
         sources = []
         if lk.lamps and len(self.lamps):
@@ -358,11 +359,11 @@ class Post:
             if axis is not None:  # spot cone
                 f *= np.clip((np.sum(-Lh * axis / np.linalg.norm(axis), -1) - 0.85) / 0.1, 0, 1)
             E += f[..., None] * col
-        E = cv2.resize(E, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
         lamp = tag == round(255 * TAG_LAMP)
         out = img * E
         if lamp.any():  # glowing lamp heads with a halo (blurred at quarter resolution)
             out[lamp] = img[lamp]
+            h, w = self.H // 4, self.W // 4
             small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) * \
                 cv2.resize(lamp.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)[..., None]
             out += 1.5 * cv2.resize(cv2.GaussianBlur(small, (0, 0), 1.0), (self.W, self.H),

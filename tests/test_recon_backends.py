@@ -18,7 +18,8 @@ from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
 from recon.stereo_dso import StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, tracking_pyramid
-from simworld.frames import invert_se3
+from recon.window_ba import adjust_window, exp_se3
+from simworld.frames import invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
 from structvpr.errors import DataError
@@ -307,11 +308,12 @@ def test_noisy_depths_do_not_shorten_the_estimated_step(tiny_dataset):
     # Depths taken as exact make direct alignment an errors-in-variables fit: their noise shortens
     # every step it estimates (on the default world at night by 4-9 %, which was most of
     # stereo-dso's drift there). With each inverse depth estimated with the pose, within its
-    # accuracy, the step is not shortened (here it comes out 1-1.5 % long instead).
+    # accuracy, the step is not shortened (here it comes out up to 2.5 % long instead). 0.7 px
+    # of noise makes the effect stand out on the tiny world's short, near views.
     t = Traversal.open(_by_condition(tiny_dataset, "night"))
     cfg = StereoDSOConfig()
-    exact = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.3).mean()
-    joint = _forward_errors(t, cfg, sigma_px=0.3, noise_px=0.3).mean()
+    exact = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.7).mean()
+    joint = _forward_errors(t, cfg, sigma_px=0.7, noise_px=0.7).mean()
     clean = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.0).mean()
     print(f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m")
     assert exact < clean - 0.01
@@ -332,3 +334,47 @@ def test_a_turn_the_traversal_did_not_make_is_a_loss(tiny_dataset):
     turned = truth.copy()
     turned[:3, :3] = truth[:3, :3] @ cv2.Rodrigues(np.array([0.0, np.radians(3.0), 0.0]))[0]
     assert "rotation disagrees" in vo._failure(3, turned, guess, (1.0, 0.0), good)
+
+
+def _true_keyframes(t, vo, count):
+    """Keyframes of frames 0..count-1 at their true poses, with the simulator's depths, tight."""
+    kfs = []
+    for i in range(count):
+        kf = vo._make_keyframe(i, vo._grey(i), tracking_pyramid(vo._grey(i), vo.cfg), t.poses[i])
+        xi = kf.xy.astype(int)
+        depth = t.depth(i)[xi[:, 1], xi[:, 0]].astype(np.float64)
+        ok = depth > 0
+        kf.xy, kf.depth, kf.refs = kf.xy[ok], depth[ok], [r[ok] for r in kf.refs]
+        kf.sigma = np.full(len(kf.xy), 0.05)
+        kfs.append(kf)
+    return kfs
+
+
+def _pose_errors(t, kfs, poses):
+    return (np.array([np.linalg.norm(p[:3, 3] - t.poses[kf.index][:3, 3]) for p, kf in zip(poses, kfs)]),
+            np.array([rotation_angle_deg(p[:3, :3].T @ t.poses[kf.index][:3, :3]) for p, kf in zip(poses, kfs)]))
+
+
+def test_window_adjustment_pulls_perturbed_keyframes_back(tiny_dataset):
+    # keyframes with exact depths; all but the oldest (the gauge) moved by 2 cm and turned by 0.2
+    # degrees, as tracking errs at night: the joint adjustment of poses and depths takes out the
+    # turns and most of the shifts, and from the true poses it stays there
+    t = Traversal.open(_by_condition(tiny_dataset, "summer-sun"))
+    vo = StereoDSO(t, StereoDSOConfig(window_iterations=10))
+    kfs = _true_keyframes(t, vo, 4)
+    moved, turned = _pose_errors(t, kfs, adjust_window(kfs, t.baseline, vo.cfg, 10))
+    print(f"from the truth: moved {np.round(moved, 4)} m, turned {np.round(turned, 3)} degrees")
+    assert moved.max() < 0.01 and turned.max() < 0.05
+    rng = np.random.default_rng(0)
+    for kf in kfs[1:]:
+        xi = rng.normal(size=6)
+        xi[:3] *= 0.02 / np.linalg.norm(xi[:3])
+        xi[3:] *= np.radians(0.2) / np.linalg.norm(xi[3:])
+        kf.pose = kf.pose @ exp_se3(xi)
+    poses = adjust_window(kfs, t.baseline, vo.cfg, 10)
+    assert np.array_equal(poses[0], kfs[0].pose)
+    moved, turned = _pose_errors(t, kfs[1:], poses[1:])
+    print(f"from 2 cm and 0.2 degrees off: {np.round(moved, 4)} m, {np.round(turned, 3)} degrees")
+    assert turned.max() < 0.1
+    assert moved.mean() < 0.0125
+
