@@ -9,6 +9,7 @@ import numpy as np
 
 from .pixels import sample
 
+
 def inverse_depth_prior(sigma_px, fb, photometric_sigma):
     """Weight of an inverse depth's prior, in squared grey levels per unit inverse depth squared,
     for a disparity accurate to `sigma_px` pixels (sigma_rho = sigma_px / (f b)), so that it adds

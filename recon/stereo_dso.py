@@ -79,8 +79,8 @@ class StereoDSOConfig:
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     gradient_threshold: float = 7.0  # grey levels above the block median gradient
     # Levenberg-Marquardt iterations of the joint adjustment of the window's keyframe poses and
-    # depths after each new keyframe (recon.window_ba; 0: none): halves the turn accumulated over
-    # 10 m and the ATE by day and at night, at a quarter of the frame rate
+    # depths after each new keyframe (recon.window_ba; 0: none): on 400 m drives it cuts the ATE
+    # by a third to a half by day and at night, and costs 10-30 % of the frame rate
     window_iterations: int = 4
     window_levels: int = 1          # ... on this many of the finest pyramid levels, coarse to fine
     window_points: int = 1500       # ... with at most this many of the window's points
