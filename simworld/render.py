@@ -338,10 +338,12 @@ class Post:
         themselves glow."""
         lk = self.look
         P = self.rays * depth[..., None]  # camera frame
-        n = np.cross(np.gradient(P, axis=0), np.gradient(P, axis=1))
-        n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-9
-        n *= np.where(np.sum(n * P, -1, keepdims=True) > 0, -1.0, 1.0)  # towards the camera
-        E = np.full(depth.shape + (3,), lk.night_ambient, np.float32)
+        n = np.cross(np.gradient(P, axis=0), np.gradient(P, axis=1)).reshape(-1, 3)
+        P = P.reshape(-1, 3)
+        # float32 and einsum (no BLAS: the same bytes with any thread count), three times faster
+        n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None] + np.float32(1e-9)
+        n *= np.where(np.einsum("ij,ij->i", n, P) > 0, np.float32(-1), np.float32(1))[:, None]  # towards the camera
+        E = np.full(P.shape, lk.night_ambient, np.float32)
         Rt, t = T[:3, :3].T, T[:3, 3]
         sources = []
         if lk.lamps and len(self.lamps):
@@ -352,15 +354,16 @@ class Post:
             for x in (-0.65, 0.85):
                 sources.append((base + [x, 0.8, 0.8], 35.0, np.array([0.95, 0.95, 1.0]), np.array([0, 0.1, 1.0])))
         for pos, power, col, axis in sources:
-            L = pos - P
-            dist2 = np.sum(L * L, -1)
-            Lh = L / np.sqrt(dist2 + 1e-9)[..., None]
-            f = power * np.clip(np.sum(n * Lh, -1), 0, None) / (dist2 + 1.0)
+            L = np.asarray(pos, np.float32) - P
+            dist2 = np.einsum("ij,ij->i", L, L)
+            inv = 1 / np.sqrt(dist2 + np.float32(1e-9))
+            f = np.float32(power) * np.maximum(np.einsum("ij,ij->i", n, L) * inv, 0) / (dist2 + 1)
             if axis is not None:  # spot cone
-                f *= np.clip((np.sum(-Lh * axis / np.linalg.norm(axis), -1) - 0.85) / 0.1, 0, 1)
-            E += f[..., None] * col
+                a = (axis / np.linalg.norm(axis)).astype(np.float32)
+                f *= np.clip((-np.einsum("ij,j->i", L, a) * inv - np.float32(0.85)) / np.float32(0.1), 0, 1)
+            E += f[:, None] * col.astype(np.float32)
         lamp = tag == round(255 * TAG_LAMP)
-        out = img * E
+        out = img * E.reshape(img.shape)
         if lamp.any():  # glowing lamp heads with a halo (blurred at quarter resolution)
             out[lamp] = img[lamp]
             h, w = self.H // 4, self.W // 4
