@@ -38,13 +38,13 @@ import warnings
 import cv2
 import numpy as np
 
-from simworld.frames import invert_se3, make_rigid, rotation_angle_deg
+from simworld.frames import exp_se3, invert_se3, make_rigid, rotation_angle_deg
 
 from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe
 from .pixels import backproject, gradient_magnitude, grey, index_intrinsics, pyramid, sample, select_pixels
 from .stereo import PATCH, depth_at
-from .window_ba import adjust_window, exp_se3
+from .window_ba import adjust_window
 
 
 @dataclasses.dataclass

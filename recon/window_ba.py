@@ -7,10 +7,9 @@ it; here its own points, seen in the older keyframes, constrain it too, and the 
 are corrected by what the newer ones see. Only the poses are kept: the depths are nuisance
 parameters, as in tracking (their refinement is recon.depth_refine's), so no information is
 counted twice."""
-import cv2
 import numpy as np
 
-from simworld.frames import invert_se3, make_rigid
+from simworld.frames import exp_se3, invert_se3, make_rigid
 
 from .depth_refine import inverse_depth_prior
 from .pixels import backproject, sample
@@ -18,14 +17,6 @@ from .pixels import backproject, sample
 
 # residuals beyond this many Huber widths (the tracker's inlier bound) are occlusions or changes
 OUTLIER = 2.0
-
-
-def exp_se3(xi):
-    """The rigid motion of a tangent vector (translation, rotation vector)."""
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(xi[3:6])[0]
-    T[:3, 3] = xi[:3]
-    return T
 
 
 def adjust_window(keyframes, baseline, config, iterations, levels=1):

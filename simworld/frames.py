@@ -11,6 +11,7 @@ Conventions (DESIGN.md):
 """
 import math
 
+import cv2
 import numpy as np
 
 US_PER_S = 1_000_000
@@ -65,6 +66,15 @@ def invert_se3(T):
     Ti[..., :3, 3] = -np.einsum("...ji,...j->...i", R, T[..., :3, 3])
     Ti[..., 3, 3] = 1.0
     return Ti
+
+
+def exp_se3(xi):
+    """The rigid motion (4x4) of a small step xi = (translation, rotation vector), as the
+    alignments of recon apply their updates."""
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(xi[3:6])[0]
+    T[:3, 3] = xi[:3]
+    return T
 
 
 def make_rigid(T):

@@ -18,8 +18,8 @@ from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
 from recon.stereo_dso import StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, tracking_pyramid
-from recon.window_ba import adjust_window, exp_se3
-from simworld.frames import invert_se3, rotation_angle_deg
+from recon.window_ba import adjust_window
+from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
 from structvpr.errors import DataError
