@@ -125,7 +125,8 @@ class Keyframe:
     K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
     followers: list = dataclasses.field(default_factory=list)  # (index, image, T_cw) tracked after it
     refined: bool = False
-    levels: list = None     # per tracking-pyramid level (H, W, 3): the level, its x and y gradients
+    levels: list = None     # per finest tracking-pyramid level the window adjustment reads (H, W, 3):
+    #                         the level, its x and y gradients
     affine: tuple = (1.0, 0.0)  # its brightness (a, b) as tracking estimated it
 
     @property
@@ -436,7 +437,7 @@ class StereoDSO:
             xy = st["window_xy"][off[j]:off[j + 1]]
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
                                            st["window_sigma"][off[j]:off[j + 1]], left, _references(pyr, xy),
-                                           index_intrinsics(self.K), levels=[_with_gradients(p) for p in pyr],
+                                           index_intrinsics(self.K), levels=self._window_levels(pyr),
                                            affine=tuple(float(v) for v in st["window_affine"][j])))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
@@ -487,7 +488,13 @@ class StereoDSO:
             return None
         xy, z = xy[ok], z[ok]
         return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),
-                        levels=[_with_gradients(p) for p in pyr])
+                        levels=self._window_levels(pyr))
+
+    def _window_levels(self, pyr):
+        """The pyramid levels the window adjustment reads, with their gradients (none when off)."""
+        if self.cfg.window_iterations <= 0:
+            return None
+        return [_with_gradients(p) for p in pyr[:self.cfg.window_levels]]
 
     def _stereo_depth(self, i, left, right, xy):
         """Depth and disparity accuracy of frame i's pixels xy (bench/bench_stereo_dso.py puts the
