@@ -39,6 +39,8 @@ import cv2
 import numpy as np
 
 from simworld.frames import exp_se3, invert_se3, make_rigid, rotation_angle_deg
+from simworld.traversal import DEMOSAIC
+from structvpr.errors import ConfigError
 
 from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe
@@ -111,6 +113,11 @@ class StereoDSOConfig:
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
     max_stereo_dissimilarity: float = 0.05
+    # how stereo matching demosaics the Bayer images (simworld.traversal.DEMOSAIC): bilinear
+    # interpolation shifts edges by a fraction of a pixel depending on where they fall on the colour
+    # filter, which biased the disparities by +0.02-0.04 px and the steps 0.5-1.7 % short in sun and
+    # rain. Tracking and the window adjustment keep bilinear: VNG's sharper images narrow their basin
+    stereo_demosaic: str = "vng"
 
 
 @dataclasses.dataclass
@@ -355,6 +362,9 @@ class StereoDSO:
     def __init__(self, traversal, config=None):
         self.t = traversal
         self.cfg = config or StereoDSOConfig()
+        if self.cfg.stereo_demosaic not in DEMOSAIC:
+            raise ConfigError(f"stereo-dso: stereo_demosaic {self.cfg.stereo_demosaic!r} is none of "
+                              f"{sorted(DEMOSAIC)}")
         self.K = traversal.intrinsics("left")
         self.baseline = traversal.baseline
         self.tracker = Tracker(self.K, self.cfg)
@@ -370,13 +380,13 @@ class StereoDSO:
         self._streaks = (None, False)  # (frame, whether its images get the streak median)
 
     # -- public ----------------------------------------------------------------------------------
-    def _grey(self, i, camera="left"):
+    def _grey(self, i, camera="left", demosaic="bilinear"):
         """Grey image of frame i, rain streaks removed where the left image has them."""
-        img = grey(self.t.image(i, camera))
+        img = grey(self.t.image(i, camera, demosaic))
         if self.cfg.streak_median <= 1:
             return img
         if self._streaks[0] != i:
-            left = img if camera == "left" else grey(self.t.image(i, "left"))
+            left = img if (camera, demosaic) == ("left", "bilinear") else grey(self.t.image(i, "left"))
             self._streaks = (i, streak_fraction(left, self.cfg.streak_median) > self.cfg.streak_fraction)
         return horizontal_median(img, self.cfg.streak_median) if self._streaks[1] else img
 
@@ -477,11 +487,13 @@ class StereoDSO:
         if len(xy) < self.cfg.min_points:
             self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
             return None
-        right = self._grey(i, "right")
-        z, sigma = self._stereo_depth(i, left, right, xy)
+        how = self.cfg.stereo_demosaic
+        stereo_left = left if how == "bilinear" else self._grey(i, "left", how)
+        right = self._grey(i, "right", how)
+        z, sigma = self._stereo_depth(i, stereo_left, right, xy)
         ok = np.isfinite(z)
         if self.cfg.max_stereo_dissimilarity < 2:
-            ok[ok] = _stereo_dissimilarity(left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
+            ok[ok] = _stereo_dissimilarity(stereo_left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
                 <= self.cfg.max_stereo_dissimilarity
         if ok.sum() < self.cfg.min_points:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")

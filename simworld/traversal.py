@@ -56,9 +56,14 @@ def mosaic_gbrg(rgb):
     return m
 
 
-def demosaic_gbrg(mosaic):
-    # OpenCV names Bayer codes by the second row: GBRG is COLOR_BayerGR2RGB (ROBOTCAR.md §3).
-    return cv2.cvtColor(mosaic, cv2.COLOR_BayerGR2RGB)
+# OpenCV names Bayer codes by the second row: GBRG is COLOR_BayerGR2RGB. "bilinear" is what the
+# RobotCar SDK does; "vng" (variable number of gradients) puts edges where the scene has them
+# whatever their place on the colour filter, which sub-pixel stereo needs (recon.stereo_dso)
+DEMOSAIC = {"bilinear": cv2.COLOR_BayerGR2RGB, "vng": cv2.COLOR_BayerGR2RGB_VNG}
+
+
+def demosaic_gbrg(mosaic, method="bilinear"):
+    return cv2.cvtColor(mosaic, DEMOSAIC[method])
 
 
 def _num(v):
@@ -279,13 +284,13 @@ class Traversal:
         self._check_camera(camera)
         return self.path / "stereo" / camera / f"{int(self.timestamps[i])}.png"
 
-    def image(self, i, camera="left"):
-        """H x W x 3 uint8 RGB: demosaiced from the GBRG mosaic (or read as colour), then
-        undistorted when the models folder has the SDK's LUT."""
+    def image(self, i, camera="left", demosaic="bilinear"):
+        """H x W x 3 uint8 RGB: demosaiced from the GBRG mosaic (or read as colour) by `demosaic`
+        (a key of DEMOSAIC), then undistorted when the models folder has the SDK's LUT."""
         path = self.image_path(i, camera)
         img = _read_png(path)
         if img.ndim == 2:
-            rgb = demosaic_gbrg(img)
+            rgb = demosaic_gbrg(img, demosaic)
         elif img.ndim == 3 and img.shape[2] == 3:
             rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         else:

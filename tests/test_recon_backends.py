@@ -22,7 +22,7 @@ from recon.window_ba import adjust_window
 from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
-from structvpr.errors import DataError
+from structvpr.errors import ConfigError, DataError
 
 
 def _by_condition(dataset, name):
@@ -172,6 +172,8 @@ def test_too_few_frames_and_missing_images(tiny_dataset, tmp_path):
     path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
     with pytest.raises(DataError, match="at least 2"):
         reconstruct_main(quiet(traversal=str(path), frames=1))
+    with pytest.raises(ConfigError, match="stereo_demosaic 'nearest'"):
+        StereoDSO(Traversal.open(path), StereoDSOConfig(stereo_demosaic="nearest"))
     victim = Traversal.open(path).image_path(5, "right")
     victim.unlink()
     with pytest.raises(DataError, match="missing"):

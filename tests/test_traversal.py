@@ -84,12 +84,23 @@ def test_written_bytes_are_deterministic(tmp_path):
         assert (a.path / rel).read_bytes() == (b.path / rel).read_bytes(), rel
 
 
+@pytest.mark.parametrize("method", ["bilinear", "vng"])
 @pytest.mark.parametrize("colour", [(255, 0, 0), (0, 255, 0), (0, 0, 255), (200, 40, 90)])
-def test_gbrg_demosaic_keeps_colours(colour):
+def test_gbrg_demosaic_keeps_colours(colour, method):
     img = np.zeros((8, 10, 3), np.uint8) + np.array(colour, np.uint8)
     m = mosaic_gbrg(img)
     assert m[0, 0] == colour[1] and m[0, 1] == colour[2] and m[1, 0] == colour[0]  # G B / R G
-    np.testing.assert_array_equal(demosaic_gbrg(m)[2:-2, 2:-2], img[2:-2, 2:-2])
+    np.testing.assert_array_equal(demosaic_gbrg(m, method)[2:-2, 2:-2], img[2:-2, 2:-2])
+
+
+def test_image_demosaics_by_the_method_asked_for(tmp_path):
+    w, _ = write(tmp_path / "2014-12-09-13-21-02")
+    t = w.close()
+    raw = cv2.imread(str(t.image_path(0)), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(t.image(0), demosaic_gbrg(raw))
+    vng = t.image(0, demosaic="vng")
+    np.testing.assert_array_equal(vng, demosaic_gbrg(raw, "vng"))
+    assert np.abs(vng.astype(int) - t.image(0)).max() > 0
 
 
 def test_resume_after_interruption_gives_the_same_traversal(tmp_path):
