@@ -113,10 +113,10 @@ class StereoDSOConfig:
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
     max_stereo_dissimilarity: float = 0.05
-    # how stereo matching demosaics the Bayer images (simworld.traversal.DEMOSAIC): bilinear
-    # interpolation shifts edges by a fraction of a pixel depending on where they fall on the colour
-    # filter, which biased the disparities by +0.02-0.04 px and the steps 0.5-1.7 % short in sun and
-    # rain. Tracking and the window adjustment keep bilinear: VNG's sharper images narrow their basin
+    # how stereo matching demosaics the Bayer images (simworld.traversal.DEMOSAIC): on the
+    # simulator's renders bilinear gave disparities biased +0.017 (sun) to +0.035 px (rain) and
+    # steps 0.5-2 % short, VNG less (rain drift 2.30 -> 1.42 %; BENCHMARKS.md). Tracking and the
+    # window adjustment keep bilinear: with VNG's images the adjustment's basin was narrower
     stereo_demosaic: str = "vng"
 
 

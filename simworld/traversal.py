@@ -57,8 +57,8 @@ def mosaic_gbrg(rgb):
 
 
 # OpenCV names Bayer codes by the second row: GBRG is COLOR_BayerGR2RGB. "bilinear" is what the
-# RobotCar SDK does; "vng" (variable number of gradients) puts edges where the scene has them
-# whatever their place on the colour filter, which sub-pixel stereo needs (recon.stereo_dso)
+# RobotCar SDK does; "vng" (variable number of gradients) gave recon.stereo_dso's stereo less
+# biased disparities on the simulator's renders
 DEMOSAIC = {"bilinear": cv2.COLOR_BayerGR2RGB, "vng": cv2.COLOR_BayerGR2RGB_VNG}
 
 
