@@ -63,6 +63,8 @@ DEMOSAIC = {"bilinear": cv2.COLOR_BayerGR2RGB, "vng": cv2.COLOR_BayerGR2RGB_VNG}
 
 
 def demosaic_gbrg(mosaic, method="bilinear"):
+    if method not in DEMOSAIC:
+        raise ValueError(f"demosaic {method!r} is none of {sorted(DEMOSAIC)}")
     return cv2.cvtColor(mosaic, DEMOSAIC[method])
 
 

@@ -101,6 +101,8 @@ def test_image_demosaics_by_the_method_asked_for(tmp_path):
     vng = t.image(0, demosaic="vng")
     np.testing.assert_array_equal(vng, demosaic_gbrg(raw, "vng"))
     assert np.abs(vng.astype(int) - t.image(0)).max() > 0
+    with pytest.raises(ValueError, match="demosaic 'nearest'"):
+        t.image(0, demosaic="nearest")
 
 
 def test_resume_after_interruption_gives_the_same_traversal(tmp_path):
