@@ -171,41 +171,47 @@ def _run_precision(run, stage, config):
     return inference_precision(model, ck, config.precision, device, config.describe_batch)
 
 
-def run_sources(run, traversals, config, test, train, log=print):
-    """Descriptor sources of one run: its final model, plus the appearance- and structure-only
-    branches of a staged composite run, on the frames the protocol reads (test: name -> frames;
-    the final model also on `train`, for the dimension study's PCA). Descriptors from
-    RUN/descriptors/ (learning.describe writes them), computed where missing or short of those
-    frames, in config.precision (meta["precision"]: the choice and its reason; absent when every
-    file was there already). Frames not described are NaN."""
+def run_sources(runs, traversals, config, test, train, log=print):
+    """Descriptor sources of the runs: each one's final model, plus the appearance- and
+    structure-only branches of a staged composite run, on the frames the protocol reads (test:
+    name -> frames; the final model also on `train`, for the dimension study's PCA). Descriptors
+    from RUN/descriptors/ (learning.describe writes them), computed where missing or short of
+    those frames, in config.precision (meta["precision"]: the choice and its reason; absent when
+    every file was there already), all in one round of jobs (the workers start once, not once
+    a run). Frames not described are NaN."""
     from learning import read_descriptors
     from learning.config import load_config as load_train_config
-    run = Path(run)
-    cfg = load_train_config(run / "config.toml")
-    stages = [None]
-    if cfg.modality == "composite" and cfg.staged:
-        stages += [s for s in ("appearance", "structure") if (run / s / "best.pt").is_file()]
-    out = []
-    for stage in stages:
-        modality = stage or cfg.modality
-        meta = {"run": str(run), "stage": stage, "modality": modality,
-                "fusion": cfg.fusion if modality == "composite" else None,
-                "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
-                "depth_s": cfg.depth_s if modality != "appearance" else None}
-        src = Source(_run_label(cfg, stage), "ours", "l1", meta)
-        paths = {t.name: run / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz" for t in traversals}
-        needed = {t.name: np.union1d(test[t.name], train[t.name]) if stage is None else test[t.name]
-                  for t in traversals}
-        has_model = (run / "model.pt").is_file()     # else only the files are there to read
-        missing = [t for t in traversals if len(needed[t.name]) and has_model and
-                   not (paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]]))]
-        if missing:
-            from structvpr.parallel import run_jobs
-            meta["precision"] = _run_precision(run, stage, config).as_dict()
-            run_jobs(_describe_job, [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
-                                      meta["precision"]["precision"], config.models or None,
-                                      needed[t.name].tolist()) for t in missing],
-                     workers=config.workers, labels=[t.name for t in missing], log=log, ray=config.ray or None)
+    planned, jobs, labels = [], [], []
+    for run in map(Path, runs):
+        cfg = load_train_config(run / "config.toml")
+        stages = [None]
+        if cfg.modality == "composite" and cfg.staged:
+            stages += [s for s in ("appearance", "structure") if (run / s / "best.pt").is_file()]
+        for stage in stages:
+            modality = stage or cfg.modality
+            meta = {"run": str(run), "stage": stage, "modality": modality,
+                    "fusion": cfg.fusion if modality == "composite" else None,
+                    "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
+                    "depth_s": cfg.depth_s if modality != "appearance" else None}
+            src = Source(_run_label(cfg, stage), "ours", "l1", meta)
+            suffix = f".{stage}" if stage else ""
+            paths = {t.name: run / "descriptors" / f"{t.name}{suffix}.npz" for t in traversals}
+            needed = {t.name: np.union1d(test[t.name], train[t.name]) if stage is None else test[t.name]
+                      for t in traversals}
+            has_model = (run / "model.pt").is_file()     # else only the files are there to read
+            missing = [t for t in traversals if len(needed[t.name]) and has_model and
+                       not (paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]]))]
+            if missing:
+                meta["precision"] = _run_precision(run, stage, config).as_dict()
+                jobs += [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
+                          meta["precision"]["precision"], config.models or None, needed[t.name].tolist())
+                         for t in missing]
+                labels += [f"{run.name}{suffix} {t.name}" for t in missing]
+            planned.append((src, paths, needed))
+    if jobs:
+        from structvpr.parallel import run_jobs
+        run_jobs(_describe_job, jobs, workers=config.workers, labels=labels, log=log, ray=config.ray or None)
+    for src, paths, needed in planned:
         for t in traversals:
             if not len(needed[t.name]):
                 continue
@@ -216,8 +222,7 @@ def run_sources(run, traversals, config, test, train, log=print):
             if src.descriptors[t.name].shape[1] != first.shape[1]:
                 raise DataError(path, f"descriptors of {src.descriptors[t.name].shape[1]} dimensions, but "
                                       f"{first.shape[1]} for {traversals[0].name} of the same run")
-        out.append(src)
-    return out
+    return [src for src, _, _ in planned]
 
 
 def _describe_job(job):
@@ -463,13 +468,11 @@ def evaluate_main(config, log=print):
     frames_of = {t.name: f for t, f in zip(traversals, test)}
     log(f"{len(names)} {config.part} traversals, {len(pairs)} pairs")
 
-    sources = []
-    for r in runs:
-        for src in run_sources(r, traversals, config, frames_of,
-                               {t.name: f for t, f in zip(traversals, train)}, log):
-            if roles.get(r) and src.meta["stage"] is None:      # the study's row of this run
-                src.meta["role"], src.name = roles[r], roles[r]
-            sources.append(src)
+    sources = run_sources(runs, traversals, config, frames_of, {t.name: f for t, f in zip(traversals, train)}, log)
+    for src in sources:
+        role = roles.get(Path(src.meta["run"]))
+        if role and src.meta["stage"] is None:      # the study's row of this run
+            src.meta["role"], src.name = role, role
     sources += baseline_sources(config, traversals, train, test, log)
     if not sources:
         raise ConfigError("evaluate: nothing to evaluate (no run and no baseline)")

@@ -16,12 +16,43 @@ from structvpr.errors import DataError
 
 def prepare_image(rgb, crop_bottom, size):
     """H x W x 3 uint8 -> 3 x h x w float32 in [-0.5, 0.5]: hood rows cut, resized to size=(w, h)."""
+    return _normalise(_resize(rgb, crop_bottom, size))
+
+
+def _resize(rgb, crop_bottom, size):
     if crop_bottom:
         rgb = rgb[:-crop_bottom]
     w, h = size
     if rgb.shape[1] != w or rgb.shape[0] != h:
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+    return rgb
+
+
+def _normalise(rgb):
     return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0 - 0.5
+
+
+# The resized images (uint8) this process has read, by Traversal.image_version, crop and size:
+# a worker that trains run after run on one dataset (the benchmark's training waves, 8,000
+# images a run) decodes each image once, not once a run (10-15 s a run). Up to CACHE_BYTES.
+CACHE_BYTES = 1 << 30
+_resized = {}
+_resized_bytes = 0
+
+
+def _traversal_image(traversal, i, crop_bottom, size):
+    global _resized_bytes
+    try:
+        key = (traversal.image_version(i), crop_bottom, tuple(size))
+    except OSError:     # a missing file: image() raises the error that names it
+        key = None
+    rgb = _resized.get(key)
+    if rgb is None:
+        rgb = _resize(traversal.image(i), crop_bottom, size)
+        if key is not None and _resized_bytes + rgb.nbytes <= CACHE_BYTES:
+            _resized[key] = rgb
+            _resized_bytes += rgb.nbytes
+    return _normalise(rgb)
 
 
 class MemorySamples:
@@ -114,8 +145,8 @@ class TraversalSamples:
         where = self._where[indices]
         if self.use_images:
             images = torch.from_numpy(np.stack([
-                prepare_image(self.traversals[g].image(int(self.frames[g][f])),
-                              self.config.crop_bottom, self.config.image_size)
+                _traversal_image(self.traversals[g], int(self.frames[g][f]),
+                                 self.config.crop_bottom, self.config.image_size)
                 for g, f in where])) if len(where) else None
         if self.grid_sets:
             grids = np.zeros((len(where), *self.grid_shape), np.float32)

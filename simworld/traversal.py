@@ -286,6 +286,13 @@ class Traversal:
         self._check_camera(camera)
         return self.path / "stereo" / camera / f"{int(self.timestamps[i])}.png"
 
+    def image_version(self, i, camera="left"):
+        """What image(i, camera) is made from: the file (path, modification time, size) and the
+        camera models' folder; equal versions give equal images (for caches of them)."""
+        path = self.image_path(i, camera)
+        st = path.stat()
+        return str(path), st.st_mtime_ns, st.st_size, str(self._models_dir)
+
     def image(self, i, camera="left", demosaic="bilinear"):
         """H x W x 3 uint8 RGB: demosaiced from the GBRG mosaic (or read as colour) by `demosaic`
         (a key of DEMOSAIC), then undistorted when the models folder has the SDK's LUT."""

@@ -151,6 +151,16 @@ def waves(runs):
     return [[x for x in runs if depth[x.name] == d] for d in range(max(depth.values()) + 1)]
 
 
+def _own_iterations(recipe, run, cfg):
+    """Iterations of the stages a run trains itself: a run on another's branches reuses its
+    appearance stage and, on the same grid, its structure stage (an estimate for the order of
+    the jobs; learning.train.reused_branches decides)."""
+    from learning.train import stages_of
+    src = next((x for x in recipe.runs if x.name == run.branches_from), None)
+    reused = set() if src is None else {"appearance"} | ({"structure"} if src.grid == run.grid else set())
+    return sum(getattr(cfg, stage).iterations for stage in stages_of(cfg) if stage not in reused)
+
+
 def _merged(base, over):
     """`over` on top of `base`, table by table (a run's [runs.train] over the recipe's [train])."""
     out = dict(base)
@@ -262,7 +272,12 @@ def main(recipe, out, log=None, overrides=None):
 
     def train_all():
         for wave in waves(r.runs):
-            jobs = [(train_config(r, x, s, out), str(data), str(run_dir(out, x, s))) for s in r.seeds for x in wave]
+            pairs = [(x, s) for s in r.seeds for x in wave]
+            configs = [train_config(r, x, s, out) for x, s in pairs]
+            # longest first: the workers then finish a wave together instead of one of them
+            # training the wave's last long run alone (the order does not change any result)
+            order = sorted(range(len(pairs)), key=lambda k: -_own_iterations(r, pairs[k][0], configs[k]))
+            jobs = [(configs[k], str(data), str(run_dir(out, *pairs[k]))) for k in order]
             run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs],
                      log=log, ray=r.ray or None)
     step(4, f"train {len(r.runs)} runs x {len(r.seeds)} seeds", train_all)
@@ -306,4 +321,9 @@ def register(sub):
                    help="run the traversals of generate / reconstruct / voxelize, the training runs and "
                         "the descriptors of evaluate as tasks on this Ray cluster (or auto: a local one); "
                         "the folder must be on a path every node sees")
-    p.set_defaults(func=lambda a: main(a.recipe, a.out, overrides={"workers": a.workers, "ray": a.ray}))
+    p.set_defaults(func=main_cli)
+
+
+def main_cli(args):
+    main(args.recipe, args.out, overrides={"workers": args.workers, "ray": args.ray})
+    return 0    # main returns the report's path, which sys.exit would print and exit 1 on

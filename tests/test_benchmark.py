@@ -23,14 +23,16 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
     last = out / "runs" / "structure-so-s0" / "structure" / "last.pt"
     for line in proc.stderr:
         seen += "] it 4/" in line
-        if seen == 4:      # concat-s0: appearance, structure, composite; then structure-so-s0
+        # the longest runs first: concat-s0 and concat-s1 (appearance, structure, composite
+        # each), then structure-so-s0
+        if seen == 7:
             deadline = time.time() + 60
             while not last.is_file() and time.time() < deadline:    # its first checkpoint
                 time.sleep(0.005)
             proc.kill()
             break
     proc.wait()
-    assert seen == 4 and not (out / "report").exists()
+    assert seen == 7 and not (out / "report").exists()
     lines = []
     capfd.readouterr()
     report = benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
@@ -53,10 +55,9 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
         assert results["methods"][name]["seeds"] == [0, 1], name
     assert set(results["dimension"]) == {"ours linear", "ours PCA", "NetVLAD PCA"}
     assert (out / "report" / "dimension.png").is_file()
-    # run again: nothing to do, the same tables
+    # run again from the command line: nothing to do, the same tables, exit status 0
     before = {k: v for k, v in results.items() if k != "seconds"}
-    lines.clear()
-    benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
+    assert cli(["benchmark", "tiny", "--out", str(out), "--workers", "1"]) == 0
     again = json.loads((out / "report" / "results.json").read_text())
     assert {k: v for k, v in again.items() if k != "seconds"} == before
     assert "training on" not in capfd.readouterr().err

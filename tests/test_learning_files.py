@@ -1,7 +1,9 @@
 """Training from traversals on disk (RobotCar layout + recon grid files) and `structvpr describe`."""
 import dataclasses
 import json
+import os
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -90,6 +92,27 @@ def test_missing_grid_and_wrong_shape_are_errors(tmp_path):
     t = Traversal.open(sorted(data.iterdir())[0])
     with pytest.raises(DataError, match="the model was trained on"):
         TraversalSamples([t], [np.arange(len(t))], config().data, grid_shape=(32, 32, 16))
+
+
+def test_images_read_again_come_from_memory_until_the_file_changes(tmp_path):
+    data = write_dataset(tmp_path / "data", traversals=1, length_m=60)
+    t = Traversal.open(sorted(data.iterdir())[0])
+    frames = [np.arange(len(t))]
+    cfg = dataclasses.replace(config().data, preload=False)
+    first = TraversalSamples([t], frames, cfg).load([0, 3])[0]
+    # frame 0's bytes are garbled but its size and time kept: it is not decoded again
+    kept = t.image_path(0)
+    st = kept.stat()
+    kept.write_bytes(b"x" * st.st_size)
+    os.utime(kept, ns=(st.st_atime_ns, st.st_mtime_ns))
+    # frame 3's file is rewritten: later samples (in this process) see the new image, not the kept one
+    path = t.image_path(3)
+    before = path.stat().st_mtime_ns
+    cv2.imwrite(str(path), np.zeros((24, 32, 3), np.uint8))
+    os.utime(path, ns=(before + 10**9, before + 10**9))
+    again = TraversalSamples([t], frames, cfg).load([0, 3])[0]
+    assert torch.equal(again[0], first[0])
+    assert not torch.equal(again[1], first[1]) and bool((again[1] == -0.5).all())
 
 
 def test_missing_image_is_an_error_naming_it(tmp_path):
