@@ -236,8 +236,8 @@ def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
     travs = open_dataset(reference)
     test = {t.name: np.arange(len(t) // 2, len(t)) for t in travs}
     train = {t.name: np.arange(len(t) // 2) for t in travs}
-    a = run_sources(tmp_path / "local", travs, EvalConfig(precision="fp32"), test, train, log=lambda *a: None)
-    b = run_sources(tmp_path / "ray", travs, EvalConfig(precision="fp32", ray="auto"), test, train,
+    a = run_sources([tmp_path / "local"], travs, EvalConfig(precision="fp32"), test, train, log=lambda *a: None)
+    b = run_sources([tmp_path / "ray"], travs, EvalConfig(precision="fp32", ray="auto"), test, train,
                     log=lambda *a: None)
     assert a[0].descriptors.keys() == b[0].descriptors.keys() == {t.name for t in travs}
     for name in a[0].descriptors:
