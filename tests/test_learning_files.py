@@ -76,8 +76,9 @@ def test_train_from_disk_then_describe(tmp_path):
     assert np.allclose(desc, ref, atol=1e-5)
     _, sp = describe(run, trav, sparse=True, precision="fp32", out=run / "sparse.npz", log=lambda *a: None)
     assert np.allclose(sp, desc, atol=1e-5)
-    _, fast = describe(run, trav, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
-    rel = np.abs(fast - desc).sum(1) / np.abs(desc).sum(1)
+    some = [0, len(t) // 2, len(t) - 1]  # a few: bf16 is emulated, and slow, on CPUs without it
+    _, fast = describe(run, trav, frames=some, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
+    rel = np.abs(fast - desc[some]).sum(1) / np.abs(desc[some]).sum(1)
     assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
     ts3, d3 = describe(run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz", log=lambda *a: None)
     assert np.array_equal(ts3, t.timestamps[[2, 5, 7]]) and np.allclose(d3, desc[[2, 5, 7]], atol=1e-5)

@@ -96,7 +96,9 @@ EMULATED_BF16_STEPS = textwrap.dedent("""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     net = StructureNet()
-    grids = (torch.rand(12, 32, 32, 16, generator=torch.Generator().manual_seed(1)) < 0.05).float()
+    # small (6 grids of 16^3: emulated bf16 is slow, minutes at 12 x 32x32x16 on AVX2), and still
+    # deep enough for the layers of depth 1-2 where the bug was found (batches of 6-36)
+    grids = (torch.rand(6, 16, 16, 16, generator=torch.Generator().manual_seed(1)) < 0.05).float()
     grads = []
     for trial in range(3):
         junk = [torch.full((1000 + 37 * trial, 1000), float("nan")) for _ in range(3)]

@@ -141,14 +141,19 @@ def test_vehicle_poses_continuous_and_on_the_road(tiny):
     step = np.linalg.norm(np.diff(P, axis=0), axis=1)
     assert 1.5 < step.min() and step.max() < 2.6
     yaw = np.unwrap([frames.se3_to_xyzrpy(o[1] @ frames.invert_se3(frames.T_VEHICLE_CAMERA))[5] for o in out])
-    assert np.abs(np.diff(yaw)).max() < np.radians(25)
+    # a corner turns the car by up to ~27 degrees between two frames 2 m apart (pybullet's contacts,
+    # and so the exact line through a corner, differ between CPUs); a flip or a jump would turn it
+    # by more, and would disagree with the yaw rate the physics reports between the frames
+    dyaw = np.diff(yaw)
+    assert np.abs(dyaw).max() < np.radians(40)
+    t, w = np.array([o[0] for o in out]), np.array([o[3] for o in out])
+    assert np.median(np.abs(dyaw - 0.5 * (w[1:] + w[:-1]) * np.diff(t))) < np.radians(1)
     assert 1.4 * np.pi < abs(yaw[-1] - yaw[0]) < 2.1 * np.pi  # most of a lap: four right turns
     lat = np.array([o[4] for o in out])
     assert np.abs(lat).max() < tiny.recipe.roads.lane_width  # stays on the road, roughly in its lane
     assert np.median(np.abs(lat)) < 0.3
     assert np.ptp(P[:, 2]) < 0.05
-    ts = np.array([o[0] for o in out])
-    assert np.all(np.diff(ts) > 0) and ts[-1] > route.length / 9.0 + 2.0  # the stop took time
+    assert np.all(np.diff(t) > 0) and t[-1] > route.length / 9.0 + 2.0  # the stop took time
 
 
 def test_camera_effects_flare_and_motion_blur(tiny):
