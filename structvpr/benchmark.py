@@ -132,7 +132,7 @@ def train_config(recipe, run, seed, out):
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ConfigError(f"{path}: training preset {recipe.train_preset!r}: {e}") from None
     # the preset, then the recipe's [train], then the run's own keys, table by table
-    cfg = _config.from_dict(TrainConfig, _merged(_merged(preset, recipe.train), {
+    cfg = _config.from_dict(TrainConfig, _config.merged(_config.merged(preset, recipe.train), {
         **run.train, "seed": seed, "threads": recipe.threads, "modality": run.modality,
         "fusion": run.fusion, "dim_f": run.dim_f}), f"{recipe.name}: run {run.name}")
     cfg.data.grid = grid_name(recipe, run.grid)
@@ -159,14 +159,6 @@ def _own_iterations(recipe, run, cfg):
     src = next((x for x in recipe.runs if x.name == run.branches_from), None)
     reused = set() if src is None else {"appearance"} | ({"structure"} if src.grid == run.grid else set())
     return sum(getattr(cfg, stage).iterations for stage in stages_of(cfg) if stage not in reused)
-
-
-def _merged(base, over):
-    """`over` on top of `base`, table by table (a run's [runs.train] over the recipe's [train])."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def _digest(paths):

@@ -65,7 +65,7 @@ def _check(kind, value, where):
 
 def load(cls, path=None, overrides=None):
     """Defaults of `cls`, updated from the TOML file at `path` (if any), then from `overrides`
-    (a dict, e.g. from command-line flags; None values are skipped)."""
+    (a dict, e.g. from command-line flags, merged table by table; None values are skipped)."""
     data = {}
     if path is not None:
         path = Path(path)
@@ -75,10 +75,17 @@ def load(cls, path=None, overrides=None):
             raise ConfigError(f"{path}: config file not found") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    for key, value in (overrides or {}).items():
-        if value is not None:
-            data[key] = value
+    data = merged(data, {k: v for k, v in (overrides or {}).items() if v is not None})
     return from_dict(cls, data, str(path) if path else cls.__name__)
+
+
+def merged(base, over):
+    """`over` on top of `base`, table by table: {"appearance": {"iterations": 100}} changes that
+    key and keeps the table's others."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def to_dict(config):

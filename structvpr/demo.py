@@ -21,14 +21,23 @@ class DemoConfig:
     conditions: list[str] = dataclasses.field(default_factory=lambda: [
         "summer-sun", "winter-snow", "dusk", "summer-overcast+moved-cars"])
     spacing: float = 1.0                    # metres between frames (stereo VO wants small steps)
+    distance: float = 240.0                 # metres driven, of the 440 m loop (the whole lap: 80 %
+    #                                         more rendering, reconstruction and evaluation)
     resolution: tuple[int, int] = (320, 240)
     workers: int = 0                        # processes for generate / reconstruct / voxelize (0: one per core)
     seed: int = 0
     backend: str = "stereo-dso"             # reconstruction behind the voxel grids
     grid: str = "bo"
-    grid_shape: tuple[int, int, int] = (32, 32, 16)  # the cpu-small preset's grids
+    # coarser than the benchmark's 32x32x16: the 3D branch's cost goes with the voxel count
+    grid_shape: tuple[int, int, int] = (24, 24, 12)
     keyframes: int = 10
     train_preset: str = "cpu-small"
+    # keys over the preset, table by table: sized so that the demo takes under 10 minutes on 2
+    # cores without native bf16 (AVX2 only), where every network trains in fp32
+    train: dict = dataclasses.field(default_factory=lambda: {
+        "appearance": {"iterations": 80, "batch_size": 9},
+        "structure": {"iterations": 60, "batch_size": 9},
+        "composite": {"iterations": 30, "batch_size": 9}})
     eval_preset: str = "cpu-small"
 
 
@@ -69,7 +78,8 @@ def main(config=None, log=None):
 
     step("generate", lambda: generate.main(generate.GenerateConfig(
         world=cfg.world, conditions=list(cfg.conditions), out=str(data), spacing=cfg.spacing,
-        resolution=tuple(cfg.resolution), seed=cfg.seed, workers=cfg.workers or cores())))
+        distance=cfg.distance, resolution=tuple(cfg.resolution), seed=cfg.seed,
+        workers=cfg.workers or cores())))
     traversals = open_dataset(data)
 
     def reconstruct_and_voxelize():      # every traversal at once, one per worker process
@@ -82,7 +92,7 @@ def main(config=None, log=None):
     step("reconstruct + voxelize", reconstruct_and_voxelize)
 
     if not (run / "model.pt").exists():  # resume=True continues a cut run, or starts one
-        step("train", lambda: train_main(load_train_config(cfg.train_preset), data, run,
+        step("train", lambda: train_main(load_train_config(cfg.train_preset, cfg.train), data, run,
                                          resume=True, log=log))
 
     step("evaluate", lambda: evaluate_main(load_eval_config(

@@ -42,3 +42,13 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, capsys):
     assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
     err = capsys.readouterr().err
     assert "--- train ---" not in err and "--- evaluate ---" in err
+
+
+def test_the_demo_changes_the_training_preset_key_by_key():
+    from learning.config import load_config
+    from structvpr.demo import DemoConfig
+    preset, demo = load_config("cpu-small"), load_config("cpu-small", DemoConfig().train)
+    assert (demo.appearance.iterations, demo.appearance.batch_size) == (80, 9)
+    assert demo.appearance.lr == preset.appearance.lr == 1e-3         # the preset's, kept
+    assert demo.composite.lr == preset.composite.lr and demo.mining == preset.mining
+    assert load_config("cpu-small", {"mining": {"k_max": 7}}).mining.k_start == preset.mining.k_start
