@@ -45,7 +45,7 @@ def register(sub):
     p = sub.add_parser("demo", help="run the whole pipeline on the embedded tiny world",
                        description="generate -> reconstruct -> voxelize -> train -> evaluate on "
                                    "scenes/worlds/tiny.toml, with settings small enough for 2 CPU "
-                                   "cores (6-8 minutes, with or without AMX). Run it again to resume.")
+                                   "cores (under 10 minutes, AVX2 or AMX). Run it again to resume.")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
                                     "resolution, workers, backend, grid, ...)")

@@ -115,7 +115,7 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
 def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     text = (benchmark.RECIPES / "tiny.toml").read_text()
-    text = text.replace('seeds = [0, 1]', 'seeds = [0]').replace(
+    text = text.replace('seeds = [0, 1]', 'seeds = [0]').replace('distance = 70.0', 'distance = 50.0').replace(
         'conditions = ["summer-sun", "winter-snow", "dusk+moved-cars"]', 'conditions = ["summer-sun", "winter-snow"]')
     # precision pinned: `auto` times bf16 against fp32, and at these tiny shapes the answer can
     # flip with the load of the machine (each answer is reproducible, the two are not equal)

@@ -324,10 +324,14 @@ def test_cli_reports_bad_input_and_exits_non_zero(traversal):
     assert "ins.csv:5" in bad.stderr and "NaN" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_every_command_has_help():
+def test_every_command_has_help(capsys):
     from structvpr.cli import build_parser
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     for name in ["generate", "reconstruct", "voxelize", "train", "evaluate", "demo", "info"]:
-        r = subprocess.run([sys.executable, "-m", "structvpr", name, "--help"], capture_output=True, text=True)
-        assert r.returncode == 0 and "usage: structvpr " + name in r.stdout, name
+        with pytest.raises(SystemExit) as exit_:       # in this process: a new one each takes seconds
+            build_parser().parse_args([name, "--help"])
+        assert exit_.value.code == 0 and "usage: structvpr " + name in capsys.readouterr().out, name
         assert name in sub.choices
+    # and once as a user runs it: `python -m structvpr`
+    r = subprocess.run([sys.executable, "-m", "structvpr", "train", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "usage: structvpr train" in r.stdout
