@@ -32,8 +32,9 @@ class DemoConfig:
     grid_shape: tuple[int, int, int] = (24, 24, 12)
     keyframes: int = 10
     train_preset: str = "cpu-small"
-    # keys over the preset, table by table: sized so that the demo takes under 10 minutes on 2
-    # cores without native bf16 (AVX2 only), where every network trains in fp32
+    # keys over the preset (whichever train_preset names), table by table: sized so that the demo
+    # takes under 10 minutes on 2 cores without native bf16 (AVX2 only), where every network
+    # trains in fp32. `train = {}` in a --config file keeps a preset as it is.
     train: dict = dataclasses.field(default_factory=lambda: {
         "appearance": {"iterations": 80, "batch_size": 9},
         "structure": {"iterations": 60, "batch_size": 9},
@@ -48,7 +49,7 @@ def register(sub):
                                    "cores (under 10 minutes, AVX2 or AMX). Run it again to resume.")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
-                                    "resolution, workers, backend, grid, ...)")
+                                    "distance, resolution, workers, backend, grid, train, ...)")
     p.set_defaults(func=main_cli)
 
 

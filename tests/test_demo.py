@@ -1,6 +1,7 @@
 """`structvpr demo` end to end on a cut-down configuration: every stage's main, chained."""
 import json
 
+from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
 
 TRAIN = """
@@ -30,13 +31,15 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, capsys):
     (tmp_path / "eval.toml").write_text(EVAL)
     (tmp_path / "demo.toml").write_text(
         'conditions = ["summer-sun", "winter-snow"]\nspacing = 4.0\nresolution = [160, 120]\n'
-        f'train_preset = "{tmp_path / "train.toml"}"\neval_preset = "{tmp_path / "eval.toml"}"\n')
+        f'train_preset = "{tmp_path / "train.toml"}"\neval_preset = "{tmp_path / "eval.toml"}"\n'
+        'train = {}\n')   # the preset above as it is, without the demo's own iterations over it
     out = tmp_path / "demo"
     assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
     metrics = json.loads((out / "report" / "metrics.json").read_text())
     text = json.dumps(metrics)
     assert "concat" in text and "SeqSLAM" in text
     assert (out / "run" / "model.pt").is_file() and (out / "data" / "contact_sheet.png").is_file()
+    assert [len(t) for t in open_dataset(out / "data")] == [60, 60]      # 240 m at 4 m
     capsys.readouterr()
     # a second run finds everything done and only evaluates again
     assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
