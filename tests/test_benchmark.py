@@ -108,8 +108,8 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.appearance.lr == base.appearance.lr == 3e-4                     # the recipe's [train], kept
     assert long.appearance.batch_size == base.appearance.batch_size == 12       # the preset's, kept
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
-    cpu = benchmark.load_recipe("cpu")
-    assert (cpu.data, cpu.split, cpu.grids) == (r.data, r.split, r.grids)       # it can share cpu's data
+    long = benchmark.load_recipe("cpu-long")
+    assert (long.data, long.split, long.grids) == (r.data, r.split, r.grids)    # it can share cpu-long's data
 
 
 def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
