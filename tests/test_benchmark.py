@@ -112,6 +112,21 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert (long.data, long.split, long.grids) == (r.data, r.split, r.grids)    # it can share cpu-long's data
 
 
+def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
+    from eval.protocol import load_config as load_eval_config
+    for path in sorted(benchmark.RECIPES.glob("*.toml")):
+        r = benchmark.load_recipe(path.stem)
+        assert r.name == path.stem
+        for run in r.runs:     # a mistyped or misplaced key raises here
+            cfg = benchmark.train_config(r, run, r.seeds[0], tmp_path)
+            assert cfg.data.grid.startswith(f"{'bo' if run.grid == 'gt' else run.grid}_b")
+        ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [], "data": str(tmp_path),
+                                                        "out": str(tmp_path / "eval")})
+        if path.stem == "cpu":      # the image baselines see the images our 2D branch sees
+            assert tuple(ecfg.netvlad["image_size"][::-1]) == tuple(ecfg.mpf["cnn_size"][::-1]) \
+                == tuple(cfg.data.image_size) == (64, 48)
+
+
 def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     text = (benchmark.RECIPES / "tiny.toml").read_text()
