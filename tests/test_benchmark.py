@@ -108,8 +108,8 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.appearance.lr == base.appearance.lr == 3e-4                     # the recipe's [train], kept
     assert long.appearance.batch_size == base.appearance.batch_size == 12       # the preset's, kept
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
-    long = benchmark.load_recipe("cpu-long")
-    assert (long.data, long.split, long.grids) == (r.data, r.split, r.grids)    # it can share cpu-long's data
+    cpu_long = benchmark.load_recipe("cpu-long")
+    assert (cpu_long.data, cpu_long.split, cpu_long.grids) == (r.data, r.split, r.grids)   # it can share cpu-long's data
 
 
 def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
