@@ -393,6 +393,15 @@ def _branch_signature(config, stage):
             "data": {k: c["data"][k] for k in inputs + ("traversals", "models")}}
 
 
+def _partition(path):
+    """A split.json's frames and parts, without the path it was read from (a dataset reached by
+    another path, a link say, splits alike); None where there is none."""
+    if not path.is_file():
+        return None
+    split = json.loads(path.read_text())
+    return {k: v for k, v in split.items() if k != "source"}
+
+
 def reused_branches(config, run_dir, log=print):
     """stage -> best.pt of config.branches_from for each branch stage trained there alike (the
     same signature, the same split.json, finished); the others are trained here."""
@@ -406,8 +415,7 @@ def reused_branches(config, run_dir, log=print):
     if not (src / "config.toml").is_file():
         raise DataError(src, "branches_from: not a run folder (no config.toml)")
     other = load_config(src / "config.toml")
-    same_split = ((src / "split.json").is_file() and (Path(run_dir) / "split.json").is_file()
-                  and json.loads((src / "split.json").read_text()) == json.loads((Path(run_dir) / "split.json").read_text()))
+    same_split = _partition(src / "split.json") == _partition(Path(run_dir) / "split.json") is not None
     out = {}
     for stage in ("appearance", "structure"):
         if stage not in stages_of(other) or _branch_signature(other, stage) != _branch_signature(config, stage):

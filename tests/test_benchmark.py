@@ -104,12 +104,14 @@ def test_a_finding_holds_only_beyond_the_spread():
 def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     r = benchmark.load_recipe("cpu-budget")
     base, long = benchmark.train_config(r, r.runs[0], 2, tmp_path), benchmark.train_config(r, r.runs[2], 2, tmp_path)
-    assert (base.appearance.iterations, long.appearance.iterations) == (360, 2880)
-    assert long.appearance.lr == base.appearance.lr == 3e-4                     # the recipe's [train], kept
-    assert long.appearance.batch_size == base.appearance.batch_size == 12       # the preset's, kept
-    assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
-    cpu_long = benchmark.load_recipe("cpu-long")
-    assert (cpu_long.data, cpu_long.split, cpu_long.grids) == (r.data, r.split, r.grids)   # it can share cpu-long's data
+    assert (base.composite.iterations, long.composite.iterations) == (40, 320)
+    assert long.composite.lr == base.composite.lr == 1.5e-4                     # the recipe's [train], kept
+    assert long.composite.batch_size == base.composite.batch_size == 12         # the preset's, kept
+    assert long.appearance.iterations == base.appearance.iterations == 280      # only the compound stage grows
+    assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"
+    cpu = benchmark.load_recipe("cpu")
+    assert (cpu.data, cpu.split, cpu.grids, cpu.train) == (r.data, r.split, r.grids, r.train)  # it shares cpu's data and runs
+    assert benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base
 
 
 def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):

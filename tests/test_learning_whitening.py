@@ -84,6 +84,11 @@ def test_branches_from_reuses_branches_trained_alike(data, tmp_path):
     whole = torch.load(tmp_path / "whole" / "model.pt", weights_only=False)
     assert all(torch.equal(w["model"][k], whole["model"][k]) for k in whole["model"])
     assert np.array_equal(w["whitening"]["model"]["W"], whole["whitening"]["model"]["W"])
+    # the same dataset by another path (a link) splits alike
+    lines.clear()
+    (tmp_path / "link").symlink_to(data, target_is_directory=True)
+    train_main(small(fusion="mlp", branches_from=str(base)), tmp_path / "link", tmp_path / "mlp", log=lines.append)
+    assert any("[appearance] taken from" in m for m in lines) and not (tmp_path / "mlp" / "appearance").exists()
     # another seed trains its own branches
     lines.clear()
     train_main(small(seed=5, branches_from=str(base)), data, tmp_path / "other", log=lines.append)
