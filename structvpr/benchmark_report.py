@@ -236,15 +236,16 @@ def write(recipe, out, log=print):
     md.append(_table(["grid", "mAP", "Recall@1 [%]"],
                      [[k.removeprefix("structure-"), _fmt(rows[k]["ap"], False), _fmt(rows[k]["r1"])]
                       for k in names if k.startswith("structure-")]))
-    md.append("\n## Descriptor dimension (Fig. 4)\n")
-    all_dims = sorted({d for c in dims.values() for d in c})
-    md.append(_table(["curve"] + [f"{d}: mAP / R@1" for d in all_dims],
-                     [[c] + [f"{_fmt(pts[d]['ap'], False)} / {_fmt(pts[d]['r1'])}" if d in pts else "-"
-                             for d in all_dims] for c, pts in dims.items()]))
-    from eval.report import plot_dims
-    if plot_dims({c: {d: {"ap": stat(v["ap"]), "recall@1": stat(v["r1"])} for d, v in pts.items()}
-                  for c, pts in dims.items()}, rep / "dimension.png"):
-        md.append("![dimension study](dimension.png)\n")
+    if dims:    # a recipe without the dimension study (eval dims = []) has no section
+        md.append("\n## Descriptor dimension (Fig. 4)\n")
+        all_dims = sorted({d for c in dims.values() for d in c})
+        md.append(_table(["curve"] + [f"{d}: mAP / R@1" for d in all_dims],
+                         [[c] + [f"{_fmt(pts[d]['ap'], False)} / {_fmt(pts[d]['r1'])}" if d in pts else "-"
+                                 for d in all_dims] for c, pts in dims.items()]))
+        from eval.report import plot_dims
+        if plot_dims({c: {d: {"ap": stat(v["ap"]), "recall@1": stat(v["r1"])} for d, v in pts.items()}
+                      for c, pts in dims.items()}, rep / "dimension.png"):
+            md.append("![dimension study](dimension.png)\n")
     md.append("\n## Reconstruction quality per condition\n")
     md.append(_table(["traversal", "condition", "frames", "tracked without a loss [%]", "median error within 20 m [%]",
                       "drift over 10 m [%]", "ATE aligned [m]", "points/frame"],

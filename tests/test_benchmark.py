@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,3 +174,21 @@ def test_the_dimension_finding_needs_a_lead_that_grows():
     assert verdict(0.6, 0.55) == "holds"            # +50 % at 64, +10 % at 512
     assert verdict(0.3, 0.3) == "does not hold"     # behind at both ends, less so at 64: no advantage
     assert verdict(0.44, 0.6) == "does not hold"    # +10 % at 64, +20 % at 512: it shrinks
+
+
+def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_dataset, tmp_path):
+    from structvpr.benchmark_report import write
+    recipe = benchmark.BenchmarkRecipe(seeds=[0, 1])
+    pair = {"query": "a", "database": "b", "status": "ok", "ap": 0.5, "recall": {"1": 0.6}}
+    for seed, ap in ((0, 0.5), (1, 0.7)):
+        ours = {"kind": "ours", "meta": {"run": str(tmp_path / "runs" / f"concat-s{seed}"), "stage": None},
+                "mean": {"pairs": 1, "ap": ap, "recall": {"1": ap}}, "pairs": [{**pair, "ap": ap}]}
+        m = {"methods": {f"concat [concat-s{seed}]": ours},
+             "pairs": [["a", "b"]], "traversals": ["a", "b"], "frames": {"a": 10, "b": 10}}
+        (tmp_path / "eval" / f"seed-{seed}").mkdir(parents=True)
+        (tmp_path / "eval" / f"seed-{seed}" / "metrics.json").write_text(json.dumps(m))
+    (tmp_path / "data").symlink_to(tiny_dataset, target_is_directory=True)     # read only
+    report = write(recipe, tmp_path, log=lambda *a: None)
+    text = Path(report).read_text()
+    assert "| concat | 60.0 ± 14.1 | 0.600 ± 0.141 | 2 |" in text
+    assert "Descriptor dimension" not in text and not (tmp_path / "report" / "dimension.png").exists()
