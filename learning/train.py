@@ -404,7 +404,8 @@ def _partition(path):
 
 def reused_branches(config, run_dir, log=print):
     """stage -> best.pt of config.branches_from for each branch stage trained there alike (the
-    same signature, the same split.json, finished); the others are trained here."""
+    same signature, the same frames in the same parts of split.json, finished); the others are
+    trained here."""
     if not config.branches_from:
         return {}
     src = Path(config.branches_from)
