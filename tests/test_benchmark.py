@@ -111,8 +111,12 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.appearance.iterations == base.appearance.iterations == 280      # only the compound stage grows
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")
-    assert (cpu.data, cpu.split, cpu.grids, cpu.train) == (r.data, r.split, r.grids, r.train)  # it shares cpu's data and runs
-    assert benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base
+    assert benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base        # it shares cpu's concat runs
+    for study in ("cpu-budget", "cpu-images"):     # the studies on cpu's data
+        s = benchmark.load_recipe(study)
+        assert (cpu.data, cpu.split, cpu.grids, cpu.train) == (s.data, s.split, s.grids, s.train), study
+    images = benchmark.load_recipe("cpu-images")
+    assert benchmark.train_config(images, images.runs[0], 0, tmp_path).data.image_size == (96, 72)
 
 
 def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
