@@ -416,7 +416,8 @@ def reused_branches(config, run_dir, log=print):
     if not (src / "config.toml").is_file():
         raise DataError(src, "branches_from: not a run folder (no config.toml)")
     other = load_config(src / "config.toml")
-    same_split = _partition(src / "split.json") == _partition(Path(run_dir) / "split.json") is not None
+    mine = _partition(Path(run_dir) / "split.json")
+    same_split = mine is not None and mine == _partition(src / "split.json")
     out = {}
     for stage in ("appearance", "structure"):
         if stage not in stages_of(other) or _branch_signature(other, stage) != _branch_signature(config, stage):
