@@ -53,12 +53,14 @@ class GridRecipe:
 @dataclasses.dataclass
 class RunRecipe:
     """One training run, trained once per seed. grid: a kind (bo, so, ptc) of the reconstruction's
-    grids, or "gt" for binary occupancy of the simulator's structure (the upper bound)."""
+    grids, or "gt" for binary occupancy of the simulator's structure (the upper bound);
+    grid_shape: voxels of its grids where not the recipe's [grids] shape (a resolution study)."""
     name: str = "concat"
     modality: str = "composite"
     fusion: str = "concat"
     dim_f: int = 0
     grid: str = "bo"
+    grid_shape: tuple[int, ...] = ()        # () : the recipe's
     branches_from: str = ""                 # another run of the recipe: reuse its branch stages
     train: dict = dataclasses.field(default_factory=dict)   # TrainConfig keys for this run alone
 
@@ -101,6 +103,8 @@ def load_recipe(recipe, overrides=None):
     for x in r.runs:
         if x.grid not in GRID_KINDS + ("gt",):
             raise ConfigError(f"{recipe}: run {x.name}: grid {x.grid!r} is not one of bo, so, ptc, gt")
+        if x.grid_shape and (len(x.grid_shape) != 3 or min(x.grid_shape) < 1):
+            raise ConfigError(f"{recipe}: run {x.name}: grid_shape {list(x.grid_shape)} is not three voxel counts")
         if x.branches_from and x.branches_from not in names[:names.index(x.name)]:
             raise ConfigError(f"{recipe}: run {x.name}: branches_from {x.branches_from!r} must name a run "
                               "listed before it")
@@ -109,12 +113,30 @@ def load_recipe(recipe, overrides=None):
     return r
 
 
-def grid_name(recipe, grid, backend=None):
-    """The grid spec name a run of `grid` (bo / so / ptc / gt) reads."""
+def shape_of(recipe, run):
+    """The voxels of a run's grids: its own grid_shape, else the recipe's."""
+    return tuple(run.grid_shape or recipe.grids.shape)
+
+
+def grid_spec(recipe, grid, backend=None, shape=None):
+    """The GridSpec a run of `grid` (bo / so / ptc / gt) reads, at `shape` (default the recipe's)."""
     from recon.grids import GridSpec
     g = recipe.grids
     kind, source = ("bo", "gt") if grid == "gt" else (grid, backend or recipe.backend)
-    return GridSpec(kind, g.box, g.shape, g.keyframes, source).name
+    return GridSpec(kind, g.box, tuple(shape or g.shape), g.keyframes, source)
+
+
+def grid_name(recipe, grid, backend=None, shape=None):
+    """The grid spec name a run of `grid` reads."""
+    return grid_spec(recipe, grid, backend, shape).name
+
+
+def grid_specs(recipe):
+    """Every grid the recipe's runs read, once each, in the order bo, so, ptc, gt."""
+    order = GRID_KINDS + ("gt",)
+    wanted = sorted({(x.grid, shape_of(recipe, x)) for x in recipe.runs},
+                    key=lambda k: (order.index(k[0]), k[1] != tuple(recipe.grids.shape), k[1]))
+    return [grid_spec(recipe, kind, shape=shape) for kind, shape in wanted]
 
 
 def run_dir(out, run, seed):
@@ -135,7 +157,7 @@ def train_config(recipe, run, seed, out):
     cfg = _config.from_dict(TrainConfig, _config.merged(_config.merged(preset, recipe.train), {
         **run.train, "seed": seed, "threads": recipe.threads, "modality": run.modality,
         "fusion": run.fusion, "dim_f": run.dim_f}), f"{recipe.name}: run {run.name}")
-    cfg.data.grid = grid_name(recipe, run.grid)
+    cfg.data.grid = grid_name(recipe, run.grid, shape=shape_of(recipe, run))
     if run.branches_from:
         src = next(r for r in recipe.runs if r.name == run.branches_from)
         cfg.branches_from = str(run_dir(out, src, seed))
@@ -157,7 +179,8 @@ def _own_iterations(recipe, run, cfg):
     the jobs; learning.train.reused_branches decides)."""
     from learning.train import stages_of
     src = next((x for x in recipe.runs if x.name == run.branches_from), None)
-    reused = set() if src is None else {"appearance"} | ({"structure"} if src.grid == run.grid else set())
+    same_grid = src is not None and (src.grid, shape_of(recipe, src)) == (run.grid, shape_of(recipe, run))
+    reused = set() if src is None else {"appearance"} | ({"structure"} if same_grid else set())
     return sum(getattr(cfg, stage).iterations for stage in stages_of(cfg) if stage not in reused)
 
 
@@ -252,13 +275,12 @@ def main(recipe, out, log=None, overrides=None):
     step(2, f"reconstruct ({r.backend})", lambda: run_jobs(
         reconstruct_main, [ReconstructConfig(traversal=str(t.path), backend=r.backend, quiet=True)
                            for t in traversals], workers=workers, labels=names, log=log, ray=r.ray or None))
-    kinds = sorted({x.grid for x in r.runs}, key=(GRID_KINDS + ("gt",)).index)
-    g = r.grids
-    vox = [VoxelizeConfig(traversal=str(t.path), kind="bo" if k == "gt" else k,
-                          source="gt" if k == "gt" else r.backend, box=g.box, shape=g.shape,
-                          keyframes=g.keyframes, preview=False, quiet=True)
-           for k in kinds for t in traversals]
-    step(3, f"voxelize ({', '.join(kinds)})", lambda: voxelize_all(
+    specs = grid_specs(r)
+    vox = [VoxelizeConfig(traversal=str(t.path), kind=s.kind, source=s.source, box=s.box, shape=s.shape,
+                          keyframes=s.keyframes, preview=False, quiet=True)
+           for s in specs for t in traversals]
+    shapes = lambda s: "x".join(map(str, s.shape))
+    step(3, f"voxelize ({', '.join(f'{s.kind}/{s.source} {shapes(s)}' for s in specs)})", lambda: voxelize_all(
         vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
         log=log, ray=r.ray or None))
 

@@ -20,7 +20,7 @@ SINGLE_IMAGE_BASELINES = ["NetVLAD", "DenseVLAD"]
 
 def method_key(name, result, runs):
     """The row of a metrics.json method across seeds: the recipe's run name, its branch stages
-    as appearance / structure-<grid>, a baseline by its name."""
+    as appearance / structure-<grid>[-<its own grid shape>], a baseline by its name."""
     meta = result["meta"]
     if result["kind"] != "ours":
         return name
@@ -30,8 +30,9 @@ def method_key(name, result, runs):
         return run
     if stage == "appearance":
         return "appearance" if run == runs[0].name else f"{run} appearance"
-    grid = next((r.grid for r in runs if r.name == run), "bo")
-    return f"structure-{grid}"
+    r = next((r for r in runs if r.name == run), None)
+    own_shape = f"-{'x'.join(map(str, r.grid_shape))}" if r is not None and r.grid_shape else ""
+    return f"structure-{r.grid if r is not None else 'bo'}{own_shape}"
 
 
 def collect(recipe, out):
@@ -215,7 +216,9 @@ def write(recipe, out, log=print):
           f"{recipe.data.spacing:g} m, {recipe.data.resolution[0]}x{recipe.data.resolution[1]}, "
           f"reconstruction {recipe.backend}, grids {recipe.grids.shape[0]}x{recipe.grids.shape[1]}x"
           f"{recipe.grids.shape[2]} over {recipe.grids.box[0]:g}x{recipe.grids.box[1]:g}x"
-          f"{recipe.grids.box[2]:g} m; training preset `{recipe.train_preset}`; seeds "
+          f"{recipe.grids.box[2]:g} m" + "".join(f" ({x.name}: {'x'.join(map(str, x.grid_shape))})"
+                                                  for x in recipe.runs if x.grid_shape) +
+          f"; training preset `{recipe.train_preset}`; seeds "
           f"{', '.join(map(str, recipe.seeds))}. Test part: "
           + ", ".join(f"{first['frames'][n]}" for n in first["traversals"]) + " frames a traversal, "
           f"{len(pairs)} pairs. Figures are mean ± spread (sample standard deviation) over the seeds; "

@@ -1,4 +1,5 @@
 """`structvpr benchmark`: the tiny recipe end to end, cut in the middle of training and resumed."""
+import dataclasses
 import json
 import subprocess
 import sys
@@ -92,6 +93,9 @@ def test_recipe_errors_name_the_problem(tmp_path):
     bad.write_text('[[runs]]\nname = "a"\ngrid = "xyz"\n')
     with pytest.raises(ConfigError, match="grid 'xyz'"):
         benchmark.load_recipe(bad)
+    bad.write_text('[[runs]]\nname = "a"\ngrid_shape = [16, 16]\n')
+    with pytest.raises(ConfigError, match=r"run a: grid_shape \[16, 16\] is not three voxel counts"):
+        benchmark.load_recipe(bad)
     assert cli(["benchmark", "no-such-recipe", "--out", str(tmp_path / "o")]) == 2
 
 
@@ -112,11 +116,35 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")
     assert benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base        # it shares cpu's concat runs
-    for study in ("cpu-budget", "cpu-images"):     # the studies on cpu's data
+    for study in ("cpu-budget", "cpu-images", "cpu-grids"):     # the studies on cpu's data
         s = benchmark.load_recipe(study)
         assert (cpu.data, cpu.split, cpu.grids, cpu.train) == (s.data, s.split, s.grids, s.train), study
     images = benchmark.load_recipe("cpu-images")
     assert benchmark.train_config(images, images.runs[0], 0, tmp_path).data.image_size == (96, 72)
+
+
+def test_a_run_on_its_own_grid_shape_reads_its_own_grids_and_trains_its_structure_stage(tmp_path):
+    from structvpr.benchmark_report import method_key
+    r = benchmark.load_recipe("cpu-grids")
+    runs = {x.name: x for x in r.runs}
+    cfg = {n: benchmark.train_config(r, x, 0, tmp_path) for n, x in runs.items()}
+    assert cfg["concat"].data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"      # the recipe's [grids]
+    assert cfg["concat-32"].data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
+    assert cfg["concat-gt-32"].data.grid == "bo_b40x40x20_s32x32x16_n10_gt"
+    # every grid a run reads is voxelized, each once
+    assert [s.name for s in benchmark.grid_specs(r)] == [
+        "bo_b40x40x20_s16x16x8_n10_stereo-dso", "bo_b40x40x20_s24x24x12_n10_stereo-dso",
+        "bo_b40x40x20_s32x32x16_n10_stereo-dso", "bo_b40x40x20_s16x16x8_n10_gt", "bo_b40x40x20_s32x32x16_n10_gt"]
+    # another shape is another grid: the structure stage trains again, only appearance is reused
+    own = {n: benchmark._own_iterations(r, runs[n], cfg[n]) for n in runs}
+    assert own["concat-32"] == cfg["concat-32"].structure.iterations + cfg["concat-32"].composite.iterations
+    same = dataclasses.replace(runs["concat-32"], name="concat-again", grid_shape=(16, 16, 8))
+    assert benchmark._own_iterations(r, same, cfg["concat"]) == cfg["concat"].composite.iterations
+    # and its structure stage gets a row of its own, not the recipe shape's structure-bo
+    stage = {"kind": "ours", "meta": {"run": str(tmp_path / "runs" / "concat-32-s0"), "stage": "structure"}}
+    assert method_key("x", stage, r.runs) == "structure-bo-32x32x16"
+    stage["meta"]["run"] = str(tmp_path / "runs" / "concat-s0")
+    assert method_key("x", stage, r.runs) == "structure-bo"
 
 
 def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
