@@ -515,8 +515,11 @@ class StereoDSO:
         if self.cfg.max_temporal_dissimilarity < 2 and self.last_valid is not None and self._has_streaks(i):
             ok[ok] = self._seen_before(xy[ok], z[ok], left, pose)
             if ok.sum() < self.cfg.min_points:
-                self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth that frame "
-                                           f"{self.last_valid} shows alike")
+                # while tracking, the frame is tracked all the same and the next one tries again
+                # (at night in rain a third of the frames); starting, it is not tracked
+                if not self.keyframes:
+                    self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth that "
+                                               f"frame {self.last_valid} shows alike")
                 return None
         xy, z = xy[ok], z[ok]
         return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),

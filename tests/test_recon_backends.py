@@ -346,6 +346,11 @@ def test_in_rain_keyframes_drop_the_points_the_last_frame_does_not_confirm(night
         bad_dropped.append(bad[~keep].mean())
     print(f"depths off by over 10 %: kept {np.mean(bad_kept):.2f}, dropped {np.mean(bad_dropped):.2f}")
     assert np.mean(bad_dropped) > np.mean(bad_kept) + 0.3
+    # a keyframe the check leaves too few points is not made, but its frame is tracked (no event)
+    vo = StereoDSO(t, StereoDSOConfig(min_points=150))
+    for i in range(3):
+        vo.process(i)
+    assert vo.valid[:3].all() and vo.kf_indices == [0] and not vo.events
     # without streaks nothing changes: the check does not run
     sun = Traversal.open(_by_condition(tiny_dataset, "summer-sun"))
     poses = []
