@@ -8,8 +8,9 @@ Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each trav
 StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
 reconstruction report), step-length error (the estimated minus the true forward motion between
 consecutive frames, summed, as % of the distance: errors in variables show up here as a negative
-number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, and
-frames/s (one BLAS thread, as in the pipeline's workers). With --gt-depth every run is repeated with
+number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, frames
+left without a pose (untracked: drift and ATE are over the others only), and frames/s (one BLAS
+thread, as in the pipeline's workers). With --gt-depth every run is repeated with
 the keyframes' depths taken from the simulator (where stereo found one), which leaves the
 alignment's own errors.
 """
@@ -76,7 +77,9 @@ def run(t, first, last, config, gt_depth=False):
             along += (est[:3, 3] - true[:3, 3]) @ true[:3, 3] / max(step, 1e-9)
             distance += step
     lost = len({e["frame"] for e in vo.events if e["event"] == "tracking lost"})
-    return traj["relative_drift"], along / max(distance, 1e-9), traj["ate_aligned_m"], lost, (last - first) / seconds
+    untracked = int(np.count_nonzero(~valid[first:last]))
+    return (traj["relative_drift"], along / max(distance, 1e-9), traj["ate_aligned_m"], lost, untracked,
+            (last - first) / seconds)
 
 
 def main(argv=None):
@@ -96,15 +99,15 @@ def main(argv=None):
         variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
     print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | ATE aligned [m] | lost "
-          "| frames/s |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| untracked | frames/s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for folder in folders:
         t = Traversal.open(folder)
         condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
         for label, kw, gt_depth in variants:
-            drift, along, ate, lost, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
+            drift, along, ate, lost, untracked, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
             print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | {ate:.2f} | "
-                  f"{lost} | {fps:.1f} |", flush=True)
+                  f"{lost} | {untracked} | {fps:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -5,10 +5,8 @@ et al.), in numpy/OpenCV.
   median removes them before anything else sees the images.
 - Keyframes: pixels selected on image gradients (edges included), depth from the stereo pair
   (SGBM + sub-pixel refinement; points whose left and right patches correlate poorly are
-  dropped, and in rain those the last tracked frame does not show alike: the streaks are 3D,
-  so the two cameras agree on them, but each frame has new ones), then
-  refined by temporal stereo against the frames tracked while the keyframe is in the window
-  (recon.depth_refine).
+  dropped), then refined by temporal stereo against the frames tracked while the keyframe is in
+  the window (recon.depth_refine).
 - Tracking: direct photometric alignment, coarse to fine over an image pyramid, of the current
   frame against the points of a sliding window of keyframes, with an affine brightness model and
   Huber weights (Levenberg-Marquardt on SE(3) x (a, b)). Each point's inverse depth is a
@@ -115,12 +113,6 @@ class StereoDSOConfig:
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
     max_stereo_dissimilarity: float = 0.05
-    # ... and, in frames with rain streaks, those whose patch in the last tracked frame (where their
-    # depth and the tracked motion put it) correlates worse than this: the streaks are 3D, so the
-    # stereo pair agrees on them, but every frame has new ones (night in rain: drift 2.56 -> 1.93 %;
-    # in every frame it also drops 8-12 % of the points of clear images, and dawn, dusk and snow
-    # drifted 0.1-0.2 % more; 2: off)
-    max_temporal_dissimilarity: float = 0.3
     # how stereo matching demosaics the Bayer images (simworld.traversal.DEMOSAIC): on the
     # simulator's renders bilinear gave disparities biased +0.017 (sun) to +0.035 px (rain) and
     # steps 0.5-2 % short, VNG less (rain drift 2.30 -> 1.42 %; BENCHMARKS.md). Tracking and the
@@ -198,15 +190,17 @@ def tracking_pyramid(image, config):
             for p in pyr]
 
 
-def _dissimilarity(a, xy_a, b, xy_b):
-    """1 - ZNCC of the 5x5 patches around pixels xy_a of image a and xy_b of image b (0: identical
-    up to gain and offset, 1: uncorrelated)."""
-    clip = lambda img, q: np.clip(q, 0, np.array(img.shape[::-1]) - 2.001)
-    pa = sample(a, clip(a, xy_a[:, None, :] + PATCH[None]).reshape(-1, 2)).reshape(len(xy_a), -1)
-    pb = sample(b, clip(b, xy_b[:, None, :] + PATCH[None]).reshape(-1, 2)).reshape(len(xy_b), -1)
-    pa = pa - pa.mean(1, keepdims=True)
-    pb = pb - pb.mean(1, keepdims=True)
-    return 1.0 - np.sum(pa * pb, 1) / np.sqrt(np.sum(pa * pa, 1) * np.sum(pb * pb, 1) + 1e-6)
+def _stereo_dissimilarity(left, right, xy, disparity):
+    """1 - ZNCC of the 5x5 patches around pixels xy in the left image and xy - (disparity, 0) in
+    the right (0: identical up to gain and offset, 1: uncorrelated)."""
+    pts = xy[:, None, :] + PATCH[None]
+    q = pts.copy()
+    q[..., 0] = np.clip(q[..., 0] - disparity[:, None], 0, right.shape[1] - 2.001)
+    a = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)
+    b = sample(right, q.reshape(-1, 2)).reshape(len(xy), -1)
+    a = a - a.mean(1, keepdims=True)
+    b = b - b.mean(1, keepdims=True)
+    return 1.0 - np.sum(a * b, 1) / np.sqrt(np.sum(a * a, 1) * np.sum(b * b, 1) + 1e-6)
 
 
 def _with_gradients(img):
@@ -384,7 +378,6 @@ class StereoDSO:
         self.affine = (1.0, 0.0)
         self.last_valid = None
         self._streaks = (None, False)  # (frame, whether its images get the streak median)
-        self._last_image = (None, None)  # (frame, its grey left image): the last tracked frame's
 
     # -- public ----------------------------------------------------------------------------------
     def _grey(self, i, camera="left", demosaic="bilinear"):
@@ -392,17 +385,10 @@ class StereoDSO:
         img = grey(self.t.image(i, camera, demosaic))
         if self.cfg.streak_median <= 1:
             return img
-        left = img if (camera, demosaic) == ("left", "bilinear") else None
-        return horizontal_median(img, self.cfg.streak_median) if self._has_streaks(i, left) else img
-
-    def _has_streaks(self, i, left=None):
-        """Whether frame i's images show rain streaks (`left`: its bilinear grey left image, if read)."""
-        if self.cfg.streak_median <= 1:
-            return False
         if self._streaks[0] != i:
-            left = grey(self.t.image(i, "left")) if left is None else left
+            left = img if (camera, demosaic) == ("left", "bilinear") else grey(self.t.image(i, "left"))
             self._streaks = (i, streak_fraction(left, self.cfg.streak_median) > self.cfg.streak_fraction)
-        return self._streaks[1]
+        return horizontal_median(img, self.cfg.streak_median) if self._streaks[1] else img
 
     def process(self, i):
         left = self._grey(i)
@@ -507,37 +493,14 @@ class StereoDSO:
         z, sigma = self._stereo_depth(i, stereo_left, right, xy)
         ok = np.isfinite(z)
         if self.cfg.max_stereo_dissimilarity < 2:
-            matches = xy[ok] - np.stack([self.K[0, 0] * self.baseline / z[ok], np.zeros(ok.sum())], 1)
-            ok[ok] = _dissimilarity(stereo_left, xy[ok], right, matches) <= self.cfg.max_stereo_dissimilarity
+            ok[ok] = _stereo_dissimilarity(stereo_left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
+                <= self.cfg.max_stereo_dissimilarity
         if ok.sum() < self.cfg.min_points:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
-        if self.cfg.max_temporal_dissimilarity < 2 and self.last_valid is not None and self._has_streaks(i):
-            ok[ok] = self._seen_before(xy[ok], z[ok], left, pose)
-            if ok.sum() < self.cfg.min_points:
-                # while tracking, the frame is tracked all the same and the next one tries again
-                # (at night in rain a third of the frames); starting, it is not tracked
-                if not self.keyframes:
-                    self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth that "
-                                               f"frame {self.last_valid} shows alike")
-                return None
         xy, z = xy[ok], z[ok]
         return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),
                         levels=self._window_levels(pyr))
-
-    def _seen_before(self, xy, depth, left, pose):
-        """Which of the pixels xy at `depth` in `left` (a frame at `pose`) the last tracked frame
-        shows alike (max_temporal_dissimilarity), or not at all (outside it)."""
-        j = self.last_valid
-        image = self._last_image[1] if self._last_image[0] == j else self._grey(j)
-        K = index_intrinsics(self.K)
-        T = invert_se3(self.poses[j]) @ pose        # this camera -> frame j's
-        X = backproject(K, xy, depth) @ T[:3, :3].T + T[:3, 3]
-        front = X[:, 2] > 0.1
-        there = X[:, :2] / np.where(front, X[:, 2], 1.0)[:, None] * np.diag(K)[:2] + K[:2, 2]
-        h, w = image.shape
-        inside = front & (there >= 2).all(1) & (there[:, 0] < w - 3) & (there[:, 1] < h - 3)
-        return ~inside | (_dissimilarity(left, xy, image, there) <= self.cfg.max_temporal_dissimilarity)
 
     def _window_levels(self, pyr):
         """The pyramid levels the window adjustment reads, with their gradients (none when off)."""
@@ -648,7 +611,6 @@ class StereoDSO:
         self._initialise(i, left, pyr, reason="lost")
 
     def _accept(self, i, pose, left, keyframe=None):
-        self._last_image = (i, left)
         self.poses[i] = pose
         self.valid[i] = True
         self.last_valid = i

@@ -51,15 +51,6 @@ def tiny_dataset(tmp_path_factory):
     return cached_dataset(tmp_path_factory, "tiny", **TINY)
 
 
-@pytest.fixture(scope="session")
-def night_rain(tmp_path_factory):
-    """A traversal folder: 8 stereo frames of night in rain on the tiny world (rain streaks in
-    every frame), with sim/ depth and masks. Read-only."""
-    return next(cached_dataset(tmp_path_factory, "night-rain", world="tiny", conditions=["night-rain"],
-                               frames=8, distance=8.0, resolution=(320, 240), seed=0,
-                               workers=1).glob("*/stereo.timestamps")).parent
-
-
 @pytest.fixture(autouse=True)
 def one_torch_thread():
     """One torch thread per test: tests run two at a time (pytest -n 2) on two cores, where two

@@ -1,8 +1,7 @@
 """Every reconstruction backend on the tiny simulated dataset, measured against its ground truth;
 bad input (too few frames, a missing image, black frames, an absent or crashing DSO binary);
 resuming; voxelizing the result and the ground-truth structure; stereo-dso's tracker on its own
-(pyramid coordinates, the step it estimates from points with noisy depths, the rain check of
-its keyframe points)."""
+(pyramid coordinates, the step it estimates from points with noisy depths)."""
 import shutil
 import sys
 import textwrap
@@ -321,45 +320,6 @@ def test_noisy_depths_do_not_shorten_the_estimated_step(tiny_dataset):
     print(f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m")
     assert exact < clean - 0.01
     assert clean - 0.003 < joint < clean + 0.025
-
-
-def test_in_rain_keyframes_drop_the_points_the_last_frame_does_not_confirm(night_rain, tiny_dataset):
-    # Rain streaks are 3D: both cameras see them, so the stereo check passes points on them and
-    # depths pulled by them, but every frame has new ones. Checked against the last frame (at the
-    # simulator's poses here), the points dropped are mostly those with a wrong depth.
-    t = Traversal.open(night_rain)
-    vo = StereoDSO(t, StereoDSOConfig())
-    bad_kept, bad_dropped = [], []
-    for k in range(1, len(t)):
-        assert vo._has_streaks(k)
-        vo.poses[k - 1], vo.last_valid = t.poses[k - 1], k - 1
-        left = vo._grey(k)
-        xy = select_pixels(left, 3, threshold=vo.cfg.gradient_threshold)
-        z, _ = vo._stereo_depth(k, vo._grey(k, "left", "vng"), vo._grey(k, "right", "vng"), xy)
-        xi = xy.astype(int)
-        gt = t.depth(k)[xi[:, 1], xi[:, 0]]
-        xy, z, gt = xy[np.isfinite(z) & (gt > 0)], z[np.isfinite(z) & (gt > 0)], gt[np.isfinite(z) & (gt > 0)]
-        keep = vo._seen_before(xy, z, left, t.poses[k])
-        assert 0.2 < keep.mean() < 0.8
-        bad = np.abs(z - gt) / gt > 0.1
-        bad_kept.append(bad[keep].mean())
-        bad_dropped.append(bad[~keep].mean())
-    print(f"depths off by over 10 %: kept {np.mean(bad_kept):.2f}, dropped {np.mean(bad_dropped):.2f}")
-    assert np.mean(bad_dropped) > np.mean(bad_kept) + 0.3
-    # a keyframe the check leaves too few points is not made, but its frame is tracked (no event)
-    vo = StereoDSO(t, StereoDSOConfig(min_points=150))
-    for i in range(3):
-        vo.process(i)
-    assert vo.valid[:3].all() and vo.kf_indices == [0] and not vo.events
-    # without streaks nothing changes: the check does not run
-    sun = Traversal.open(_by_condition(tiny_dataset, "summer-sun"))
-    poses = []
-    for check in (StereoDSOConfig().max_temporal_dissimilarity, 2.0):
-        vo = StereoDSO(sun, StereoDSOConfig(max_temporal_dissimilarity=check))
-        for i in range(6):
-            vo.process(i)
-        poses.append(vo.poses[:6])
-    assert np.array_equal(*poses)
 
 
 def test_a_turn_the_traversal_did_not_make_is_a_loss(tiny_dataset):
