@@ -279,8 +279,10 @@ def main(recipe, out, log=None, overrides=None):
     vox = [VoxelizeConfig(traversal=str(t.path), kind=s.kind, source=s.source, box=s.box, shape=s.shape,
                           keyframes=s.keyframes, preview=False, quiet=True)
            for s in specs for t in traversals]
-    shapes = lambda s: "x".join(map(str, s.shape))
-    step(3, f"voxelize ({', '.join(f'{s.kind}/{s.source} {shapes(s)}' for s in specs)})", lambda: voxelize_all(
+    # named as before for the recipe's own shape (times.json keeps the step names)
+    labels = [("gt" if s.source == "gt" else s.kind) + ("" if s.shape == tuple(r.grids.shape) else
+                                                         " " + "x".join(map(str, s.shape))) for s in specs]
+    step(3, f"voxelize ({', '.join(labels)})", lambda: voxelize_all(
         vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
         log=log, ray=r.ray or None))
 
