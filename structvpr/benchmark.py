@@ -118,17 +118,17 @@ def shape_of(recipe, run):
     return tuple(run.grid_shape or recipe.grids.shape)
 
 
-def grid_spec(recipe, grid, backend=None, shape=None):
-    """The GridSpec a run of `grid` (bo / so / ptc / gt) reads, at `shape` (default the recipe's)."""
+def shape_text(shape):
+    """A grid shape as the names and reports write it: 32x32x16."""
+    return "x".join(map(str, shape))
+
+
+def grid_spec(recipe, grid, shape):
+    """The GridSpec a run of `grid` (bo / so / ptc / gt) at `shape` reads."""
     from recon.grids import GridSpec
     g = recipe.grids
-    kind, source = ("bo", "gt") if grid == "gt" else (grid, backend or recipe.backend)
-    return GridSpec(kind, g.box, tuple(shape or g.shape), g.keyframes, source)
-
-
-def grid_name(recipe, grid, backend=None, shape=None):
-    """The grid spec name a run of `grid` reads."""
-    return grid_spec(recipe, grid, backend, shape).name
+    kind, source = ("bo", "gt") if grid == "gt" else (grid, recipe.backend)
+    return GridSpec(kind, g.box, tuple(shape), g.keyframes, source)
 
 
 def grid_specs(recipe):
@@ -136,7 +136,7 @@ def grid_specs(recipe):
     order = GRID_KINDS + ("gt",)
     wanted = sorted({(x.grid, shape_of(recipe, x)) for x in recipe.runs},
                     key=lambda k: (order.index(k[0]), k[1] != tuple(recipe.grids.shape), k[1]))
-    return [grid_spec(recipe, kind, shape=shape) for kind, shape in wanted]
+    return [grid_spec(recipe, kind, shape) for kind, shape in wanted]
 
 
 def run_dir(out, run, seed):
@@ -157,7 +157,7 @@ def train_config(recipe, run, seed, out):
     cfg = _config.from_dict(TrainConfig, _config.merged(_config.merged(preset, recipe.train), {
         **run.train, "seed": seed, "threads": recipe.threads, "modality": run.modality,
         "fusion": run.fusion, "dim_f": run.dim_f}), f"{recipe.name}: run {run.name}")
-    cfg.data.grid = grid_name(recipe, run.grid, shape=shape_of(recipe, run))
+    cfg.data.grid = grid_spec(recipe, run.grid, shape_of(recipe, run)).name
     if run.branches_from:
         src = next(r for r in recipe.runs if r.name == run.branches_from)
         cfg.branches_from = str(run_dir(out, src, seed))
@@ -281,7 +281,7 @@ def main(recipe, out, log=None, overrides=None):
            for s in specs for t in traversals]
     # named as before for the recipe's own shape (times.json keeps the step names)
     labels = [("gt" if s.source == "gt" else s.kind) + ("" if s.shape == tuple(r.grids.shape) else
-                                                         " " + "x".join(map(str, s.shape))) for s in specs]
+                                                         " " + shape_text(s.shape)) for s in specs]
     step(3, f"voxelize ({', '.join(labels)})", lambda: voxelize_all(
         vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
         log=log, ray=r.ray or None))

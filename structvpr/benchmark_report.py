@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from structvpr.benchmark import shape_text
 from structvpr.files import write_text
 
 # Table III's columns, then the upper bound; rows not listed (other runs) follow
@@ -31,7 +32,7 @@ def method_key(name, result, runs):
     if stage == "appearance":
         return "appearance" if run == runs[0].name else f"{run} appearance"
     r = next((r for r in runs if r.name == run), None)
-    own_shape = f"-{'x'.join(map(str, r.grid_shape))}" if r is not None and r.grid_shape else ""
+    own_shape = f"-{shape_text(r.grid_shape)}" if r is not None and r.grid_shape else ""
     return f"structure-{r.grid if r is not None else 'bo'}{own_shape}"
 
 
@@ -214,10 +215,9 @@ def write(recipe, out, log=print):
     md = [f"# Benchmark `{recipe.name}`\n",
           f"World `{recipe.data.world}`, {len(recon) or len(first['traversals'])} traversals at "
           f"{recipe.data.spacing:g} m, {recipe.data.resolution[0]}x{recipe.data.resolution[1]}, "
-          f"reconstruction {recipe.backend}, grids {recipe.grids.shape[0]}x{recipe.grids.shape[1]}x"
-          f"{recipe.grids.shape[2]} over {recipe.grids.box[0]:g}x{recipe.grids.box[1]:g}x"
-          f"{recipe.grids.box[2]:g} m" + "".join(f" ({x.name}: {'x'.join(map(str, x.grid_shape))})"
-                                                  for x in recipe.runs if x.grid_shape) +
+          f"reconstruction {recipe.backend}, grids {shape_text(recipe.grids.shape)} over "
+          f"{recipe.grids.box[0]:g}x{recipe.grids.box[1]:g}x{recipe.grids.box[2]:g} m"
+          + "".join(f" ({x.name}: {shape_text(x.grid_shape)})" for x in recipe.runs if x.grid_shape) +
           f"; training preset `{recipe.train_preset}`; seeds "
           f"{', '.join(map(str, recipe.seeds))}. Test part: "
           + ", ".join(f"{first['frames'][n]}" for n in first["traversals"]) + " frames a traversal, "
