@@ -65,18 +65,34 @@ def _check(kind, value, where):
 
 def load(cls, path=None, overrides=None):
     """Defaults of `cls`, updated from the TOML file at `path` (if any), then from `overrides`
-    (a dict, e.g. from command-line flags, merged table by table; None values are skipped)."""
-    data = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    (a dict, e.g. from command-line flags, merged table by table; None values are skipped).
+    A file's `extends = "other.toml"` (a path beside it) puts that file's keys under its own,
+    table by table; lists, [[arrays]] of tables included, it replaces whole."""
+    data = read(Path(path)) if path is not None else {}
     data = merged(data, {k: v for k, v in (overrides or {}).items() if v is not None})
     return from_dict(cls, data, str(path) if path else cls.__name__)
+
+
+def read(path, _seen=()):
+    """The tables of the TOML file at `path`, with what it `extends` under them."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends: expected a file name, got {base!r}")
+    seen = _seen + (path.resolve(),)
+    base = path.parent / base
+    if base.resolve() in seen:
+        raise ConfigError(f"{path}: extends {base.name}, which extends it again")
+    if not base.is_file():
+        raise ConfigError(f"{path}: extends {base}, which does not exist")
+    return merged(read(base, seen), data)
 
 
 def merged(base, over):

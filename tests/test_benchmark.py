@@ -99,6 +99,26 @@ def test_recipe_errors_name_the_problem(tmp_path):
     assert cli(["benchmark", "no-such-recipe", "--out", str(tmp_path / "o")]) == 2
 
 
+def test_a_recipe_extends_another_table_by_table(tmp_path):
+    (tmp_path / "base.toml").write_text(
+        'name = "base"\nseeds = [0, 1]\n[train]\nval_every = 40\nappearance = {iterations = 280, lr = 3e-4}\n'
+        '[data]\ndistance = 600.0\n[[runs]]\nname = "concat"\n[[runs]]\nname = "mlp"\nfusion = "mlp"\n')
+    study = tmp_path / "study.toml"
+    study.write_text('extends = "base.toml"\nname = "study"\n[train]\nappearance = {iterations = 40}\n'
+                     '[[runs]]\nname = "x3"\n')
+    r = benchmark.load_recipe(study)
+    assert (r.name, r.seeds, r.data.distance) == ("study", [0, 1], 600.0)
+    # a table merges key by key, inline tables too; a list (the runs) is replaced whole
+    assert r.train == {"val_every": 40, "appearance": {"iterations": 40, "lr": 3e-4}}
+    assert [x.name for x in r.runs] == ["x3"]
+    (tmp_path / "base.toml").write_text('extends = "study.toml"\n')
+    with pytest.raises(ConfigError, match="base.toml: extends study.toml, which extends it again"):
+        benchmark.load_recipe(study)
+    study.write_text('extends = "gone.toml"\n')
+    with pytest.raises(ConfigError, match="study.toml: extends .*gone.toml, which does not exist"):
+        benchmark.load_recipe(study)
+
+
 def test_a_finding_holds_only_beyond_the_spread():
     assert compare([0.90, 0.91, 0.92], [0.80, 0.81, 0.80]) == "holds"
     assert compare([0.80, 0.81, 0.80], [0.90, 0.91, 0.92]) == "does not hold"
@@ -116,7 +136,7 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")
     assert benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base        # it shares cpu's concat runs
-    for study in ("cpu-budget", "cpu-images", "cpu-grids"):     # the studies on cpu's data
+    for study in ("cpu-budget", "cpu-images", "cpu-grids"):     # the studies extend cpu: on its data
         s = benchmark.load_recipe(study)
         assert (cpu.data, cpu.split, cpu.grids, cpu.train) == (s.data, s.split, s.grids, s.train), study
     images = benchmark.load_recipe("cpu-images")
