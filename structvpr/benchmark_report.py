@@ -19,6 +19,12 @@ COLUMNS = ["concat", "weighted", "linear", "mlp", "appearance", "structure-bo", 
 SINGLE_IMAGE_BASELINES = ["NetVLAD", "DenseVLAD"]
 
 
+def own_shapes(recipe):
+    """The runs on grids of their own shape, for the report's header: " (concat-32: 32x32x16, ...)"."""
+    own = [f"{x.name}: {shape_text(x.grid_shape)}" for x in recipe.runs if x.grid_shape]
+    return f" ({', '.join(own)})" if own else ""
+
+
 def method_key(name, result, runs):
     """The row of a metrics.json method across seeds: the recipe's run name, its branch stages
     as appearance / structure-<grid>[-<its own grid shape>], a baseline by its name."""
@@ -217,8 +223,7 @@ def write(recipe, out, log=print):
           f"{recipe.data.spacing:g} m, {recipe.data.resolution[0]}x{recipe.data.resolution[1]}, "
           f"reconstruction {recipe.backend}, grids {shape_text(recipe.grids.shape)} over "
           f"{recipe.grids.box[0]:g}x{recipe.grids.box[1]:g}x{recipe.grids.box[2]:g} m"
-          + "".join(f" ({x.name}: {shape_text(x.grid_shape)})" for x in recipe.runs if x.grid_shape) +
-          f"; training preset `{recipe.train_preset}`; seeds "
+          + own_shapes(recipe) + f"; training preset `{recipe.train_preset}`; seeds "
           f"{', '.join(map(str, recipe.seeds))}. Test part: "
           + ", ".join(f"{first['frames'][n]}" for n in first["traversals"]) + " frames a traversal, "
           f"{len(pairs)} pairs. Figures are mean ± spread (sample standard deviation) over the seeds; "

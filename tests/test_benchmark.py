@@ -144,8 +144,10 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
 
 
 def test_a_run_on_its_own_grid_shape_reads_its_own_grids_and_trains_its_structure_stage(tmp_path):
-    from structvpr.benchmark_report import method_key
+    from structvpr.benchmark_report import method_key, own_shapes
     r = benchmark.load_recipe("cpu-grids")
+    assert own_shapes(r) == " (concat-24: 24x24x12, concat-32: 32x32x16, concat-gt-32: 32x32x16)"
+    assert own_shapes(benchmark.load_recipe("cpu")) == ""
     runs = {x.name: x for x in r.runs}
     cfg = {n: benchmark.train_config(r, x, 0, tmp_path) for n, x in runs.items()}
     assert cfg["concat"].data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"      # the recipe's [grids]
