@@ -6,9 +6,9 @@
 Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each traversal of a dataset
 (a benchmark's DIR/data, say), starting at the traversal's pose at FIRST, once with the default
 StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
-reconstruction report), step-length error (the estimated minus the true forward motion between
-consecutive frames, summed, as % of the distance: errors in variables show up here as a negative
-number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, frames
+reconstruction report) and over 100 m (where the heading's error shows), step-length error (the
+estimated minus the true forward motion between consecutive frames, summed, as % of the
+distance: errors in variables show up here as a negative number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, frames
 left without a pose (untracked: drift and ATE are over the others only), and frames/s (one BLAS
 thread, as in the pipeline's workers). With --gt-depth every run is repeated with
 the keyframes' depths taken from the simulator (where stereo found one), which leaves the
@@ -68,6 +68,7 @@ def run(t, first, last, config, gt_depth=False):
     valid[:first] = False
     ref = t.poses[:last]
     traj = trajectory_errors(rec.poses, ref, valid)
+    long = trajectory_errors(rec.poses, ref, valid, drift_distance=100.0)["relative_drift"]
     along, distance = 0.0, 0.0
     for i in range(first + 1, last):
         if valid[i] and valid[i - 1]:
@@ -78,7 +79,7 @@ def run(t, first, last, config, gt_depth=False):
             distance += step
     lost = len({e["frame"] for e in vo.events if e["event"] == "tracking lost"})
     untracked = int(np.count_nonzero(~valid[first:last]))
-    return (traj["relative_drift"], along / max(distance, 1e-9), traj["ate_aligned_m"], lost, untracked,
+    return (traj["relative_drift"], long, along / max(distance, 1e-9), traj["ate_aligned_m"], lost, untracked,
             (last - first) / seconds)
 
 
@@ -98,15 +99,17 @@ def main(argv=None):
     if args.gt_depth:
         variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
-    print("| traversal | condition | variant | drift over 10 m [%] | step-length error [%] | ATE aligned [m] | lost "
-          "| untracked | frames/s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| traversal | condition | variant | drift over 10 m [%] | over 100 m [%] | step-length error [%] "
+          "| ATE aligned [m] | lost | untracked | frames/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for folder in folders:
         t = Traversal.open(folder)
         condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
         for label, kw, gt_depth in variants:
-            drift, along, ate, lost, untracked, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth)
-            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {100 * along:+.2f} | {ate:.2f} | "
+            drift, long, along, ate, lost, untracked, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw),
+                                                                gt_depth)
+            long = "-" if long is None else f"{100 * long:.2f}"
+            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | {ate:.2f} | "
                   f"{lost} | {untracked} | {fps:.1f} |", flush=True)
 
 

@@ -1,8 +1,8 @@
 """`stereo-dso`: semi-dense stereo visual odometry in the spirit of stereo DSO (Engel et al.; Wang
 et al.), in numpy/OpenCV.
 
-- Images: in frames with rain streaks (thin vertical lines, new in every frame) a horizontal
-  median removes them before anything else sees the images.
+- Images: in frames with rain streaks (thin bright vertical lines, new in every frame) a
+  horizontal grey opening removes them before anything else sees the images.
 - Keyframes: pixels selected on image gradients (edges included), depth from the stereo pair
   (SGBM + sub-pixel refinement; points whose left and right patches correlate poorly are
   dropped), then refined by temporal stereo against the frames tracked while the keyframe is in
@@ -103,12 +103,15 @@ class StereoDSOConfig:
     contrast_sigma: float = 2.0
     contrast_floor: float = 4.0
     contrast_scale: float = 32.0
-    # rain streaks (one or two pixels wide, vertical, different in every frame) are removed by a
-    # horizontal median of this many pixels before anything else sees the images (1: never), in
-    # frames where more than `streak_fraction` of the left image's pixels lie on such lines (more
-    # than 8 grey levels off the median, three pixels in a column): 0.023-0.04 in rain, under
-    # 0.009 in sun, snow, dusk and night, where the median would only blur thin details
-    streak_median: int = 3
+    # rain streaks (bright, one or two pixels wide, vertical, different in every frame) are removed
+    # by a horizontal grey opening (minimum, then maximum) of this many pixels before anything else
+    # sees the images (1: never), in frames where more than `streak_fraction` of the left image's
+    # pixels lie on thin lines (more than 8 grey levels off the horizontal median of this width,
+    # three pixels in a column): 0.023-0.046 in rain, at most 0.012 in sun and at night, 0.015 in
+    # snow (13 of 600 frames over). The opening keeps dark thin lines; a median, which takes both,
+    # left night in rain drifting 2.56 and 2.70 % on two drives (the opening: 2.28 and 2.43) and
+    # rain 1.06 and 0.94 % (0.89, 0.92; BENCHMARKS.md)
+    streak_width: int = 3
     streak_fraction: float = 0.012
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
@@ -164,6 +167,14 @@ def horizontal_median(img, width):
         a, b, c = shifted
         return np.maximum(np.minimum(a, b), np.minimum(np.maximum(a, b), c))
     return np.median(np.stack(shifted), axis=0).astype(img.dtype)
+
+
+def horizontal_opening(img, width):
+    """Grey opening by `width` horizontally adjacent pixels: bright features narrower than that
+    (rain streaks) take their surroundings' level; dark ones and wider ones are kept."""
+    if width <= 1:
+        return img
+    return cv2.morphologyEx(img, cv2.MORPH_OPEN, np.ones((1, width), np.uint8))
 
 
 def streak_fraction(img, width, level=8.0):
@@ -377,18 +388,18 @@ class StereoDSO:
         self.events = []           # tracking losses, re-initialisations, unusable frames
         self.affine = (1.0, 0.0)
         self.last_valid = None
-        self._streaks = (None, False)  # (frame, whether its images get the streak median)
+        self._streaks = (None, False)  # (frame, whether its images get the streak opening)
 
     # -- public ----------------------------------------------------------------------------------
     def _grey(self, i, camera="left", demosaic="bilinear"):
         """Grey image of frame i, rain streaks removed where the left image has them."""
         img = grey(self.t.image(i, camera, demosaic))
-        if self.cfg.streak_median <= 1:
+        if self.cfg.streak_width <= 1:
             return img
         if self._streaks[0] != i:
             left = img if (camera, demosaic) == ("left", "bilinear") else grey(self.t.image(i, "left"))
-            self._streaks = (i, streak_fraction(left, self.cfg.streak_median) > self.cfg.streak_fraction)
-        return horizontal_median(img, self.cfg.streak_median) if self._streaks[1] else img
+            self._streaks = (i, streak_fraction(left, self.cfg.streak_width) > self.cfg.streak_fraction)
+        return horizontal_opening(img, self.cfg.streak_width) if self._streaks[1] else img
 
     def process(self, i):
         left = self._grey(i)
