@@ -17,7 +17,8 @@ from recon.cloud import Reconstruction
 from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
-from recon.stereo_dso import StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, tracking_pyramid
+from recon.stereo_dso import (StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, horizontal_median,
+                              horizontal_opening, streak_fraction, tracking_pyramid)
 from recon.window_ba import adjust_window
 from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
@@ -258,6 +259,32 @@ def test_voxelize_command_line_options(summer, capsys):
     assert out.endswith("so_b30x30x10_s48x48x16_n3_stereo-dso.npz")
     g = load_grids(path, "so_b30x30x10_s48x48x16_n3_stereo-dso")
     assert g.dense([20]).shape == (1, 48, 48, 16) and not (path / "grids" / (g.spec.name + ".png")).exists()
+
+
+def test_rain_streaks_are_opened_away_and_dark_lines_and_edges_kept():
+    # a street-like image: a gradient, a bright block (edges of every direction), a dark pole one
+    # pixel wide, and rain: bright dotted vertical streaks one and two pixels wide
+    clean = np.tile(np.linspace(20, 60, 160, dtype=np.float32), (120, 1))
+    clean[30:70, 40:90] = 150.0
+    clean[10:110, 120] = 5.0
+    rng = np.random.default_rng(0)
+    rainy = clean.copy()
+    for x, y, width in zip(rng.integers(2, 156, 60), rng.integers(0, 100, 60), rng.integers(1, 3, 60)):
+        rainy[y:y + 15:2, x:x + width] += 90.0          # dotted, as the demosaic leaves them
+        rainy[y + 1:y + 15:2, x:x + width] += 70.0
+    rainy = np.minimum(rainy, 255.0)
+    assert streak_fraction(rainy, 3) > StereoDSOConfig().streak_fraction > streak_fraction(clean, 3)  # the pole
+    opened = horizontal_opening(rainy, 3)
+    assert streak_fraction(opened, 3) < streak_fraction(clean, 3) + 0.001
+    # where the streaks were it is as if it had not rained (but beside the block's edges)
+    away = np.ones_like(clean, bool)
+    away[27:73, 37:93] = False
+    assert np.median(np.abs(opened - clean)[away & (rainy != clean)]) < 1.0
+    # the dark pole and the block are kept whole; the median took the pole too
+    assert np.array_equal(opened[10:110, 120], clean[10:110, 120])
+    assert not np.array_equal(horizontal_median(rainy, 3)[10:110, 120], clean[10:110, 120])
+    assert np.array_equal(horizontal_opening(clean, 3)[30:70, 40:90], clean[30:70, 40:90])
+    assert horizontal_opening(rainy, 1) is rainy
 
 
 def test_pyramid_levels_share_index_coordinates():
