@@ -8,11 +8,11 @@ Runs stereo-dso in memory (nothing is written) on frames FIRST:LAST of each trav
 StereoDSOConfig and once per --variant. Per traversal and variant: drift over 10 m (as in the
 reconstruction report) and over 100 m (where the heading's error shows), step-length error (the
 estimated minus the true forward motion between consecutive frames, summed, as % of the
-distance: errors in variables show up here as a negative number), the SE(3)-aligned ATE (heading drift shows here), frames with a tracking loss, frames
-left without a pose (untracked: drift and ATE are over the others only), and frames/s (one BLAS
-thread, as in the pipeline's workers). With --gt-depth every run is repeated with
-the keyframes' depths taken from the simulator (where stereo found one), which leaves the
-alignment's own errors.
+distance: errors in variables show up here as a negative number), the SE(3)-aligned ATE (heading
+drift shows here), frames with a tracking loss, frames left without a pose (untracked: drift and
+ATE are over the others only), and frames/s (one BLAS thread, as in the pipeline's workers).
+With --gt-depth every run is repeated with the keyframes' depths taken from the simulator (where
+stereo found one), which leaves the alignment's own errors.
 """
 import argparse
 import dataclasses
@@ -109,8 +109,8 @@ def main(argv=None):
             drift, long, along, ate, lost, untracked, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw),
                                                                 gt_depth)
             long = "-" if long is None else f"{100 * long:.2f}"
-            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | {ate:.2f} | "
-                  f"{lost} | {untracked} | {fps:.1f} |", flush=True)
+            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | "
+                  f"{ate:.2f} | {lost} | {untracked} | {fps:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
