@@ -114,6 +114,9 @@ def test_a_recipe_extends_another_table_by_table(tmp_path):
     (tmp_path / "base.toml").write_text('extends = "study.toml"\n')
     with pytest.raises(ConfigError, match="base.toml: extends study.toml, which extends it again"):
         benchmark.load_recipe(study)
+    study.write_text('extends = ["base.toml"]\n')
+    with pytest.raises(ConfigError, match=r"study.toml: extends: expected a file name, got \['base.toml'\]"):
+        benchmark.load_recipe(study)
     study.write_text('extends = "gone.toml"\n')
     with pytest.raises(ConfigError, match="study.toml: extends .*gone.toml, which does not exist"):
         benchmark.load_recipe(study)
