@@ -56,6 +56,7 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     kf.xy, kf.depth = kf.xy[keep], 1.0 / rho[keep]
     kf.sigma = config.photometric_sigma * fb / np.sqrt(H[keep])  # the posterior's, in disparity pixels
     kf.refs = [r[keep] for r in kf.refs]
+    kf.gain = kf.gain[keep]
 
 
 def _with_gradients(img):

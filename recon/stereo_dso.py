@@ -64,7 +64,9 @@ class StereoDSOConfig:
     keyframe_visible: float = 0.5   # or fewer than this fraction of window points in view
     min_points: int = 100           # below this a keyframe cannot be made / tracking is lost
     max_points: int = 3000          # tracking points drawn from the window
-    max_depth: float = 40.0         # metres; farther stereo points are dropped
+    # metres; farther stereo points are dropped. Points 40-80 m away fix the heading: at night in
+    # rain they halve the drift over 100 m (BENCHMARKS.md); the grids' box ends nearer than that
+    max_depth: float = 80.0
     min_depth: float = 2.0          # metres; sets the stereo disparity range (and its cost)
     huber: float = 8.0              # grey levels (of the contrast-normalised images when contrast_sigma > 0)
     affine_prior: float = 100.0     # pull of (a, b) to the previous frame's, relative to the data
@@ -79,7 +81,9 @@ class StereoDSOConfig:
     check_fraction: float = 0.2
     check_angle: float = 1.5        # ... or its rotation by more than this many degrees (a gyro's check)
     cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
-    gradient_threshold: float = 7.0  # grey levels above the block median gradient
+    # grey levels above the block median gradient (DSO: 7); 5 takes more points in dark images,
+    # where few pass 7, for about a tenth of the frame rate
+    gradient_threshold: float = 5.0
     # Levenberg-Marquardt iterations of the joint adjustment of the window's keyframe poses and
     # depths after each new keyframe (recon.window_ba; 0: none): on 400 m drives it cuts the ATE
     # by a third to a half by day and at night, and costs 10-30 % of the frame rate
@@ -87,7 +91,7 @@ class StereoDSOConfig:
     window_levels: int = 1          # ... on this many of the finest pyramid levels, coarse to fine
     window_points: int = 1500       # ... with at most this many of the window's points
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
-    refine_frames: int = 5          # ... once this many later frames are tracked (or on retiring)
+    refine_frames: int = 8          # ... once this many later frames are tracked (or on retiring)
     # each stereo point's disparity accuracy (the depth prior of tracking and refinement):
     # photometric_sigma over the root of its patch's squared x gradients, and this many pixels
     # added in quadrature for what image noise does not explain
@@ -138,6 +142,9 @@ class Keyframe:
     levels: list = None     # per finest tracking-pyramid level the window adjustment reads (H, W, 3):
     #                         the level, its x and y gradients
     affine: tuple = (1.0, 0.0)  # its brightness (a, b) as tracking estimated it
+    # per point: the contrast normalisation's gain there (tracking_gain), which the depth priors
+    # of tracking and of the window adjustment carry into the normalised images' grey levels
+    gain: np.ndarray = None
 
     @property
     def world(self):
@@ -184,12 +191,28 @@ def streak_fraction(img, width, level=8.0):
     return float(np.count_nonzero(off[1:-1] & off[:-2] & off[2:])) / off.size
 
 
+def _contrast(img, sigma, floor, scale):
+    """I - G*I and the gain scale / (sqrt(G*(I - G*I)^2) + floor) of local contrast normalisation."""
+    d = img - cv2.GaussianBlur(img, (0, 0), sigma)
+    return d, scale / (np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma)) + floor)
+
+
 def normalise_contrast(img, sigma, floor, scale):
     """Local contrast normalisation: scale * (I - G*I) / (sqrt(G*(I - G*I)^2) + floor) + 128."""
-    mu = cv2.GaussianBlur(img, (0, 0), sigma)
-    d = img - mu
-    sd = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma))
-    return (d * (scale / (sd + floor)) + 128.0).astype(np.float32)
+    d, gain = _contrast(img, sigma, floor, scale)
+    return (d * gain + 128.0).astype(np.float32)
+
+
+def tracking_gain(image, xy, config):
+    """How much the tracking images' grey levels (tracking_pyramid, finest level) magnify image
+    noise at full-resolution pixels xy: 1 without contrast normalisation. A depth prior weighed
+    against photometric noise of photometric_sigma raw grey levels is weighed against
+    gain x that in the normalised images, so its weight there is gain^2 times (dark pixels: 5-6)."""
+    if config.contrast_sigma <= 0:
+        return np.ones(len(xy))
+    gain = _contrast(image, config.contrast_sigma, config.contrast_floor, config.contrast_scale)[1]
+    xi = xy.astype(np.intp)
+    return gain[xi[:, 1], xi[:, 0]].astype(np.float64)
 
 
 def tracking_pyramid(image, config):
@@ -459,7 +482,8 @@ class StereoDSO:
             self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
                                            st["window_sigma"][off[j]:off[j + 1]], left, _references(pyr, xy),
                                            index_intrinsics(self.K), levels=self._window_levels(pyr),
-                                           affine=tuple(float(v) for v in st["window_affine"][j])))
+                                           affine=tuple(float(v) for v in st["window_affine"][j]),
+                                           gain=tracking_gain(left, xy, self.cfg)))
         for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
                                           st["window_refined"]):
             kf.followers = [(j, self._grey(j), invert_se3(self.poses[j])) for j in followers]
@@ -511,7 +535,7 @@ class StereoDSO:
             return None
         xy, z = xy[ok], z[ok]
         return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),
-                        levels=self._window_levels(pyr))
+                        levels=self._window_levels(pyr), gain=tracking_gain(left, xy, self.cfg))
 
     def _window_levels(self, pyr):
         """The pyramid levels the window adjustment reads, with their gradients (none when off)."""
@@ -533,7 +557,7 @@ class StereoDSO:
         rho = np.concatenate([1.0 / kf.depth for kf in self.keyframes])
         fb = self.K[0, 0] * self.baseline
         prior = inverse_depth_prior(np.concatenate([kf.sigma for kf in self.keyframes]), fb,
-                                    self.cfg.photometric_sigma)
+                                    self.cfg.photometric_sigma) * np.concatenate([kf.gain for kf in self.keyframes]) ** 2
         if not self.cfg.joint_depth:
             prior = np.full(len(prior), 1e30)  # too stiff for any step to move them
         refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]

@@ -38,7 +38,8 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
     rays = np.concatenate([backproject(kf.K, kf.xy[p], np.ones(len(p))) for kf, p in zip(keyframes, picks)])
     rho_prior = np.concatenate([1.0 / kf.depth[p] for kf, p in zip(keyframes, picks)])
     w_prior = inverse_depth_prior(np.concatenate([kf.sigma[p] for kf, p in zip(keyframes, picks)]), fb,
-                                  config.photometric_sigma)
+                                  config.photometric_sigma) \
+        * np.concatenate([kf.gain[p] for kf, p in zip(keyframes, picks)]) ** 2  # in the levels' grey levels
     # every point in every keyframe of the window but its own
     point = np.repeat(np.arange(P), n - 1)
     target = (host[point] + 1 + np.tile(np.arange(n - 1), P)) % n

@@ -2,6 +2,7 @@
 bad input (too few frames, a missing image, black frames, an absent or crashing DSO binary);
 resuming; voxelizing the result and the ground-truth structure; stereo-dso's tracker on its own
 (pyramid coordinates, the step it estimates from points with noisy depths)."""
+import dataclasses
 import shutil
 import sys
 import textwrap
@@ -18,7 +19,7 @@ from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
 from recon.stereo_dso import (StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, horizontal_median,
-                              horizontal_opening, streak_fraction, tracking_pyramid)
+                              horizontal_opening, streak_fraction, tracking_gain, tracking_pyramid)
 from recon.window_ba import adjust_window
 from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
@@ -285,6 +286,24 @@ def test_rain_streaks_are_opened_away_and_dark_lines_and_edges_kept():
     assert not np.array_equal(horizontal_median(rainy, 3)[10:110, 120], clean[10:110, 120])
     assert np.array_equal(horizontal_opening(clean, 3)[30:70, 40:90], clean[30:70, 40:90])
     assert horizontal_opening(rainy, 1) is rainy
+
+
+def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels():
+    # the same texture bright and contrasty on the left, dark and faint on the right: the contrast
+    # normalisation lifts the dark half (and its noise) by the gain the depth priors are scaled by
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.normal(0, 1, (60, 160)).astype(np.float32), (0, 0), 1.0)
+    img = np.hstack([120 + 40 * texture[:, :80], 10 + 3 * texture[:, 80:]]).astype(np.float32)
+    cfg = StereoDSOConfig()
+    xy = np.array([[30.0, 30.0], [130.0, 30.0]])
+    bright, dark = tracking_gain(img, xy, cfg)
+    assert dark > 2 * bright
+    # the gain is what the tracking image's deviation from its neighbourhood is over the raw one's
+    lifted = tracking_pyramid(img, cfg)[0] - 128.0
+    raw = img - cv2.GaussianBlur(img, (0, 0), cfg.contrast_sigma)
+    xi = xy.astype(int)
+    assert np.allclose(lifted[xi[:, 1], xi[:, 0]], raw[xi[:, 1], xi[:, 0]] * [bright, dark], rtol=1e-4)
+    assert np.array_equal(tracking_gain(img, xy, dataclasses.replace(cfg, contrast_sigma=0)), [1.0, 1.0])
 
 
 def test_pyramid_levels_share_index_coordinates():
