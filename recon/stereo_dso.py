@@ -64,8 +64,8 @@ class StereoDSOConfig:
     keyframe_visible: float = 0.5   # or fewer than this fraction of window points in view
     min_points: int = 100           # below this a keyframe cannot be made / tracking is lost
     max_points: int = 3000          # tracking points drawn from the window
-    # metres; farther stereo points are dropped. Points 40-80 m away fix the heading: at night in
-    # rain they halve the drift over 100 m (BENCHMARKS.md); the grids' box ends nearer than that
+    # metres; farther stereo points are dropped. Points 40-80 m away fix the heading (the drift
+    # over 100 m at night); the grids' box ends nearer than that
     max_depth: float = 80.0
     min_depth: float = 2.0          # metres; sets the stereo disparity range (and its cost)
     huber: float = 8.0              # grey levels (of the contrast-normalised images when contrast_sigma > 0)
@@ -112,9 +112,8 @@ class StereoDSOConfig:
     # sees the images (1: never), in frames where more than `streak_fraction` of the left image's
     # pixels lie on thin lines (more than 8 grey levels off the horizontal median of this width,
     # three pixels in a column): 0.023-0.046 in rain, at most 0.012 in sun and at night, 0.015 in
-    # snow (13 of 600 frames over). The opening keeps dark thin lines; a median, which takes both,
-    # left night in rain drifting 2.56 and 2.70 % on two drives (the opening: 2.28 and 2.43) and
-    # rain 1.06 and 0.94 % (0.89, 0.92; BENCHMARKS.md)
+    # snow (13 of 600 frames over). The opening keeps dark thin lines, which a median takes too
+    # (with the median night in rain drifted about 0.3 % more; BENCHMARKS.md)
     streak_width: int = 3
     streak_fraction: float = 0.012
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
@@ -207,7 +206,8 @@ def tracking_gain(image, xy, config):
     """How much the tracking images' grey levels (tracking_pyramid, finest level) magnify image
     noise at full-resolution pixels xy: 1 without contrast normalisation. A depth prior weighed
     against photometric noise of photometric_sigma raw grey levels is weighed against
-    gain x that in the normalised images, so its weight there is gain^2 times (dark pixels: 5-6)."""
+    gain x that in the normalised images, so its weight there is gain^2 times (at the selected
+    pixels the gain is about 1-3.4)."""
     if config.contrast_sigma <= 0:
         return np.ones(len(xy))
     gain = _contrast(image, config.contrast_sigma, config.contrast_floor, config.contrast_scale)[1]
