@@ -151,11 +151,28 @@ def findings(rows, dims, recon, names):
     if "concat" in rows:
         others = [k for k in ("appearance", "structure-bo") if k in rows] + baselines
         pairs = rows["concat"]["pairs"]
-        wins = [p for p in pairs if all(stat(pairs[p]["r1"])[0] >= (stat(rows[o]["pairs"].get(p, {"r1": []})["r1"])[0] or 0)
-                                        for o in others)]
+
+        def pair_r1(k, p):
+            return stat(rows[k]["pairs"].get(p, {"r1": []})["r1"])[0] or 0
+
+        # who beats it where, and against the single-image methods alone: what makes it lose
+        beaten_by = {}
+        for p in pairs:
+            best = max(others, key=lambda o: pair_r1(o, p))
+            if pair_r1(best, p) > pair_r1("concat", p):
+                beaten_by[best] = beaten_by.get(best, 0) + 1
+        wins = len(pairs) - sum(beaten_by.values())
+        single_image = [o for o in others if o in ("appearance", "structure-bo", *SINGLE_IMAGE_BASELINES)]
+        figures = f"best or tied on {wins} of {len(pairs)} pairs"
+        if beaten_by:
+            figures += "; the best on the others: " + ", ".join(
+                f"{o} {n}" for o, n in sorted(beaten_by.items(), key=lambda kv: (-kv[1], kv[0])))
+        if single_image:
+            figures += "; best of the single-image methods ({}) on {}".format(
+                ", ".join(single_image), sum(pair_r1("concat", p) >= max(pair_r1(o, p) for o in single_image)
+                                             for p in pairs))
         out.append(("the composite (concat) wins on every traversal pair (R@1, against the single modalities "
-                    "and the baselines)", "holds" if len(wins) == len(pairs) else "does not hold",
-                    f"best or tied on {len(wins)} of {len(pairs)} pairs"))
+                    "and the baselines)", "holds" if wins == len(pairs) else "does not hold", figures))
     lin, nv = dims.get("ours linear", {}), dims.get("NetVLAD PCA", {})
     common = sorted(set(lin) & set(nv))
     if len(common) > 1:

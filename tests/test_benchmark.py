@@ -233,6 +233,23 @@ def test_the_dimension_finding_needs_a_lead_that_grows():
     assert verdict(0.44, 0.6) == "does not hold"    # +10 % at 64, +20 % at 512: it shrinks
 
 
+def test_the_every_pair_finding_names_who_wins_where_the_composite_does_not():
+    from structvpr.benchmark_report import findings
+
+    def row(kind, *r1):
+        return {"kind": kind, "r1": [0.5], "ap": [0.5], "pairs": {f"p{i}": {"r1": [v]} for i, v in enumerate(r1)}}
+    rows = {"concat": row("ours", 0.9, 0.6, 0.5, 0.7), "appearance": row("ours", 0.8, 0.5, 0.6, 0.6),
+            "structure-bo": row("ours", 0.5, 0.4, 0.4, 0.4), "NetVLAD": row("baseline", 0.9, 0.5, 0.4, 0.8),
+            "Multi-Process Fusion": row("baseline", 0.7, 0.8, 0.4, 0.9)}
+    names = list(rows)
+    verdict, figures = next((v, f) for claim, v, f in findings(rows, {}, {}, names) if "every traversal pair" in claim)
+    assert verdict == "does not hold"
+    assert figures == ("best or tied on 1 of 4 pairs; the best on the others: Multi-Process Fusion 2, appearance 1; "
+                       "best of the single-image methods (appearance, structure-bo, NetVLAD) on 2")
+    rows["concat"] = row("ours", 0.9, 0.9, 0.9, 0.9)
+    assert next(v for claim, v, _ in findings(rows, {}, {}, names) if "every traversal pair" in claim) == "holds"
+
+
 def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_dataset, tmp_path):
     from structvpr.benchmark_report import write
     recipe = benchmark.BenchmarkRecipe(seeds=[0, 1])
