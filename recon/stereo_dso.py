@@ -204,10 +204,10 @@ def normalise_contrast(img, sigma, floor, scale):
 
 def tracking_gain(image, xy, config):
     """How much the tracking images' grey levels (tracking_pyramid, finest level) magnify image
-    noise at full-resolution pixels xy: 1 without contrast normalisation. A depth prior weighed
-    against photometric noise of photometric_sigma raw grey levels is weighed against
-    gain x that in the normalised images, so its weight there is gain^2 times (at the selected
-    pixels the gain is about 1-3.4)."""
+    noise at full-resolution pixels xy: 1 without contrast normalisation. The depth priors are
+    weighed against photometric_sigma raw grey levels of noise, which the normalised images
+    magnify by the gain, so a prior's weight there is gain^2 times its raw one (at the pixels
+    stereo-dso selects the gain is about 1-3.4)."""
     if config.contrast_sigma <= 0:
         return np.ones(len(xy))
     gain = _contrast(image, config.contrast_sigma, config.contrast_floor, config.contrast_scale)[1]

@@ -288,7 +288,7 @@ def test_rain_streaks_are_opened_away_and_dark_lines_and_edges_kept():
     assert horizontal_opening(rainy, 1) is rainy
 
 
-def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels():
+def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels(tiny_dataset):
     # the same texture bright and contrasty on the left, dark and faint on the right: the contrast
     # normalisation lifts the dark half (and its noise) by the gain the depth priors are scaled by
     rng = np.random.default_rng(1)
@@ -304,6 +304,23 @@ def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels():
     xi = xy.astype(int)
     assert np.allclose(lifted[xi[:, 1], xi[:, 0]], raw[xi[:, 1], xi[:, 0]] * [bright, dark], rtol=1e-4)
     assert np.array_equal(tracking_gain(img, xy, dataclasses.replace(cfg, contrast_sigma=0)), [1.0, 1.0])
+    # on a drive: every window point's tracking prior carries its gain squared, through the
+    # keyframes' depth refinement (which drops points) too
+    cfg = dataclasses.replace(cfg, refine_frames=2, max_points=10 ** 6)  # refined in the window, not thinned
+    vo = StereoDSO(Traversal.open(_by_condition(tiny_dataset, "summer-sun")), cfg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for i in range(6):
+            vo.process(i)
+    assert any(kf.refined for kf in vo.keyframes)
+    for kf in vo.keyframes:
+        assert np.array_equal(kf.gain, tracking_gain(kf.image, kf.xy, cfg))
+    prior = vo._window_points()[0][3]
+    raw = inverse_depth_prior(np.concatenate([kf.sigma for kf in vo.keyframes]), vo.K[0, 0] * vo.baseline,
+                              cfg.photometric_sigma)
+    gain = np.concatenate([kf.gain for kf in vo.keyframes])
+    assert len(prior) == len(raw) and np.allclose(prior, raw * gain ** 2)
+    assert gain.min() < 1 < gain.max()
 
 
 def test_pyramid_levels_share_index_coordinates():
