@@ -158,8 +158,8 @@ def findings(rows, dims, recon, names):
         # who beats it where, and against the single-image methods alone: what makes it lose
         beaten_by = {}
         for p in pairs:
-            best = max(others, key=lambda o: pair_r1(o, p))
-            if pair_r1(best, p) > pair_r1("concat", p):
+            best = max(others, key=lambda o: pair_r1(o, p), default=None)
+            if best is not None and pair_r1(best, p) > pair_r1("concat", p):
                 beaten_by[best] = beaten_by.get(best, 0) + 1
         wins = len(pairs) - sum(beaten_by.values())
         single_image = [o for o in others if o in ("appearance", "structure-bo", *SINGLE_IMAGE_BASELINES)]
