@@ -145,6 +145,11 @@ class Keyframe:
     # of tracking and of the window adjustment carry into the normalised images' grey levels
     gain: np.ndarray = None
 
+    def depth_prior(self, fb, photometric_sigma):
+        """Each point's inverse-depth prior weight in the tracking images' grey levels (tracking and
+        the window adjustment: recon.depth_refine.inverse_depth_prior times the gain squared)."""
+        return inverse_depth_prior(self.sigma, fb, photometric_sigma) * self.gain ** 2
+
     @property
     def world(self):
         return self.pose[:3, :3] @ backproject(self.K, self.xy, self.depth).T \
@@ -556,8 +561,7 @@ class StereoDSO:
                                for kf in self.keyframes])
         rho = np.concatenate([1.0 / kf.depth for kf in self.keyframes])
         fb = self.K[0, 0] * self.baseline
-        prior = inverse_depth_prior(np.concatenate([kf.sigma for kf in self.keyframes]), fb,
-                                    self.cfg.photometric_sigma) * np.concatenate([kf.gain for kf in self.keyframes]) ** 2
+        prior = np.concatenate([kf.depth_prior(fb, self.cfg.photometric_sigma) for kf in self.keyframes])
         if not self.cfg.joint_depth:
             prior = np.full(len(prior), 1e30)  # too stiff for any step to move them
         refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]

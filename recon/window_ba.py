@@ -11,7 +11,6 @@ import numpy as np
 
 from simworld.frames import exp_se3, invert_se3, make_rigid
 
-from .depth_refine import inverse_depth_prior
 from .pixels import backproject, sample
 
 
@@ -37,9 +36,7 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
     P = len(host)
     rays = np.concatenate([backproject(kf.K, kf.xy[p], np.ones(len(p))) for kf, p in zip(keyframes, picks)])
     rho_prior = np.concatenate([1.0 / kf.depth[p] for kf, p in zip(keyframes, picks)])
-    w_prior = inverse_depth_prior(np.concatenate([kf.sigma[p] for kf, p in zip(keyframes, picks)]), fb,
-                                  config.photometric_sigma) \
-        * np.concatenate([kf.gain[p] for kf, p in zip(keyframes, picks)]) ** 2  # in the levels' grey levels
+    w_prior = np.concatenate([kf.depth_prior(fb, config.photometric_sigma)[p] for kf, p in zip(keyframes, picks)])
     # every point in every keyframe of the window but its own
     point = np.repeat(np.arange(P), n - 1)
     target = (host[point] + 1 + np.tile(np.arange(n - 1), P)) % n

@@ -409,7 +409,7 @@ def _true_keyframes(t, vo, count):
         xi = kf.xy.astype(int)
         depth = t.depth(i)[xi[:, 1], xi[:, 0]].astype(np.float64)
         ok = depth > 0
-        kf.xy, kf.depth, kf.refs = kf.xy[ok], depth[ok], [r[ok] for r in kf.refs]
+        kf.xy, kf.depth, kf.refs, kf.gain = kf.xy[ok], depth[ok], [r[ok] for r in kf.refs], kf.gain[ok]
         kf.sigma = np.full(len(kf.xy), 0.05)
         kfs.append(kf)
     return kfs
