@@ -16,6 +16,9 @@ DIR/data/              the dataset (split.toml: the recipe's split)
 DIR/runs/<run>-s<seed> the training runs
 DIR/eval/seed-<seed>/  evaluate's report for the runs and baselines of one seed
 DIR/report/            report.md, results.json, dimension.png
+
+A recipe with several worlds (`[data] world_seeds`) runs all of it once per world, each in
+DIR/world-<seed>/ (its world.toml, data/, runs/, eval/); the report pools them.
 """
 import dataclasses
 import hashlib
@@ -28,6 +31,7 @@ from pathlib import Path
 from learning.config import SplitConfig
 from structvpr import config as _config
 from structvpr.errors import ConfigError, DataError
+from structvpr.files import write_json, write_text
 
 RECIPES = Path(__file__).resolve().parent.parent / "scenes" / "benchmarks"
 GRID_KINDS = ("bo", "so", "ptc")
@@ -41,6 +45,20 @@ class DataRecipe:
     spacing: float = 1.0                    # metres between frames
     distance: float | None = None           # metres driven (default: one lap of the route)
     resolution: tuple[int, int] = (320, 240)
+    # several worlds: the recipe's world under each of these seeds (buildings, trees, furniture),
+    # every stage once per world; [] : the world as its recipe has it, in DIR itself
+    world_seeds: list[int] = dataclasses.field(default_factory=list)
+    drive_seeds: list[int] = dataclasses.field(default_factory=list)    # one per world ([] : `seed`)
+
+
+@dataclasses.dataclass
+class World:
+    """One world of a benchmark: its folder (data/, runs/, eval/) and seeds; label "" for the
+    one world of a recipe without world_seeds (the folder is DIR)."""
+    label: str
+    root: Path
+    world_seed: int | None
+    drive_seed: int
 
 
 @dataclasses.dataclass
@@ -110,7 +128,36 @@ def load_recipe(recipe, overrides=None):
                               "listed before it")
     if not r.seeds:
         raise ConfigError(f"{recipe}: seeds is empty")
+    d = r.data
+    if d.drive_seeds and len(d.drive_seeds) != len(d.world_seeds):
+        raise ConfigError(f"{recipe}: data.drive_seeds {d.drive_seeds} must give one drive seed per world "
+                          f"seed {d.world_seeds}")
+    if len(set(d.world_seeds)) != len(d.world_seeds):
+        raise ConfigError(f"{recipe}: data.world_seeds {d.world_seeds} repeats a world")
     return r
+
+
+def worlds(recipe, out):
+    """The recipe's worlds, in order: one World a world seed, or the recipe's one world in DIR."""
+    d, out = recipe.data, Path(out)
+    if not d.world_seeds:
+        return [World("", out, None, d.seed)]
+    drives = d.drive_seeds or [d.seed] * len(d.world_seeds)
+    return [World(f"world {w}", out / f"world-{w}", w, s) for w, s in zip(d.world_seeds, drives)]
+
+
+def world_recipe(recipe, world):
+    """The world recipe a World is generated from: the named one, or a copy of it under the
+    World's seed written to its folder (generate reads recipes from files)."""
+    from simworld import recipe as world_recipes
+    if world.world_seed is None:
+        return recipe.data.world
+    w = world_recipes.load(recipe.data.world)
+    w.seed = world.world_seed
+    path = world.root / "world.toml"
+    world.root.mkdir(parents=True, exist_ok=True)
+    write_text(path, _config.dumps_toml(dataclasses.asdict(w)))
+    return str(path)
 
 
 def shape_of(recipe, run):
@@ -213,7 +260,6 @@ def _train_job(job):
     trains again from the start one whose grids or reused branches changed since (run/inputs.json;
     a run without that record is of an older benchmark and is trained again too)."""
     from learning import train_main
-    from structvpr.files import write_json
     cfg, data, run = job
     run = Path(run)
     inputs = _run_inputs(cfg, data)
@@ -236,17 +282,14 @@ def _log(msg):
 def main(recipe, out, log=None, overrides=None):
     """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md."""
     from eval import evaluate_main
-    from eval.protocol import load_config as load_eval_config
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
-    from structvpr.files import write_json, write_text
     from structvpr.parallel import cores, run_jobs
 
     r = recipe if isinstance(recipe, BenchmarkRecipe) else load_recipe(recipe, overrides)
     log = log or _log
     out = Path(out)
-    data = out / "data"
     workers = r.workers or cores()
     text = _config.dumps_toml(dataclasses.asdict(r))
     if (out / "recipe.toml").is_file() and _outcome(load_recipe(out / "recipe.toml")) != _outcome(r):
@@ -255,10 +298,13 @@ def main(recipe, out, log=None, overrides=None):
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "recipe.toml", text)
     times = _read_json(out / "times.json") or {}
-    total = 5 + len(r.seeds)
+    ws = worlds(r, out)
+    total = len(ws) * (1 + len(r.seeds)) + 4     # generate a world, 3 stages, evaluate a seed, the report
+    counter = iter(range(1, total + 1))
 
-    def step(k, name, fn):
-        log(f"benchmark {r.name}: [{k}/{total}] {name}")
+    def step(name, fn, world=None):
+        name = f"{world.label}: {name}" if world is not None and world.label else name
+        log(f"benchmark {r.name}: [{next(counter)}/{total}] {name}")
         t0 = time.perf_counter()
         result = fn()
         times[name] = times.get(name, 0.0) + time.perf_counter() - t0
@@ -266,57 +312,78 @@ def main(recipe, out, log=None, overrides=None):
         return result
 
     d = r.data
-    step(1, f"generate {len(d.conditions)} traversals of {d.world}", lambda: generate.main(generate.GenerateConfig(
-        world=d.world, conditions=list(d.conditions), out=str(data), spacing=d.spacing, distance=d.distance,
-        resolution=tuple(d.resolution), seed=d.seed, workers=workers, ray=r.ray)))
-    write_text(data / "split.toml", _config.dumps_toml({"split": dataclasses.asdict(r.split)}))
-    traversals = open_dataset(data)
-    names = [t.name for t in traversals]
-    step(2, f"reconstruct ({r.backend})", lambda: run_jobs(
+    for w in ws:
+        data = w.root / "data"
+        gen = generate.GenerateConfig(
+            world=world_recipe(r, w), conditions=list(d.conditions), out=str(data), spacing=d.spacing,
+            distance=d.distance, resolution=tuple(d.resolution), seed=w.drive_seed, workers=workers, ray=r.ray)
+        step(f"generate {len(d.conditions)} traversals of {d.world}", lambda: generate.main(gen), w)
+        write_text(data / "split.toml", _config.dumps_toml({"split": dataclasses.asdict(r.split)}))
+    traversals = [t for w in ws for t in open_dataset(w.root / "data")]
+    labels = [_world_label(w, t.name) for w in ws for t in open_dataset(w.root / "data")]
+    step(f"reconstruct ({r.backend})", lambda: run_jobs(
         reconstruct_main, [ReconstructConfig(traversal=str(t.path), backend=r.backend, quiet=True)
-                           for t in traversals], workers=workers, labels=names, log=log, ray=r.ray or None))
+                           for t in traversals], workers=workers, labels=labels, log=log, ray=r.ray or None))
     specs = grid_specs(r)
     vox = [VoxelizeConfig(traversal=str(t.path), kind=s.kind, source=s.source, box=s.box, shape=s.shape,
                           keyframes=s.keyframes, preview=False, quiet=True)
            for s in specs for t in traversals]
     # named as before for the recipe's own shape (times.json keeps the step names)
-    labels = [("gt" if s.source == "gt" else s.kind) + ("" if s.shape == tuple(r.grids.shape) else
-                                                         " " + shape_text(s.shape)) for s in specs]
-    step(3, f"voxelize ({', '.join(labels)})", lambda: voxelize_all(
-        vox, workers=workers, labels=[f"{c.kind}/{c.source} {Path(c.traversal).name}" for c in vox],
+    kinds = [("gt" if s.source == "gt" else s.kind) + ("" if s.shape == tuple(r.grids.shape) else
+                                                        " " + shape_text(s.shape)) for s in specs]
+    step(f"voxelize ({', '.join(kinds)})", lambda: voxelize_all(
+        vox, workers=workers, labels=[f"{c.kind}/{c.source} {lab}" for c, lab in zip(vox, labels * len(specs))],
         log=log, ray=r.ray or None))
 
     def train_all():
         for wave in waves(r.runs):
-            pairs = [(x, s) for s in r.seeds for x in wave]
-            configs = [train_config(r, x, s, out) for x, s in pairs]
+            cases = [(w, x, s) for w in ws for s in r.seeds for x in wave]
+            configs = [train_config(r, x, s, w.root) for w, x, s in cases]
             # longest first: the workers then finish a wave together instead of one of them
             # training the wave's last long run alone (the order does not change any result)
-            order = sorted(range(len(pairs)), key=lambda k: -_own_iterations(r, pairs[k][0], configs[k]))
-            jobs = [(configs[k], str(data), str(run_dir(out, *pairs[k]))) for k in order]
-            run_jobs(_train_job, jobs, workers=r.train_workers or workers, labels=[Path(j[2]).name for j in jobs],
+            order = sorted(range(len(cases)), key=lambda k: -_own_iterations(r, cases[k][1], configs[k]))
+            jobs = [(configs[k], str(cases[k][0].root / "data"), str(run_dir(cases[k][0].root, *cases[k][1:])))
+                    for k in order]
+            run_jobs(_train_job, jobs, workers=r.train_workers or workers,
+                     labels=[_world_label(cases[k][0], Path(j[2]).name) for k, j in zip(order, jobs)],
                      log=log, ray=r.ray or None)
-    step(4, f"train {len(r.runs)} runs x {len(r.seeds)} seeds", train_all)
+    step(f"train {len(r.runs)} runs x {len(r.seeds)} seeds" + (f" x {len(ws)} worlds" if len(ws) > 1 else ""),
+         train_all)
 
-    for k, seed in enumerate(r.seeds):
-        target = out / "eval" / f"seed-{seed}"
-        runs = [run_dir(out, x, seed) for x in r.runs]
-        inputs = {"models": {p.name: _digest([p / "model.pt"]) for p in runs}}
-        if (target / "metrics.json").is_file() and _read_json(target / "inputs.json") == inputs:
-            log(f"benchmark {r.name}: [{5 + k}/{total}] evaluate seed {seed}: done before ({target})")
-            continue
-        ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(p) for p in runs],
-                                                "data": str(data), "out": str(target), "workers": workers,
-                                                "ray": r.ray})
-        for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
-            setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
-        step(5 + k, f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log))
-        write_json(target / "inputs.json", inputs)
+    for w in ws:
+        for seed in r.seeds:
+            ecfg, inputs = eval_config(r, w, seed, workers)
+            target = Path(ecfg.out)
+            if (target / "metrics.json").is_file() and _read_json(target / "inputs.json") == inputs:
+                log(f"benchmark {r.name}: [{next(counter)}/{total}] {w.label + ': ' if w.label else ''}"
+                    f"evaluate seed {seed}: done before ({target})")
+                continue
+            step(f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log), w)
+            write_json(target / "inputs.json", inputs)
     from . import benchmark_report
-    report = step(total, "report", lambda: benchmark_report.write(r, out, log))
+    report = step("report", lambda: benchmark_report.write(r, out, log))
     log(f"benchmark {r.name}: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
     log(f"benchmark {r.name}: report {report}")
     return report
+
+
+def _world_label(world, name):
+    """A traversal's or run's name in the log: prefixed with its world where there are several."""
+    return f"{world.label}/{name}" if world.label else name
+
+
+def eval_config(r, w, seed, workers):
+    """evaluate's config for one world's runs of one seed, and what it evaluates (the models'
+    digests: an evaluation of the same models is not done again)."""
+    from eval.protocol import load_config as load_eval_config
+    runs = [run_dir(w.root, x, seed) for x in r.runs]
+    ecfg = load_eval_config(r.eval_preset or None, {**r.eval, "runs": [str(p) for p in runs],
+                                                    "data": str(w.root / "data"),
+                                                    "out": str(w.root / "eval" / f"seed-{seed}"),
+                                                    "workers": workers, "ray": r.ray})
+    for b in ("netvlad", "densevlad", "mpf"):      # the learned / fitted baselines: one per seed
+        setattr(ecfg, b, {**getattr(ecfg, b), "seed": seed})
+    return ecfg, {"models": {p.name: _digest([p / "model.pt"]) for p in runs}}
 
 
 def _outcome(recipe):

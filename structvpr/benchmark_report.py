@@ -43,13 +43,14 @@ def method_key(name, result, runs):
 
 
 def collect(recipe, out):
-    """{key: {"seeds": [...], "ap": [..], "r1": [..], "pairs": {(q, db): {"ap": [..], "r1": [..]}}}},
+    """{key: {"seeds": [...], "ap": [..], "r1": [..], "pairs": {(world, q, db): {"ap": [..], "r1": [..]}}}},
     the dimension study {curve: {dim: {"ap": [..], "r1": [..]}}} and the seeds' metrics."""
+    from structvpr.benchmark import worlds
     rows, dims, per_seed = {}, {}, {}
-    for seed in recipe.seeds:
-        path = Path(out) / "eval" / f"seed-{seed}" / "metrics.json"
+    for w, seed in [(w, s) for w in worlds(recipe, out) for s in recipe.seeds]:
+        path = w.root / "eval" / f"seed-{seed}" / "metrics.json"
         m = json.loads(path.read_text())
-        per_seed[seed] = m
+        per_seed[(w.label, seed)] = m
         for name, res in m["methods"].items():
             key = method_key(name, res, recipe.runs)
             row = rows.setdefault(key, {"seeds": [], "ap": [], "r1": [], "pairs": {}, "kind": res["kind"]})
@@ -60,7 +61,7 @@ def collect(recipe, out):
             row["r1"].append(res["mean"]["recall"]["1"])
             for p in res["pairs"]:
                 if p["status"] == "ok":
-                    cell = row["pairs"].setdefault((p["query"], p["database"]), {"ap": [], "r1": []})
+                    cell = row["pairs"].setdefault((w.label, p["query"], p["database"]), {"ap": [], "r1": []})
                     cell["ap"].append(p["ap"])
                     cell["r1"].append(p["recall"]["1"])
         for curve, pts in m.get("dim_study", {}).items():
@@ -222,7 +223,9 @@ def reconstruction_quality(data, backend):
 
 
 def _pair_label(pair, recon):
-    return " × ".join(recon.get(n, {}).get("condition", n) for n in pair)
+    world, *names = pair
+    text = " × ".join(recon.get((world, n), {}).get("condition", n) for n in names)
+    return f"{world}: {text}" if world else text
 
 
 def write(recipe, out, log=print):
@@ -230,10 +233,13 @@ def write(recipe, out, log=print):
     rep = out / "report"
     rep.mkdir(parents=True, exist_ok=True)
     rows, dims, per_seed = collect(recipe, out)
-    recon = reconstruction_quality(out / "data", recipe.backend)
+    from structvpr.benchmark import worlds
+    recon = {}
+    for w in worlds(recipe, out):
+        recon.update({(w.label, n): q for n, q in reconstruction_quality(w.root / "data", recipe.backend).items()})
     names = [c for c in COLUMNS if c in rows] + [k for k in rows if k not in COLUMNS]
-    first = per_seed[recipe.seeds[0]]
-    pairs = [tuple(p) for p in first["pairs"]]
+    first = next(iter(per_seed.values()))
+    pairs = list(dict.fromkeys((w, *p) for (w, _), m in per_seed.items() for p in m["pairs"]))
     times = json.loads((out / "times.json").read_text()) if (out / "times.json").is_file() else {}
     md = [f"# Benchmark `{recipe.name}`\n",
           f"World `{recipe.data.world}`, {len(recon) or len(first['traversals'])} traversals at "
@@ -274,7 +280,7 @@ def write(recipe, out, log=print):
     md.append("\n## Reconstruction quality per condition\n")
     md.append(_table(["traversal", "condition", "frames", "tracked without a loss [%]", "median error within 20 m [%]",
                       "drift over 10 m [%]", "ATE aligned [m]", "points/frame"],
-                     [[n, q["condition"], q["frames"], f"{100 * q['tracked_fraction']:.1f}",
+                     [[_world_name(*n), q["condition"], q["frames"], f"{100 * q['tracked_fraction']:.1f}",
                        _pct(q["error_20m"]), _pct(q["drift"]), _num(q["ate_aligned_m"]), _num0(q["points_per_frame"])]
                       for n, q in recon.items()]))
     if times:
@@ -284,14 +290,18 @@ def write(recipe, out, log=print):
     results = {"findings": [{"claim": c, "verdict": v, "figures": f} for c, v, f in found],
                "methods": {k: {"seeds": rows[k]["seeds"], "recall@1": stat(rows[k]["r1"]), "ap": stat(rows[k]["ap"]),
                                "pairs": {f"{q} {db}": {"recall@1": stat(v["r1"]), "ap": stat(v["ap"])}
-                                         for (q, db), v in rows[k]["pairs"].items()}} for k in names},
+                                         for (_, q, db), v in rows[k]["pairs"].items()}} for k in names},
                "dimension": {c: {str(d): {"ap": stat(v["ap"]), "recall@1": stat(v["r1"])} for d, v in pts.items()}
                              for c, pts in dims.items()},
-               "reconstruction": recon, "seconds": times}
+               "reconstruction": {_world_name(*n): q for n, q in recon.items()}, "seconds": times}
     write_text(rep / "results.json", json.dumps(results, indent=1) + "\n")
     write_text(rep / "report.md", "\n".join(md) + "\n")
     log(f"benchmark: wrote {rep / 'report.md'}")
     return rep / "report.md"
+
+
+def _world_name(world, name):
+    return f"{world}/{name}" if world else name
 
 
 def _pct(x):
