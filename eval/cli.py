@@ -44,8 +44,10 @@ def register(sub):
                         "ref/ images) or a dataset of traversals (with poses: NetVLAD trains on "
                         "them); default: the evaluated set's own reference images, unsupervised")
     p.add_argument("--sequence", choices=["auto", "yes", "no"],
-                   help="--images: are the query and reference sets sequences (SeqSLAM runs only "
-                        "then)? auto (default): from the ground truth")
+                   help="--images: are the query and reference sets sequences (SeqSLAM and "
+                        "Multi-Process Fusion run only then)? auto (default): the set's "
+                        "sequence.json, else the table of known VPR-Bench sets, else a test of "
+                        "the images' order")
     p.add_argument("--workers", type=int,
                    help="traversals whose descriptors are computed at once, each in its own process "
                         "(default 1; 0: one per core)")

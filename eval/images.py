@@ -8,9 +8,12 @@ Methods: the appearance descriptor of each run (an appearance run's model, the a
 of a composite run's model; images resized to the run's data.image_size, no hood crop; grey
 images repeated to three channels; L1 distances) and the image baselines: NetVLAD, DenseVLAD
 (fitted on `fit`: by default a sample of the set's own reference images, unsupervised, or the
-images of another VPR-Bench set or traversal dataset), SeqSLAM (only where the sets are
-sequences: `sequence`), Multi-Process Fusion. A baseline that cannot handle the images reports
-why in its row; the others still run.
+images of another VPR-Bench set or traversal dataset), and the sequence methods SeqSLAM and
+Multi-Process Fusion, only where the query and reference sets are sequences (sequence_decision:
+the `sequence` setting, else the set's sequence.json, else the table of known VPR-Bench sets,
+else a test of the images' order; never the ground truth alone, whose query i <-> reference i
+holds for unrelated places too). A baseline that cannot handle the images reports why in its
+row; the others still run.
 
 Metrics (VPR-Bench): Recall@N over the queries with a true match; AP = the area under the
 precision-recall curve of each query's best match (label: the match is true; score: its
@@ -21,6 +24,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from structvpr.config import from_dict
@@ -28,10 +32,16 @@ from structvpr.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
 from . import study as study_mod
+from .baselines.images import gray
 from .metrics import EvalError, NoTrueMatches, best_match_ap, best_match_pr, pairwise_distances, recall_at_n
-from .vprbench import open_image_set
+from .vprbench import SEQUENCE_FILE, known_set, open_image_set
 
 CACHE_BYTES = 2 * 1024 ** 3      # hold the decoded images in memory below this size
+# Content test: sequences where the median distance between consecutive images is below this
+# share of the median between random ones. Measured: drives 0.32-0.49 (Corridor, GardensPoint),
+# unrelated places 0.88 (ESSEX3IN1); Nordland's every 100th frame, 0.89, is too sparse to show
+# its order, and the table of known sets names it.
+ORDER_RATIO = 0.6
 
 
 class Images:
@@ -42,16 +52,21 @@ class Images:
         first = image_set.query_image(0)
         total = first.nbytes * (len(image_set.query_paths) + len(image_set.ref_paths))
         self.cache = {} if total < CACHE_BYTES else None
+        self.shapes = {"query": {}, "ref": {}}      # index -> shape of the images decoded so far
 
     def count(self, which):
         return len(self.set.query_paths if which == "query" else self.set.ref_paths)
 
     def get(self, which, indices):
+        indices = [int(i) for i in indices]
         if self.cache is None:
-            return list(self.set.images(which, indices))
-        if which not in self.cache:
-            self.cache[which] = list(self.set.images(which))
-        return [self.cache[which][int(i)] for i in indices]
+            out = list(self.set.images(which, indices))
+        else:
+            if which not in self.cache:
+                self.cache[which] = list(self.set.images(which))
+            out = [self.cache[which][i] for i in indices]
+        self.shapes[which].update(zip(indices, (im.shape for im in out)))
+        return out
 
     def chunks(self, which, size):
         n = self.count(which)
@@ -66,17 +81,49 @@ def _row(name, kind, metric, meta=None):
             "distances": None, "encode_ms": None}
 
 
-def is_sequence(positives, tolerance=5, share=0.8):
-    """Whether the queries and references look like two drives along one route (consecutive
-    queries' first true references advance by 0..tolerance for at least `share` of them), as in
-    Nordland or GardensPoint; Pittsburgh or Tokyo 24/7 are not."""
-    first = np.where(positives.any(1), positives.argmax(1), -1)
-    a, b = first[:-1], first[1:]
-    both = (a >= 0) & (b >= 0)
-    if both.sum() < 3:
-        return False
-    step = (b - a)[both]
-    return bool(np.mean((step >= 0) & (step <= tolerance)) >= share)
+def order_ratio(images, which, pairs=200, seed=0):
+    """Median distance between consecutive images of "query" or "ref" over the median between
+    random pairs of them (two or more apart), on 16x12 grey thumbnails normalised to zero mean
+    and unit variance (mean absolute difference); up to `pairs` consecutive pairs evenly spread.
+    Low for a drive (neighbours overlap), about 1 for unrelated places; None below 10 images."""
+    n = images.count(which)
+    if n < 10:
+        return None
+    starts = np.unique(np.linspace(0, n - 2, min(pairs, n - 1)).astype(int))
+    idx = np.unique(np.concatenate([starts, starts + 1]))
+    t = np.stack([cv2.resize(gray(im), (16, 12), interpolation=cv2.INTER_AREA).ravel()
+                  for im in images.get(which, idx)]).astype(np.float64)
+    t = (t - t.mean(1, keepdims=True)) / np.maximum(t.std(1, keepdims=True), 1e-6)
+    at = {int(i): k for k, i in enumerate(idx)}
+    consecutive = [np.abs(t[at[i]] - t[at[i + 1]]).mean() for i in starts]
+    a, b = np.random.default_rng(seed).choice(len(idx), (2, 4 * len(starts)))
+    apart = np.abs(idx[a] - idx[b]) > 1
+    others = np.median(np.abs(t[a[apart]] - t[b[apart]]).mean(1)) if apart.any() else 0.0
+    return float(np.median(consecutive) / others) if others > 0 else None
+
+
+def sequence_decision(config, image_set, images):
+    """Whether the query and reference sets are sequences (SeqSLAM and Multi-Process Fusion
+    run only then) and the rule that decided: {"used", "rule", "why", "setting"}, and the
+    content test's "order_ratio" {query, ref} where it decided."""
+    out = {"setting": config.sequence}
+    yes_no = {True: "yes", False: "no"}
+    if config.sequence != "auto":
+        return {**out, "used": config.sequence == "yes", "rule": "setting",
+                "why": f"sequence = {config.sequence}"}
+    if image_set.sequence is not None:
+        m = image_set.sequence
+        return {**out, "used": m["query"] and m["ref"], "rule": "metadata",
+                "why": f"{SEQUENCE_FILE}: query {yes_no[m['query']]}, ref {yes_no[m['ref']]}"}
+    known = known_set(image_set.name)
+    if known:
+        return {**out, "used": known[1], "rule": "known set", "why": f"known set {known[0]}"}
+    ratio = {w: order_ratio(images, w) for w in ("query", "ref")}
+    used = all(r is not None and r < ORDER_RATIO for r in ratio.values())
+    shown = ", ".join(f"{w} {'too few images' if r is None else f'{r:.2f}'}" for w, r in ratio.items())
+    return {**out, "used": used, "rule": "content test", "order_ratio": ratio,
+            "why": f"content test: consecutive / random image distance {shown}, "
+                   f"{'both' if used else 'not both'} below {ORDER_RATIO}"}
 
 
 def _device():
@@ -188,7 +235,8 @@ def _fit_images(config, images, log):
 
 
 def baseline_rows(config, images, sequence, log=print):
-    """Rows of the configured baselines with their distances (or the reason they did not run)."""
+    """Rows of the configured baselines with their distances (or the reason they did not run);
+    `sequence`: sequence_decision's dict (the sequence methods run only where it says yes)."""
     unknown = [n for n in config.baselines if n not in baseline_registry.names()]
     if unknown:
         raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; "
@@ -204,9 +252,9 @@ def baseline_rows(config, images, sequence, log=print):
         row = _row(label, "baseline" if name in ("netvlad", "densevlad") else "sequence", b.metric,
                    {"params": params})
         rows.append(row)
-        if name == "seqslam" and not sequence:
-            row["status"] = "not run: the query and reference sets are not sequences (sequence = " \
-                            f"{config.sequence})"
+        if row["kind"] == "sequence" and not sequence["used"]:
+            row["status"] = ("not run: the query and reference sets are not sequences "
+                             f"({sequence['why']}; --sequence yes runs it)")
             continue
         t0 = time.perf_counter()
         try:
@@ -225,6 +273,13 @@ def baseline_rows(config, images, sequence, log=print):
                 q, r, ms = _encode(images, config, b.features, join)
                 row["distances"] = b.distances_from_features(q, r)
             row["encode_ms"] = ms
+            if hasattr(b, "resized_up"):
+                shapes = [*images.shapes["query"].values(), *images.shapes["ref"].values()]
+                n = row["meta"]["resized_up"] = sum(map(b.resized_up, shapes))
+                if n:
+                    row["meta"]["note"] = (f"{n} of {len(shapes)} images below its minimum "
+                                           f"(shorter side {b.min_side} px) resized up to it")
+                    log(f"{label}: {row['meta']['note']}")
             if hasattr(b, "choice"):
                 row["meta"]["precision"] = b.choice.as_dict()
         except EvalError as e:
@@ -285,10 +340,10 @@ def evaluate_images(config, log=print):
         raise DataError(image_set.root / "ground_truth_new.npy", "no query has a true match")
     runs = parse_and_find_runs(config)
     images = Images(image_set)
-    auto = is_sequence(image_set.positives)
-    sequence = auto if config.sequence == "auto" else config.sequence == "yes"
+    sequence = sequence_decision(config, image_set, images)
     log(f"{image_set.name}: {len(image_set.query_paths)} queries ({int(image_set.has_match.sum())} "
-        f"with a true match), {len(image_set.ref_paths)} references; sequences: {sequence}")
+        f"with a true match), {len(image_set.ref_paths)} references; sequences: "
+        f"{'yes' if sequence['used'] else 'no'} ({sequence['why']})")
 
     rows = []
     for item in run_rows(runs, config, log):
@@ -309,7 +364,7 @@ def evaluate_images(config, log=print):
         raise ConfigError("evaluate: nothing to evaluate (no run and no baseline)")
     _dedupe(rows)
 
-    methods, curves = {}, {}
+    methods, curves, units = {}, {}, {}
     for row in rows:
         entry = {"kind": row["kind"], "metric": row["metric"], "status": row["status"],
                  "meta": row["meta"], "encode_ms": row["encode_ms"]}
@@ -322,6 +377,7 @@ def evaluate_images(config, log=print):
             except NoTrueMatches:
                 pass
             curves[("top1", row["name"])] = d.argmin(1)
+            units[row["name"]] = query_units(d, image_set.positives)
             log(f"{row['name']}: Recall@1 {100 * entry['recall@1']:.1f} %, AP {entry['ap']:.3f}, "
                 f"{row['encode_ms']:.1f} ms per image")
         methods[row["name"]] = entry
@@ -329,19 +385,29 @@ def evaluate_images(config, log=print):
     metrics = {"config": asdict(config), "images": str(image_set.root), "dataset": image_set.name,
                "queries": len(image_set.query_paths), "references": len(image_set.ref_paths),
                "queries_with_match": int(image_set.has_match.sum()),
-               "ground_truth_rows": image_set.rows, "sequence": {"used": sequence, "detected": auto,
-                                                                 "setting": config.sequence},
+               "ground_truth_rows": image_set.rows, "sequence": sequence,
                "methods": methods}
     if config.study:
-        metrics["study"] = study_mod.summarise(study_rows(methods))
+        metrics["study"] = study_mod.summarise(study_rows(methods, units))
     metrics["seconds"] = time.perf_counter() - t_start
     report.write_images(config, metrics, curves, image_set, log)
     return metrics
 
 
-def study_rows(methods):
+def query_units(distances, positives):
+    """The study's units of one method on an image set: each query's Recall@1 (queries with a
+    true match) and its best match's distance and correctness (for the set-level AP)."""
+    d = np.asarray(distances)
+    best = d.argmin(1)
+    correct = positives[np.arange(len(d)), best] & np.isfinite(d.min(1))
+    has = positives.any(1)
+    return {"r1": {int(i): float(correct[i]) for i in np.flatnonzero(has)},
+            "best": (d[np.arange(len(d)), best], correct)}
+
+
+def study_rows(methods, units):
     """The rows summarise() takes, from the methods of an evaluation (ours by their role,
-    every baseline that ran as a deterministic role of its own)."""
+    every baseline that ran as a deterministic role of its own) and their query_units."""
     out = []
     for name, m in methods.items():
         if m.get("recall@1") is None:
@@ -349,10 +415,10 @@ def study_rows(methods):
         role = m["meta"].get("role")
         if m["kind"] == "ours" and role:
             out.append({"role": role, "name": name, "seed": m["meta"].get("seed"),
-                        "recall@1": m["recall@1"], "ap": m["ap"]})
+                        "recall@1": m["recall@1"], "ap": m["ap"], "units": units[name]})
         elif m["kind"] != "ours":
             out.append({"role": name, "name": name, "recall@1": m["recall@1"], "ap": m["ap"],
-                        "deterministic": True})
+                        "deterministic": True, "units": units[name]})
     return out
 
 

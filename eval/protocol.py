@@ -54,7 +54,7 @@ class EvalConfig:
     fit: str = ""                      # NetVLAD / DenseVLAD fitting images: "" = the set's own
     #                                    reference images; or a VPR-Bench set or traversal dataset
     fit_images: int = 300              # at most this many fitting images
-    sequence: str = "auto"             # are query and ref sets sequences (SeqSLAM)? auto | yes | no
+    sequence: str = "auto"             # are query and ref sets sequences (SeqSLAM, MPF)? auto | yes | no
     study: str = ""                    # "" | "sim-to-real" (eval.study; runs given as ROLE=RUN)
 
 
@@ -562,11 +562,15 @@ def _study_rows(results, runs):
         m = res["mean"]
         r1, ap = m.get("recall", {}).get("1"), m.get("ap")
         role = res["meta"].get("role")
+        ok = [p for p in res["pairs"] if p["status"] == "ok"]
+        units = {"r1": {(p["query"], p["database"]): p["recall"]["1"] for p in ok},
+                 "ap": {(p["query"], p["database"]): p["ap"] for p in ok}}     # the study's units: pairs
         if res["kind"] == "ours" and role:
             rows.append({"role": role, "name": name, "seed": seeds.get(res["meta"]["run"]),
-                         "recall@1": r1, "ap": ap})
+                         "recall@1": r1, "ap": ap, "units": units})
         elif res["kind"] != "ours":
-            rows.append({"role": name, "name": name, "recall@1": r1, "ap": ap, "deterministic": True})
+            rows.append({"role": name, "name": name, "recall@1": r1, "ap": ap, "deterministic": True,
+                         "units": units})
     return rows
 
 

@@ -275,9 +275,8 @@ def write_images(config, metrics, curves, image_set, log=print):
     md = ["# Place recognition evaluation on an image set\n",
           f"Image set `{metrics['images']}` (VPR-Bench layout): {metrics['queries']} queries, "
           f"{metrics['queries_with_match']} of them with a true match, {metrics['references']} "
-          f"references. Sequences (SeqSLAM): {'yes' if seq['used'] else 'no'} ({seq['setting']}"
-          + (f"; detected from the ground truth: {'yes' if seq['detected'] else 'no'}" if seq["setting"] == "auto" else "")
-          + f"). Evaluation took {metrics['seconds']:.0f} s.\n",
+          f"references. Sequences (SeqSLAM, Multi-Process Fusion run only on them): "
+          f"{'yes' if seq['used'] else 'no'} ({seq['why']}). Evaluation took {metrics['seconds']:.0f} s.\n",
           IMAGE_NOTES]
     fitted = {m["meta"].get("fitted_on") for m in methods.values() if m["meta"].get("fitted_on")}
     if fitted:
@@ -300,7 +299,7 @@ def write_images(config, metrics, curves, image_set, log=print):
             continue
         rows.append([name, m["metric"], _pct(m["recall@1"]), _pct(m["recall@5"]), _pct(m["recall@10"]),
                      _num(m["ap"]), "-" if m["encode_ms"] is None else f"{m['encode_ms']:.1f}",
-                     m["meta"].get("descriptor") or ""])
+                     m["meta"].get("descriptor") or m["meta"].get("note") or ""])
     md.append(_table(["method", "distance", "R@1 %", "R@5 %", "R@10 %", "AP", "ms / image", "note"], rows))
     chosen = [[n, m["meta"]["precision"]["precision"], m["meta"]["precision"]["reason"]]
               for n, m in methods.items() if "precision" in m["meta"]]

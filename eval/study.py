@@ -1,5 +1,5 @@
-"""The sim-to-real study: runs compared by role, several seeds per role, and which differences
-exceed the spread over seeds. A mode of both evaluations (`evaluate --images ... --study
+"""The sim-to-real study: runs compared by role, several seeds per role, each role against `sim`
+by a paired bootstrap over the units and seeds (eval.statistics). A mode of both evaluations (`evaluate --images ... --study
 sim-to-real`, and `evaluate --data ... --study sim-to-real` on real RobotCar traversals).
 
 Roles are given with the runs, `ROLE=RUN` (`--run sim=runs/sim-s0 --run sim=runs/sim-s1 ...`):
@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from structvpr.errors import ConfigError
+
+from . import statistics as S
 
 STUDIES = ("sim-to-real",)
 ROLES = ("sim", "random-init", "other-mix", "real", "mixed")
@@ -76,54 +78,63 @@ def _stats(values):
             "max": float(v.max())}
 
 
-def _spread(role, key):
-    """A role's spread of `key`: max - min over its runs; 0 for a deterministic baseline;
-    None for a single seeded run (unknown)."""
-    if role["deterministic"]:
-        return 0.0
-    return role[key]["spread"] if role["n"] >= 2 else None
+def _scores(mine, key):
+    """A role's rows as an eval.statistics score {"": {seed: {unit: value}}} of `key` ("r1",
+    or "ap" per traversal pair); a deterministic role has the seed None; seeds that repeat in a
+    role are told apart (their runs then pair with no other role's)."""
+    out, seen = {}, {}
+    for r in mine:
+        seed = None if r.get("deterministic") else r.get("seed")
+        seen[seed] = seen.get(seed, 0) + 1
+        out[seed if seen[seed] == 1 else f"{seed}#{seen[seed]}"] = r["units"][key]
+    return {"": out}
+
+
+def _best(mine):
+    """A role's rows as compare_ap's input {seed: (best distance, correct) per query}."""
+    return {(None if r.get("deterministic") else r.get("seed")): r["units"]["best"] for r in mine}
+
+
+def _entry(c):
+    return {"difference": S.finite(c.difference), "low": S.finite(c.low), "high": S.finite(c.high),
+            "verdict": c.verdict, "seeds": c.seeds, "units": c.units}
 
 
 def summarise(rows):
-    """rows: [{"role", "name", "seed", "recall@1", "ap", "deterministic"}] (one per evaluated
-    run or baseline). Returns the study: per role n, seeds, mean and spread (max - min over the
-    runs) of Recall@1 and AP; per role against `sim`, the difference of the means and whether it
-    exceeds the spread (|difference| > the larger spread of the two roles; undecided when
-    neither role has two runs or more)."""
+    """rows: [{"role", "name", "seed", "recall@1", "ap", "deterministic", "units"}] (one per
+    evaluated run or baseline; units: {"r1": {unit: recall@1}} and either "ap": {unit: AP} (the
+    traversal protocol's pairs) or "best": (distance, correct) of each query's best match (an
+    image set, whose AP is a set-level figure). Returns the study: per role n, seeds, mean and
+    spread (max - min over its runs) of Recall@1 and AP; per role, `sim` minus that role with its
+    95 % paired bootstrap interval over the units and seeds, and the verdict of "sim beats it"
+    (eval.statistics)."""
     order = list(ROLES) + sorted({r["role"] for r in rows if r["role"] not in ROLES and
                                   not r.get("deterministic")})
     order += [r["role"] for r in rows if r.get("deterministic")]
-    roles = {}
+    roles, by_role = {}, {}
     for role in order:
         mine = [r for r in rows if r["role"] == role]
         if not mine or role in roles:
             continue
+        by_role[role] = mine
         roles[role] = {"n": len(mine), "runs": [r["name"] for r in mine],
                        "seeds": [r.get("seed") for r in mine],
                        "deterministic": bool(mine[0].get("deterministic")),
                        "recall@1": _stats(r["recall@1"] for r in mine), "ap": _stats(r["ap"] for r in mine)}
     comparisons = []
-    sim = roles.get("sim")
-    for role, s in roles.items():
+    sim = by_role.get("sim")
+    for role, mine in by_role.items():
         if role == "sim" or sim is None:
             continue
-        row = {"role": role}
-        for key in ("recall@1", "ap"):
-            a, b = sim[key], s[key]
-            if a["mean"] is None or b["mean"] is None:
-                row[key] = {"difference": None, "spread": None, "exceeds": None}
-                continue
-            known = [_spread(x, key) for x in (sim, s)]
-            seeded = any(x["n"] >= 2 and not x["deterministic"] for x in (sim, s))
-            spread = max(k for k in known if k is not None) if seeded else None
-            diff = b["mean"] - a["mean"]
-            row[key] = {"difference": diff, "spread": spread,
-                        "exceeds": None if spread is None else bool(abs(diff) > spread)}
-        comparisons.append(row)
+        r1 = S.compare(_scores(sim, "r1"), _scores(mine, "r1"))
+        ap = S.compare_ap(_best(sim), _best(mine)) if "best" in sim[0]["units"] else \
+            S.compare(_scores(sim, "ap"), _scores(mine, "ap"))
+        comparisons.append({"role": role, "recall@1": _entry(r1), "ap": _entry(ap)})
     duplicated = sorted(r for r, s in roles.items()
                         if len([x for x in s["seeds"] if x is not None]) != len({x for x in s["seeds"] if x is not None}))
     return {"study": "sim-to-real", "roles": roles, "against_sim": comparisons,
-            "roles_with_repeated_seeds": duplicated}
+            "roles_with_repeated_seeds": duplicated,
+            "statistics": {"resamples": S.RESAMPLES, "level": S.LEVEL, "min_seeds": S.MIN_SEEDS, "seed": S.SEED}}
 
 
 def markdown(study, table):
@@ -152,24 +163,29 @@ def markdown(study, table):
     rows = []
     for c in study["against_sim"]:
         cells = [c["role"]]
-        for key, fmt in (("recall@1", pct), ("ap", num)):
+        for key, scale, digits in (("recall@1", 100, 1), ("ap", 1, 3)):
             v = c[key]
             if v["difference"] is None:
-                cells += ["-", "-"]
+                cells += ["-", v["verdict"]]
                 continue
-            sign = "+" if v["difference"] >= 0 else "-"
-            cells.append(f"{sign}{fmt(abs(v['difference']))}")
-            cells.append("no spread (one run per role)" if v["exceeds"] is None else
-                         f"{'yes' if v['exceeds'] else 'no'} (spread {fmt(v['spread'])})")
+            f = f"{{:+.{digits}f}}"
+            cells.append(f"{f.format(scale * v['difference'])} [{f.format(scale * v['low'])}, "
+                         f"{f.format(scale * v['high'])}]")
+            cells.append(v["verdict"])
         rows.append(cells)
     if rows:
-        out.append("Against `sim` (role minus sim; a difference exceeds the spread when it is larger "
-                   "than the larger max - min over seeds of the two roles):\n\n"
-                   + table(["role", "R@1 difference (points)", "exceeds spread", "AP difference",
-                            "exceeds spread"], rows))
-    few = [r for r, s in study["roles"].items() if not s["deterministic"] and s["n"] < 3]
+        st = study["statistics"]
+        out.append(f"Sim minus each role (Recall@1 in points, AP), with the {100 * st['level']:.0f} % interval "
+                   f"of a paired bootstrap ({st['resamples']} resamples, seeded) over the units (queries of "
+                   "an image set, traversal pairs) and the seeds; the verdict is that of \"sim beats it\": holds "
+                   "when the interval lies above 0, does not hold when below, not shown otherwise or with "
+                   f"fewer than {st['min_seeds']} seeds:\n\n"
+                   + table(["role", "R@1: sim − role", "sim beats it (R@1)", "AP: sim − role",
+                            "sim beats it (AP)"], rows))
+    few = [r for r, s in study["roles"].items() if not s["deterministic"] and s["n"] < study["statistics"]["min_seeds"]]
     if few:
-        out.append(f"Fewer than three seeds for: {', '.join(few)}; the spread is a weak guide there.\n")
+        out.append(f"Fewer than {study['statistics']['min_seeds']} seeds for: {', '.join(few)}; no verdict "
+                   "against them is shown.\n")
     if study["roles_with_repeated_seeds"]:
         out.append("Runs sharing a seed within a role: " + ", ".join(study["roles_with_repeated_seeds"])
                    + " (their spread is not a spread over seeds).\n")

@@ -5,6 +5,8 @@ Tokyo 24/7, ...).
     DATASET/query/*              query images (jpg or png, any size, colour or grey)
     DATASET/ref/*                reference (database) images
     DATASET/ground_truth_new.npy object array of rows [query_index, [reference indices]]
+    DATASET/sequence.json        optional: {"query": true|false, "ref": true|false}, whether each
+                                 set is a sequence (images in drive order along one route)
 
 Files are taken in name order, which is their index order (numbers in names compared as
 numbers: 2.jpg before 10.jpg). A row whose list is empty or [-1]
@@ -14,8 +16,11 @@ precision-recall curve (VPR-Bench's convention).
     s = eval.vprbench.open_image_set("DATASET")
     s.query_image(0), s.ref_image(3)    # H x W x 3 uint8 RGB (grey repeated to three channels)
     s.positives                         # (queries x references) bool: the ground truth
-    eval.vprbench.write_image_set(root, queries, refs, ground_truth)   # the same layout, written
+    s.sequence                          # sequence.json's content, None without one
+    eval.vprbench.write_image_set(root, queries, refs, ground_truth, sequence=None)   # written
+    eval.vprbench.known_set("ESSEX3IN1_dataset")   # ("ESSEX3IN1", False): the table below
 """
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +29,26 @@ import cv2
 import numpy as np
 
 from structvpr.errors import DataError
+from structvpr.files import write_text
 
 EXTENSIONS = (".jpg", ".jpeg", ".png")
 GROUND_TRUTH = "ground_truth_new.npy"
+SEQUENCE_FILE = "sequence.json"
+
+# VPR-Bench sets whose order is known: key (the folder name's letters and digits, lower case, as
+# a prefix: "nordland_spring_winter_64x32" is Nordland) -> (name, query and reference sets are
+# sequences). Only sets whose recording is certain; others go to the content test.
+KNOWN_SETS = {
+    "gardenspoint": ("GardensPoint", True),     # one campus walk, day and night, frame for frame
+    "nordland": ("Nordland", True),             # a train journey in each season, frame for frame
+    "corridor": ("Corridor", True),             # a robot's drives along an indoor corridor
+    "livingroom": ("Living room", True),        # a robot's drives round a living room
+    "essex3in1": ("ESSEX3IN1", False),          # one image pair per confusing place
+    "spedtest": ("SPEDTest", False),            # one image pair per webcam
+    "tokyo247": ("Tokyo 24/7", False),          # phone photos of city places
+    "pittsburgh": ("Pittsburgh", False),        # street-view cut-outs grouped by place
+    "inriaholidays": ("INRIA Holidays", False),  # holiday photos
+}
 
 
 @dataclass
@@ -36,6 +58,7 @@ class ImageSet:
     ref_paths: list[Path]
     positives: np.ndarray          # (Q x R) bool
     rows: int                      # ground-truth rows in the file
+    sequence: dict | None = None   # sequence.json: {"query": bool, "ref": bool}
 
     @property
     def name(self):
@@ -118,6 +141,27 @@ def _ground_truth(path, n_query, n_ref):
     return positives, len(gt)
 
 
+def read_sequence_file(path):
+    """{"query": bool, "ref": bool} of a sequence.json, None where there is none."""
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DataError(path, f"unreadable: {e}") from None
+    if not (isinstance(data, dict) and set(data) == {"query", "ref"}
+            and all(isinstance(v, bool) for v in data.values())):
+        raise DataError(path, 'expected {"query": true|false, "ref": true|false} (whether each set '
+                              f"is a sequence: images in drive order along one route), got {data!r:.80}")
+    return data
+
+
+def known_set(name):
+    """(name, sequences?) of a VPR-Bench set in KNOWN_SETS by its folder name, else None."""
+    key = re.sub(r"[^a-z0-9]", "", name.lower())
+    return next((v for k, v in KNOWN_SETS.items() if key.startswith(k)), None)
+
+
 def open_image_set(root):
     """The ImageSet at `root` (checked: folders, ground truth indices; images are read lazily,
     each one checked when it is read)."""
@@ -126,13 +170,18 @@ def open_image_set(root):
         raise DataError(root, "image set folder not found")
     queries, refs = _listing(root / "query"), _listing(root / "ref")
     positives, rows = _ground_truth(root / GROUND_TRUTH, len(queries), len(refs))
-    return ImageSet(root, queries, refs, positives, rows)
+    return ImageSet(root, queries, refs, positives, rows, read_sequence_file(root / SEQUENCE_FILE))
 
 
-def write_image_set(root, queries, refs, ground_truth, ext="png"):
+def write_image_set(root, queries, refs, ground_truth, ext="png", sequence=None):
     """Writes RGB (or grey) uint8 images and the ground truth (per query: a list of reference
-    indices, empty for none) in the VPR-Bench layout; returns open_image_set(root)."""
+    indices, empty for none) in the VPR-Bench layout, and sequence.json where `sequence` is given
+    (a bool for both sets, or {"query": bool, "ref": bool}); returns open_image_set(root)."""
     root = Path(root)
+    if sequence is not None:
+        root.mkdir(parents=True, exist_ok=True)
+        both = {"query": sequence, "ref": sequence} if isinstance(sequence, bool) else sequence
+        write_text(root / SEQUENCE_FILE, json.dumps(both) + "\n")
     for name, images in (("query", queries), ("ref", refs)):
         (root / name).mkdir(parents=True, exist_ok=True)
         for i, im in enumerate(images):

@@ -279,6 +279,25 @@ def _log(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
+def rebuild_report(recipe, out, log=None, overrides=None):
+    """Writes DIR/report/ again from the stored metrics of a finished (or cut) benchmark folder,
+    with this version's statistics, running no stage; returns the path of its report.md."""
+    from . import benchmark_report
+    out = Path(out)
+    if not (out / "recipe.toml").is_file():
+        raise DataError(out / "recipe.toml", "no benchmark in this folder (its recipe.toml is missing)")
+    stored = load_recipe(out / "recipe.toml")
+    r = recipe if isinstance(recipe, BenchmarkRecipe) else load_recipe(recipe, overrides)
+    if _outcome(stored) != _outcome(r):
+        raise DataError(out / "recipe.toml", f"this folder holds a benchmark of another recipe than {r.name}")
+    missing = [str(w.root / "eval" / f"seed-{s}" / "metrics.json") for w in worlds(stored, out) for s in stored.seeds
+               if not (w.root / "eval" / f"seed-{s}" / "metrics.json").is_file()]
+    if missing:
+        raise DataError(missing[0], f"not evaluated yet ({len(missing)} world x seed evaluations missing): run "
+                                    "the benchmark without --report-only to finish it")
+    return benchmark_report.write(stored, out, log or _log)
+
+
 def main(recipe, out, log=None, overrides=None):
     """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md."""
     from eval import evaluate_main
@@ -404,9 +423,13 @@ def register(sub):
                    help="run the traversals of generate / reconstruct / voxelize, the training runs and "
                         "the descriptors of evaluate as tasks on this Ray cluster (or auto: a local one); "
                         "the folder must be on a path every node sees")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite DIR/report from the stored metrics of every world and seed, running no stage "
+                        "(a finished folder's report with this version's statistics)")
     p.set_defaults(func=main_cli)
 
 
 def main_cli(args):
-    main(args.recipe, args.out, overrides={"workers": args.workers, "ray": args.ray})
+    fn = rebuild_report if args.report_only else main
+    fn(args.recipe, args.out, overrides={"workers": args.workers, "ray": args.ray})
     return 0    # main returns the report's path, which sys.exit would print and exit 1 on

@@ -1,6 +1,7 @@
 """`structvpr benchmark`: the tiny recipe end to end, cut in the middle of training and resumed."""
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 import time
@@ -10,8 +11,8 @@ import numpy as np
 import pytest
 
 from structvpr import benchmark
-from structvpr.benchmark_report import compare
 from structvpr.cli import main as cli
+from structvpr.config import dumps_toml
 from structvpr.errors import ConfigError, DataError
 from structvpr.files import write_npz
 
@@ -51,7 +52,13 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
     assert "## The paper's findings" in text and "Reconstruction quality per condition" in text
     claims = {f["claim"].split(" (")[0]: f["verdict"] for f in results["findings"]}
     assert "binary occupancy is the best grid" in claims and "concatenation is the best fusion" in claims
-    assert all(v in ("holds", "does not hold", "not shown (within the spread)") for v in claims.values())
+    # two seeds: no statistical finding is decided, whatever its interval; the measured one is
+    measured = "stereo-dso keeps tracking under every condition"
+    assert {v for c, v in claims.items() if c != measured} == {"not shown (2 seeds)"}, claims
+    assert claims[measured] in ("holds", "does not hold")
+    for f in results["findings"]:
+        if f["claim"].startswith("concat beats NetVLAD"):
+            assert re.search(r"concat − NetVLAD [+-]\d+\.\d points \[[+-]\d+\.\d, [+-]\d+\.\d\] R@1", f["figures"])
     for name in ("concat", "weighted", "appearance", "structure-bo", "structure-so", "structure-gt",
                  "concat-gt", "linear-16", "NetVLAD", "DenseVLAD", "Multi-Process Fusion"):
         assert results["methods"][name]["seeds"] == [0, 1], name
@@ -120,13 +127,6 @@ def test_a_recipe_extends_another_table_by_table(tmp_path):
     study.write_text('extends = "gone.toml"\n')
     with pytest.raises(ConfigError, match="study.toml: extends .*gone.toml, which does not exist"):
         benchmark.load_recipe(study)
-
-
-def test_a_finding_holds_only_beyond_the_spread():
-    assert compare([0.90, 0.91, 0.92], [0.80, 0.81, 0.80]) == "holds"
-    assert compare([0.80, 0.81, 0.80], [0.90, 0.91, 0.92]) == "does not hold"
-    assert compare([0.90, 0.80, 0.85], [0.84, 0.86, 0.85]) == "not shown (within the spread)"
-    assert compare([0.9], [0.8]) == "holds"         # deterministic rows: no spread
 
 
 def test_a_run_overrides_the_preset_key_by_key(tmp_path):
@@ -221,42 +221,16 @@ def test_runs_train_after_the_runs_whose_branches_they_reuse():
     assert [len(w) for w in benchmark.waves(cpu.runs)] == [3, 7]
 
 
-def test_the_dimension_finding_needs_a_lead_that_grows():
-    from structvpr.benchmark_report import findings
-
-    def verdict(ours64, ours512):
-        dims = {"ours linear": {64: {"ap": [ours64], "r1": [0.5]}, 512: {"ap": [ours512], "r1": [0.5]}},
-                "NetVLAD PCA": {64: {"ap": [0.4], "r1": [0.5]}, 512: {"ap": [0.5], "r1": [0.5]}}}
-        return next(v for claim, v, _ in findings({}, dims, {}, {}) if "grows as dim_f shrinks" in claim)
-    assert verdict(0.6, 0.55) == "holds"            # +50 % at 64, +10 % at 512
-    assert verdict(0.3, 0.3) == "does not hold"     # behind at both ends, less so at 64: no advantage
-    assert verdict(0.44, 0.6) == "does not hold"    # +10 % at 64, +20 % at 512: it shrinks
-
-
-def test_the_every_pair_finding_names_who_wins_where_the_composite_does_not():
-    from structvpr.benchmark_report import findings
-
-    def row(kind, *r1):
-        return {"kind": kind, "r1": [0.5], "ap": [0.5], "pairs": {f"p{i}": {"r1": [v]} for i, v in enumerate(r1)}}
-    rows = {"concat": row("ours", 0.9, 0.6, 0.5, 0.7), "appearance": row("ours", 0.8, 0.5, 0.6, 0.6),
-            "structure-bo": row("ours", 0.5, 0.4, 0.4, 0.4), "NetVLAD": row("baseline", 0.9, 0.5, 0.4, 0.8),
-            "Multi-Process Fusion": row("baseline", 0.7, 0.8, 0.4, 0.9)}
-    names = list(rows)
-    verdict, figures = next((v, f) for claim, v, f in findings(rows, {}, {}, names) if "every traversal pair" in claim)
-    assert verdict == "does not hold"
-    assert figures == ("best or tied on 1 of 4 pairs; the best on the others: Multi-Process Fusion 2, appearance 1; "
-                       "best of the single-image methods (appearance, structure-bo, NetVLAD) on 2")
-    rows["concat"] = row("ours", 0.9, 0.9, 0.9, 0.9)
-    assert next(v for claim, v, _ in findings(rows, {}, {}, names) if "every traversal pair" in claim) == "holds"
-
-
 def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_dataset, tmp_path):
     from structvpr.benchmark_report import write
-    recipe = benchmark.BenchmarkRecipe(seeds=[0, 1])
-    pair = {"query": "a", "database": "b", "status": "ok", "ap": 0.5, "recall": {"1": 0.6}}
-    for seed, ap in ((0, 0.5), (1, 0.7)):
+    recipe = benchmark.BenchmarkRecipe(seeds=[0, 1, 2])
+    pair = {"query": "a", "database": "b", "status": "ok"}
+    # seed 2 scored no pair: said in the report, not silently dropped; Recall@1 and AP differ so
+    # that swapped columns show
+    for seed, ap, status in ((0, 0.5, "ok"), (1, 0.7, "ok"), (2, 0.9, "no true matches")):
         ours = {"kind": "ours", "meta": {"run": str(tmp_path / "runs" / f"concat-s{seed}"), "stage": None},
-                "mean": {"pairs": 1, "ap": ap, "recall": {"1": ap}}, "pairs": [{**pair, "ap": ap}]}
+                "mean": {"pairs": int(status == "ok"), "ap": ap, "recall": {"1": ap + 0.2}},
+                "pairs": [{**pair, "ap": ap, "recall": {"1": ap + 0.2}, "status": status}]}
         m = {"methods": {f"concat [concat-s{seed}]": ours},
              "pairs": [["a", "b"]], "traversals": ["a", "b"], "frames": {"a": 10, "b": 10}}
         (tmp_path / "eval" / f"seed-{seed}").mkdir(parents=True)
@@ -264,5 +238,164 @@ def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_
     (tmp_path / "data").symlink_to(tiny_dataset, target_is_directory=True)     # read only
     report = write(recipe, tmp_path, log=lambda *a: None)
     text = Path(report).read_text()
-    assert "| concat | 60.0 ± 14.1 | 0.600 ± 0.141 | 2 |" in text
+    assert "| concat | 80.0 ± 14.1 | 0.600 ± 0.141 | 2 |" in text
+    assert "Runs that scored no pair (left out of their rows): concat (seed 2)." in text
     assert "Descriptor dimension" not in text and not (tmp_path / "report" / "dimension.png").exists()
+    results = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert results["methods"]["concat"]["seeds"] == [0, 1]
+
+
+# -- the findings on hand-made rows ---------------------------------------------------------------
+
+def _row(kind, r1, ap=None, seeds=(0, 1, 2), world="", jitter=0.01):
+    """A report row: per-pair values, the same on every seed but for a small seed-dependent
+    jitter (a deterministic baseline: seeds=(None,), no jitter)."""
+    def score(values):
+        return {world: {s: {(world, f"q{i}", "db"): v + (jitter * s if s is not None else 0.0)
+                            for i, v in enumerate(values) if v is not None} for s in seeds}}
+    return {"kind": kind, "r1": score(r1), "ap": score(r1 if ap is None else ap),
+            "seeds": [(world, s) for s in seeds], "empty": []}
+
+
+def _verdict(rows, start, dims=None, recon=None, backend="stereo-dso"):
+    from structvpr.benchmark_report import findings
+    found = findings(rows, dims or {}, recon or {}, list(rows), backend)
+    return next((v, f) for c, v, f in found if c.startswith(start))
+
+
+def test_the_grid_and_fusion_findings_hold_do_not_hold_and_are_not_shown():
+    hi, lo, mid = [0.8, 0.7, 0.9, 0.6], [0.6, 0.5, 0.7, 0.4], [0.81, 0.69, 0.88, 0.62]
+    rows = {"structure-bo": _row("ours", hi, ap=hi), "structure-so": _row("ours", lo, ap=lo),
+            "structure-ptc": _row("ours", lo, ap=lo)}
+    assert _verdict(rows, "binary occupancy")[0] == "holds"
+    rows["structure-ptc"] = _row("ours", hi, ap=[0.9, 0.8, 1.0, 0.7])
+    assert _verdict(rows, "binary occupancy")[0] == "does not hold"
+    rows["structure-ptc"] = _row("ours", mid, ap=mid)
+    verdict, figures = _verdict(rows, "binary occupancy")
+    assert verdict == "not shown" and "structure-bo − structure-ptc" in figures and "mAP" in figures
+    one = {k: _row("ours", hi if k == "structure-bo" else lo, seeds=(0,)) for k in ("structure-bo", "structure-so")}
+    assert _verdict(one, "binary occupancy")[0] == "not shown (1 seed)"
+
+    rows = {"concat": _row("ours", hi), "weighted": _row("ours", mid), "appearance": _row("ours", lo),
+            "structure-bo": _row("ours", lo)}
+    assert _verdict(rows, "concat beats both single modalities")[0] == "holds"
+    assert _verdict(rows, "concatenation is the best fusion")[0] == "not shown"
+    rows["appearance"] = _row("ours", [0.9, 0.8, 1.0, 0.7])
+    assert _verdict(rows, "concat beats both single modalities")[0] == "does not hold"
+    rows["weighted"] = _row("ours", lo)
+    assert _verdict(rows, "concatenation is the best fusion")[0] == "holds"
+
+
+def test_concat_against_a_baseline_and_the_named_non_inferiority_margin():
+    base = [0.80, 0.70, 0.90, 0.60]
+    rows = {"concat": _row("ours", base, jitter=0.002),
+            "NetVLAD": _row("baseline", [v + 0.012 for v in base], seeds=(None,)),
+            "SeqSLAM 5 m": _row("sequence", [v - 0.1 for v in base], seeds=(None,))}
+    assert _verdict(rows, "concat beats SeqSLAM 5 m")[0] == "holds"
+    assert _verdict(rows, "concat beats NetVLAD")[0] == "does not hold"
+    verdict, figures = _verdict(rows, "concat is at least as good as the best single-image baseline (NetVLAD)")
+    assert verdict == "holds" and figures.startswith("concat − NetVLAD -1.0 points [-1.2, -0.8]")
+    from structvpr.benchmark_report import findings
+    claim = next(c for c, _, _ in findings(rows, {}, {}, list(rows)) if c.startswith("concat is at least"))
+    assert "margin of 2 points" in claim
+    rows["NetVLAD"] = _row("baseline", [v + 0.05 for v in base], seeds=(None,))
+    assert _verdict(rows, "concat is at least as good")[0] == "does not hold"
+    del rows["concat"]
+    assert not [c for c, _, _ in findings(rows, {}, {}, list(rows)) if c.startswith("concat is at least")]
+
+
+def test_the_every_pair_finding_counts_no_missing_pair_and_is_never_vacuous():
+    rows = {"concat": _row("ours", [0.9, 0.6, 0.5, 0.7]), "appearance": _row("ours", [0.8, 0.5, 0.6, 0.6]),
+            "NetVLAD": _row("baseline", [0.7, 0.5, 0.4, None], seeds=(None,)),
+            "Multi-Process Fusion": _row("baseline", [0.7, 0.8, 0.4, 0.9], seeds=(0, 1, 2))}
+    verdict, figures = _verdict(rows, "the composite (concat) wins on every traversal pair")
+    assert verdict == "does not hold"
+    assert figures == ("ahead of every other method beyond the interval on 1 of 4 pairs, behind one on 3, "
+                       "undecided on 0; ahead of concat beyond the interval: Multi-Process Fusion on 2, "
+                       "appearance on 1")
+    rows["concat"] = _row("ours", [0.95, 0.9, 0.9, 0.95])
+    # NetVLAD did not score the last pair: left out there, not counted as 0
+    assert _verdict(rows, "the composite (concat) wins")[0] == "holds"
+    assert _verdict({"concat": rows["concat"]}, "the composite (concat) wins") == (
+        "not measured", "no other method to compare")
+    empty = {"concat": _row("ours", []), "appearance": _row("ours", [])}
+    assert _verdict(empty, "the composite (concat) wins") == ("not measured", "no pairs scored")
+    two = {k: _row("ours", v, seeds=(0, 1)) for k, v in (("concat", [0.9, 0.9]), ("appearance", [0.1, 0.1]))}
+    assert _verdict(two, "the composite (concat) wins")[0] == "not shown (2 seeds)"
+
+
+def test_the_dimension_finding_needs_a_lead_that_grows_beyond_its_interval():
+    def dims(ours64, ours512, seeds=(0, 1, 2)):
+        def pt(v):
+            return {"": {s: {"mean": v + 0.005 * s} for s in seeds}}
+        return {"ours linear": {64: {"ap": pt(ours64), "r1": pt(0.5)}, 512: {"ap": pt(ours512), "r1": pt(0.5)}},
+                "NetVLAD PCA": {64: {"ap": pt(0.4), "r1": pt(0.5)}, 512: {"ap": pt(0.5), "r1": pt(0.5)}}}
+    assert _verdict({}, "the composite's advantage", dims(0.6, 0.55))[0] == "holds"      # +50 % at 64, +10 % at 512
+    assert _verdict({}, "the composite's advantage", dims(0.3, 0.3))[0] == "does not hold"    # behind at 64
+    assert _verdict({}, "the composite's advantage", dims(0.44, 0.6))[0] == "does not hold"   # it shrinks
+    assert _verdict({}, "the composite's advantage", dims(0.6, 0.55, seeds=(0,)))[0] == "not shown (1 seed)"
+    assert _verdict({}, "the composite's advantage", dims(0.6, 0.55))[1].endswith("+39.5 % [+39.0, +40.0]")  # seeds 0 and 2 alone
+
+
+def test_the_hard_and_reconstruction_findings():
+    rows = {"appearance": _row("ours", [0.95, 0.5, 0.9])}
+    verdict, figures = _verdict(rows, "the benchmark is hard")
+    assert verdict == "holds" and figures.startswith("51.0 % [50.0, 52.0] on q1 × db")
+    assert _verdict({"appearance": _row("ours", [0.95, 0.97])}, "the benchmark is hard")[0] == "does not hold"
+    assert _verdict({"appearance": _row("ours", [0.7, 0.9], jitter=0.1)}, "the benchmark is hard")[0] == "not shown"
+    q = {"condition": "sun", "frames": 10, "tracked_fraction": 1.0, "drift": 0.0}
+    recon = {("", "a"): q, ("", "b"): {**q, "condition": "night", "drift": 0.019}}
+    assert _verdict({}, "colmap keeps tracking", recon=recon, backend="colmap") == ("holds", "every condition")
+    recon[("", "b")]["drift"] = None        # not measured: a failure, where 0.0 is not
+    assert _verdict({}, "colmap keeps tracking", recon=recon, backend="colmap") == ("does not hold", "fails on night")
+
+
+def test_a_recipe_of_several_worlds_runs_each_in_its_folder_and_the_report_pools_them(tiny_dataset, tmp_path):
+    from simworld import recipe as world_recipes
+    recipe = tmp_path / "two.toml"
+    recipe.write_text('name = "two"\nseeds = [0, 1, 2]\n[data]\nworld = "tiny"\nworld_seeds = [7, 9]\n'
+                      'drive_seeds = [0, 11]\n[[runs]]\nname = "concat"\n')
+    r = benchmark.load_recipe(recipe)
+    ws = benchmark.worlds(r, tmp_path / "out")
+    assert [(w.label, w.root.name, w.world_seed, w.drive_seed) for w in ws] == [
+        ("world 7", "world-7", 7, 0), ("world 9", "world-9", 9, 11)]
+    assert world_recipes.load(benchmark.world_recipe(r, ws[1])).seed == 9      # the tiny world, reseeded
+    assert benchmark.world_recipe(benchmark.load_recipe("tiny"), benchmark.worlds(
+        benchmark.load_recipe("tiny"), tmp_path)[0]) == "tiny"                   # one world: as named
+    for bad, match in (('drive_seeds = [0]', "one drive seed per world seed"),
+                       ('world_seeds = [7, 7]\ndrive_seeds = []', "repeats a world")):
+        recipe.write_text(f'name = "two"\n[data]\nworld_seeds = [7, 9]\n{bad}\n'.replace(
+            "world_seeds = [7, 9]\nworld_seeds", "world_seeds"))
+        with pytest.raises(ConfigError, match=match):
+            benchmark.load_recipe(recipe)
+    # the report of a finished folder from its stored metrics: concat ahead in world 7 only
+    out = tmp_path / "out"      # no stage is run: --report-only reads what is there
+    (out / "recipe.toml").write_text(dumps_toml(dataclasses.asdict(r)))
+    pairs = [["a", "b"], ["a", "c"], ["b", "c"]]
+    for w, lift in zip(ws, (0.2, -0.05)):
+        w.root.mkdir(parents=True, exist_ok=True)
+        (w.root / "data").symlink_to(tiny_dataset, target_is_directory=True)     # read only
+        for seed in r.seeds:
+            def method(kind, name, v):
+                return {"kind": kind, "meta": {"run": str(w.root / "runs" / f"{name}-s{seed}"), "stage": None},
+                        "pairs": [{"query": q, "database": d, "status": "ok", "ap": v + 0.01 * k,
+                                   "recall": {"1": v + 0.02 * k + 0.01 * seed}} for k, (q, d) in enumerate(pairs)]}
+            m = {"methods": {"concat": method("ours", "concat", 0.5 + lift),
+                             "NetVLAD": method("baseline", "netvlad", 0.5)},
+                 "pairs": pairs, "traversals": ["a", "b", "c"], "frames": {"a": 9, "b": 9, "c": 9}}
+            (w.root / "eval" / f"seed-{seed}").mkdir(parents=True)
+            (w.root / "eval" / f"seed-{seed}" / "metrics.json").write_text(json.dumps(m))
+    assert cli(["benchmark", str(recipe.with_name("none.toml")), "--out", str(out), "--report-only"]) == 2
+    recipe.write_text(dumps_toml(dataclasses.asdict(r)))
+    assert cli(["benchmark", str(recipe), "--out", str(out), "--report-only"]) == 0
+    text = (out / "report" / "report.md").read_text()
+    results = json.loads((out / "report" / "results.json").read_text())
+    assert results["methods"]["concat"]["worlds"]["world 7"]["recall@1"][0] == pytest.approx(0.73)
+    assert results["methods"]["concat"]["worlds"]["world 9"]["recall@1"][0] == pytest.approx(0.48)
+    assert results["methods"]["concat"]["recall@1"][0] == pytest.approx(0.605)       # the mean of the worlds
+    assert "| world 9: a × b |" in text and "world 7: Recall@1 [%]" in text
+    # +20 points in one world and -5 in the other: the worlds resampled, no verdict either way
+    verdict = next(f["verdict"] for f in results["findings"] if f["claim"].startswith("concat beats NetVLAD"))
+    assert verdict == "not shown"
+    (ws[1].root / "eval" / "seed-2" / "metrics.json").unlink()
+    assert cli(["benchmark", str(recipe), "--out", str(out), "--report-only"]) == 2

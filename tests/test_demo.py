@@ -1,6 +1,7 @@
 """`structvpr demo` end to end on a cut-down configuration: every stage's main, chained."""
 import json
 
+from _metrics import assert_every_pair_scored
 from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
 
@@ -36,8 +37,8 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, capsys):
     out = tmp_path / "demo"
     assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
     metrics = json.loads((out / "report" / "metrics.json").read_text())
-    text = json.dumps(metrics)
-    assert "concat" in text and "SeqSLAM" in text
+    # the staged composite run, its two branch stages and SeqSLAM (6 frames at 0.5 m)
+    assert_every_pair_scored(metrics, ["concat", "appearance", "structure (bo, d_S 9)", "SeqSLAM 3 m"])
     assert (out / "run" / "model.pt").is_file() and (out / "data" / "contact_sheet.png").is_file()
     assert [len(t) for t in open_dataset(out / "data")] == [60, 60]      # 240 m at 4 m
     capsys.readouterr()

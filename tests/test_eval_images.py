@@ -1,7 +1,7 @@
 """Evaluation on image sets in the VPR-Bench layout (eval.vprbench, eval.images, eval.study): a
 small set written from the rendered tiny dataset (queries autumn-sun, references summer-sun,
 ground truth from the poses), bad inputs, the metrics against a hand computation, tiny trained
-runs, the baselines and the sim-to-real study."""
+runs, the baselines, when the sequence methods run, and the sim-to-real study."""
 import json
 
 import cv2
@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from eval.images import evaluate_images, is_sequence, set_metrics
+from eval.images import ORDER_RATIO, Images, evaluate_images, order_ratio, sequence_decision, set_metrics
 from eval.metrics import best_match_ap, best_match_pr, recall_at_n
 from eval.study import parse_runs, random_init_model, summarise
-from eval.vprbench import open_image_set, write_image_set
+from eval.protocol import EvalConfig
+from eval.vprbench import known_set, open_image_set, write_image_set
 from learning import load_model, train_main
 from learning.config import DataConfig, SplitConfig, StageConfig, TrainConfig
 from learning.mining import MiningConfig
@@ -79,8 +80,8 @@ def test_reader(image_set):
     assert grey.shape == (120, 160, 3) and grey.dtype == np.uint8
     assert (grey[..., 0] == grey[..., 1]).all() and (grey[..., 1] == grey[..., 2]).all()
     assert s.positives.shape == (40, 30) and s.has_match[:20].all() and not s.has_match[-5:].any()
-    assert s.rows == 40 and is_sequence(s.positives)
-    assert not is_sequence(s.positives[np.random.default_rng(0).permutation(40)])
+    assert s.rows == 40 and s.sequence is None
+    assert order_ratio(Images(s), "query") < ORDER_RATIO and order_ratio(Images(s), "ref") < ORDER_RATIO
 
 
 def test_bad_inputs(image_set, tmp_path):
@@ -160,23 +161,51 @@ def test_random_init_is_where_training_starts(tiny_dataset, tmp_path):
     assert torch.equal(state, torch.get_rng_state())                   # global RNG untouched
 
 
+def test_the_studys_query_units_give_the_sets_recall_and_ap():
+    from eval.images import query_units
+    from eval.statistics import weighted_best_match_ap
+    rng = np.random.default_rng(4)
+    d = rng.integers(0, 6, (30, 20)).astype(float)        # ties, as integer distances have
+    d[3] = np.inf                                          # a query never matched
+    pos = rng.uniform(0, 1, (30, 20)) < 0.15
+    pos[5] = False                                         # a query without a true match
+    u, m = query_units(d, pos), set_metrics(d, pos)
+    assert 5 not in u["r1"] and len(u["r1"]) == int(pos.any(1).sum())
+    assert np.mean(list(u["r1"].values())) == pytest.approx(m["recall@1"])
+    assert weighted_best_match_ap(*u["best"], np.ones((1, 30)))[0] == pytest.approx(m["ap"])
+
+
 def test_study_summary():
-    rows = [{"role": "sim", "name": "a", "seed": 0, "recall@1": 0.80, "ap": 0.5},
-            {"role": "sim", "name": "b", "seed": 1, "recall@1": 0.70, "ap": 0.6},
-            {"role": "random-init", "name": "c", "seed": 0, "recall@1": 0.30, "ap": 0.2},
-            {"role": "random-init", "name": "d", "seed": 1, "recall@1": 0.32, "ap": 0.2},
-            {"role": "other-mix", "name": "e", "seed": 0, "recall@1": 0.72, "ap": 0.55},
-            {"role": "NetVLAD", "name": "NetVLAD", "recall@1": 0.6, "ap": 0.4, "deterministic": True}]
+    rng = np.random.default_rng(0)
+    q = 60
+    dist = rng.uniform(0, 1, q)
+
+    def row(role, name, seed, right, deterministic=False):
+        """A run that gets the queries in `right` right (its best match's distance: dist)."""
+        correct = np.zeros(q, bool)
+        correct[right] = True
+        r = {"role": role, "name": name, "seed": seed, "recall@1": correct.mean(), "ap": 0.5,
+             "units": {"r1": dict(enumerate(correct.astype(float))), "best": (dist, correct)}}
+        return {**r, "deterministic": True} if deterministic else r
+    good = [np.r_[0:45, 50 + k] for k in range(3)]      # 46 of 60 right, a different extra one a seed
+    rows = [row("sim", f"s{k}", k, good[k]) for k in range(3)]
+    rows += [row("random-init", f"r{k}", k, np.r_[0:15, 50 + k]) for k in range(3)]
+    rows += [row("other-mix", "o", 0, np.r_[0:46]),
+             row("NetVLAD", "NetVLAD", None, np.r_[2:47], deterministic=True)]
     s = summarise(rows)
     assert list(s["roles"]) == ["sim", "random-init", "other-mix", "NetVLAD"]
-    assert s["roles"]["sim"]["recall@1"]["mean"] == pytest.approx(0.75)
-    assert s["roles"]["sim"]["recall@1"]["spread"] == pytest.approx(0.10)
+    assert s["roles"]["sim"]["recall@1"]["mean"] == pytest.approx(46 / 60)
+    assert s["roles"]["sim"]["recall@1"]["spread"] == pytest.approx(0.0)
     vs = {c["role"]: c for c in s["against_sim"]}
-    assert vs["random-init"]["recall@1"]["exceeds"] is True                 # -0.44 vs spread 0.10
-    assert vs["other-mix"]["recall@1"]["exceeds"] is False                  # -0.03
-    assert vs["NetVLAD"]["recall@1"]["difference"] == pytest.approx(-0.15)
-    assert vs["NetVLAD"]["recall@1"]["exceeds"] is True
-    assert vs["other-mix"]["ap"]["exceeds"] is False                        # 0.0 vs spread 0.1
+    assert vs["random-init"]["recall@1"]["difference"] == pytest.approx(30 / 60)      # sim minus the role
+    assert vs["random-init"]["recall@1"]["verdict"] == "holds"
+    assert vs["random-init"]["ap"]["verdict"] == "holds" and vs["random-init"]["ap"]["difference"] > 0.3
+    assert vs["other-mix"]["recall@1"]["verdict"] == "not shown (1 seed)"
+    # one query more than NetVLAD: not beyond the interval of 60 queries
+    assert vs["NetVLAD"]["recall@1"]["difference"] == pytest.approx(1 / 60)
+    assert vs["NetVLAD"]["recall@1"]["verdict"] == "not shown"
+    assert vs["NetVLAD"]["recall@1"]["low"] < 0 < vs["NetVLAD"]["recall@1"]["high"]
+    assert summarise(rows) == s                                                     # seeded
     assert parse_runs(["sim=x/y", "plain"]) == [("sim", "x/y"), (None, "plain")]
     with pytest.raises(ConfigError):
         parse_runs(["random-init=x"])
@@ -209,9 +238,13 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
     assert list(st["roles"])[:3] == ["sim", "random-init", "other-mix"]
     assert st["roles"]["sim"]["n"] == 2 and st["roles"]["sim"]["seeds"] == [0, 1]
     assert {c["role"] for c in st["against_sim"]} >= {"random-init", "other-mix", "NetVLAD"}
-    assert all(c["recall@1"]["exceeds"] in (True, False) for c in st["against_sim"])
+    # two sim runs (one other-mix run): no verdict, whatever the interval; the units are the queries
+    verdicts = {c["role"]: c["recall@1"]["verdict"] for c in st["against_sim"]}
+    assert verdicts.pop("other-mix") == "not shown (1 seed)"
+    assert set(verdicts.values()) == {"not shown (2 seeds)"}
+    assert {c["recall@1"]["units"] for c in st["against_sim"]} == {m["queries_with_match"]}
     text = (out / "report.md").read_text()
-    assert "Sim-to-real study" in text and "exceeds spread" in text and "nan" not in text.lower()
+    assert "Sim-to-real study" in text and "sim beats it (R@1)" in text and "nan" not in text.lower()
     assert "fitted on 30 of the set's own reference images" in text
     assert (out / "figures" / "pr" / "query__ref.png").is_file() and (out / "figures" / "retrieval.png").is_file()
     # the same seeds, the same numbers (our rows, without timings)
@@ -223,14 +256,16 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
 
 def test_cli_baselines_only_and_a_baseline_that_cannot_run(image_set, tmp_path, capsys):
     cfg = tmp_path / "eval.toml"
-    cfg.write_text("[densevlad]\nvocabulary = 16\npca_dim = 8\nbin_sizes = [40]\n"   # too big for 160x120 halved
+    cfg.write_text("[densevlad]\nvocabulary = 1000000\npca_dim = 8\n"   # more words than training descriptors
                    "[seqslam]\nds = 6\n")
     out = tmp_path / "rep"
     assert cli(["evaluate", "--images", str(image_set), "--out", str(out), "--config", str(cfg),
                 "--baselines", "densevlad,seqslam", "--sequence", "no"]) == 0
     m = json.loads((out / "metrics.json").read_text())["methods"]
-    assert m["DenseVLAD"]["status"].startswith("cannot run on these images: densevlad: image")
-    assert m["SeqSLAM (ds 6)"]["status"].startswith("not run: the query and reference sets are not sequences")
+    assert m["DenseVLAD"]["status"].startswith("cannot run on these images: densevlad: ")
+    assert m["DenseVLAD"]["status"].endswith("training descriptors for 1000000 words")
+    assert m["SeqSLAM (ds 6)"]["status"].startswith("not run: the query and reference sets are not "
+                                                    "sequences (sequence = no;")
     assert "cannot run on these images" in (out / "report.md").read_text()
     assert cli(["evaluate", "--images", str(image_set), "--out", str(out), "--config", str(cfg),
                 "--baselines", "seqslam"]) == 0
@@ -308,3 +343,103 @@ def test_appearance_branch_of_composite_and_structure_runs():
     assert all(torch.equal(a, b) for a, b in zip(alone.appearance.state_dict().values(),
                                                  model.appearance.state_dict().values()))
     assert appearance_model(build_model("structure", c_f=16, depth_s=6), {})[0] is None
+
+
+def _texture(rng, h, w):
+    """A smooth random RGB texture (uint8)."""
+    t = cv2.GaussianBlur(rng.random((h, w, 3)).astype(np.float32), (0, 0), 3)
+    return (255 * (t - t.min()) / (t.max() - t.min())).astype(np.uint8)
+
+
+def _identity_set(root, route, n=16, size=(48, 64), sequence=None):
+    """n references and their queries (darker, noisy), ground truth query i <-> reference i:
+    with `route` crops 2 px apart along one strip (a drive), else unrelated textures."""
+    rng = np.random.default_rng(0)
+    h, w = size
+    strip = _texture(rng, h, w + 2 * n)
+    refs = [strip[:, 2 * i:2 * i + w] if route else _texture(rng, h, w) for i in range(n)]
+    queries = [np.clip(0.8 * r + rng.normal(0, 8, r.shape), 0, 255).astype(np.uint8) for r in refs]
+    return write_image_set(root, queries, refs, [[i] for i in range(n)], sequence=sequence)
+
+
+def test_sequence_decision_rules(tmp_path):
+    """--sequence > sequence.json > the table of known sets > the content test; the ground truth
+    (query i <-> reference i in every set here) never decides."""
+    def decide(s, setting="auto"):
+        return sequence_decision(EvalConfig(images=str(s.root), sequence=setting), s, Images(s))
+    route = _identity_set(tmp_path / "route", True)
+    places = _identity_set(tmp_path / "places", False)
+    assert (route.positives == places.positives).all() and route.sequence is None
+    d = decide(route)
+    assert d["used"] and d["rule"] == "content test" and max(d["order_ratio"].values()) < ORDER_RATIO
+    d = decide(places)
+    assert not d["used"] and d["rule"] == "content test" and min(d["order_ratio"].values()) > 0.8
+    assert d["why"].startswith("content test: consecutive / random image distance query 0.")
+    assert decide(places, "yes") == {"setting": "yes", "used": True, "rule": "setting",
+                                     "why": "sequence = yes"}
+    assert not decide(route, "no")["used"] and decide(route, "no")["rule"] == "setting"
+    # a known VPR-Bench set by its folder name, whatever its images look like
+    essex = _identity_set(tmp_path / "ESSEX3IN1_dataset", True)
+    assert decide(essex) == {"setting": "auto", "used": False, "rule": "known set",
+                             "why": "known set ESSEX3IN1"}
+    assert known_set("nordland_spring_winter_64x32") == ("Nordland", True)
+    assert known_set("Living_room")[1] and known_set("SPEDTEST") == ("SPEDTest", False)
+    assert known_set("places") is None and known_set("my_nordland") is None
+    # sequence.json before the table; both sets must be sequences
+    essex = _identity_set(tmp_path / "ESSEX3IN1_dataset", False, sequence=True)
+    assert essex.sequence == {"query": True, "ref": True}
+    assert decide(essex) == {"setting": "auto", "used": True, "rule": "metadata",
+                             "why": "sequence.json: query yes, ref yes"}
+    d = decide(_identity_set(tmp_path / "route", True, sequence={"query": True, "ref": False}))
+    assert not d["used"] and d["rule"] == "metadata"
+    # too few images to tell: not sequences
+    few = _identity_set(tmp_path / "few", True, n=6)
+    d = decide(few)
+    assert few.positives.shape == (6, 6) and not d["used"] and "query too few images" in d["why"]
+
+
+def test_bad_sequence_file(tmp_path):
+    s = _identity_set(tmp_path / "set", True, n=3)
+    for text in ("{not json", '{"query": true}', '{"query": "yes", "ref": true}', "[true, true]"):
+        (s.root / "sequence.json").write_text(text)
+        with pytest.raises(DataError, match=r"set/sequence.json: (unreadable|expected)"):
+            open_image_set(s.root)
+
+
+def test_sequence_methods_follow_the_decision(tmp_path):
+    """Unrelated places with the identity ground truth: neither SeqSLAM nor MPF runs, and the
+    report names the rule; with sequence.json saying yes both run."""
+    root = tmp_path / "webcams"
+    _identity_set(root, False)
+    config = {"images": str(root), "out": str(tmp_path / "a"), "baselines": ["seqslam", "mpf"],
+              "seqslam": {"ds": 4}, "mpf": BASELINES["mpf"], "precision": "fp32", "figure_queries": 0}
+    m = evaluate_images(config, **QUIET)
+    assert m["sequence"]["rule"] == "content test" and not m["sequence"]["used"]
+    for name in ("SeqSLAM (ds 4)", "Multi-Process Fusion"):
+        assert m["methods"][name]["status"].startswith(
+            "not run: the query and reference sets are not sequences (content test: "), name
+    assert "run only on them): no (content test: " in (tmp_path / "a" / "report.md").read_text()
+    _identity_set(root, False, sequence=True)
+    m = evaluate_images({**config, "out": str(tmp_path / "b")}, **QUIET)
+    saved = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert saved["sequence"]["why"] == "sequence.json: query yes, ref yes"
+    assert all(saved["methods"][n]["status"] == "ok" for n in ("SeqSLAM (ds 4)", "Multi-Process Fusion"))
+
+
+def test_densevlad_resizes_small_images_up(tmp_path):
+    """One 99x12 thumbnail among ordinary images: DenseVLAD resizes it up to its minimum (the
+    largest bin's window inside the halved image) and says so, instead of refusing the set."""
+    from eval.baselines.densevlad import DenseVLAD
+    b = DenseVLAD()
+    assert b.min_side == 82 and b.resized_up((12, 99, 3)) and not b.resized_up((96, 128, 3))
+    assert b.resized_up((100, 2000)) and not b.resized_up((82, 82))      # 100x2000 is capped to 32x640
+    assert b.local_descriptors(np.zeros((12, 99, 3), np.uint8)).shape[1] == 128
+    root = tmp_path / "thumbs"
+    _identity_set(root, False, n=10, size=(96, 128))
+    cv2.imwrite(str(root / "ref" / "image00003.png"), _texture(np.random.default_rng(1), 12, 99))
+    m = evaluate_images({"images": str(root), "out": str(tmp_path / "rep"), "baselines": ["densevlad"],
+                         "densevlad": dict(vocabulary=16, pca_dim=8, step=6), "figure_queries": 0}, **QUIET)
+    d = m["methods"]["DenseVLAD"]
+    assert d["status"] == "ok" and d["meta"]["resized_up"] == 1 and d["recall@5"] > 0.5
+    note = "1 of 20 images below its minimum (shorter side 82 px) resized up to it"
+    assert d["meta"]["note"] == note and note in (tmp_path / "rep" / "report.md").read_text()

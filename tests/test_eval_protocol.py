@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from eval.protocol import evaluate_main, spaced, unique_pairs
-from learning.config import TrainConfig
+from eval.metrics import ground_truth, pairwise_distances
+from eval.protocol import evaluate_main, pair_metrics, part_frames, read_split, spaced, unique_pairs
+from learning.config import DataConfig, TrainConfig
 from simworld.frames import T_VEHICLE_CAMERA, build_se3
 from simworld.traversal import Traversal, open_dataset
 from structvpr.config import dumps_toml
@@ -55,8 +56,8 @@ def _descriptor(img):
                       ).astype(np.float32).ravel() / 255
 
 
-def _make_run(run, travs, modality="appearance", drop=0):
-    cfg = dataclasses.asdict(TrainConfig(modality=modality, staged=False))
+def _make_run(run, travs, modality="appearance", drop=0, noise=0.0, **train):
+    cfg = dataclasses.asdict(TrainConfig(modality=modality, staged=False, **train))
     run.mkdir(parents=True)
     (run / "config.toml").write_text(dumps_toml(cfg))
     table = {}
@@ -64,6 +65,7 @@ def _make_run(run, travs, modality="appearance", drop=0):
         part = np.where(np.arange(len(t)) < len(t) // 2, "train", "test")
         table[t.name] = {"timestamps": t.timestamps.tolist(), "part": part.tolist()}
         desc = np.stack([_descriptor(t.image(i)) for i in range(len(t))])
+        desc += noise * np.random.default_rng(0).standard_normal(desc.shape, np.float32)
         (run / "descriptors").mkdir(exist_ok=True)
         np.savez(run / "descriptors" / f"{t.name}.npz", timestamps=t.timestamps[drop:], descriptors=desc[drop:])
     (run / "split.json").write_text(json.dumps({"source": "test", "traversals": table}))
@@ -185,7 +187,93 @@ def test_descriptors_short_of_the_frames_used_are_computed_again(dataset, tmp_pa
     m = evaluate_main({"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": [],
                        "precision": "fp32"}, log=lambda *a: None)
     assert m["methods"]["appearance"]["mean"]["pairs"] == 3
-    assert m["methods"]["appearance"]["meta"]["precision"]["precision"] == "fp32"
+    desc = {}
     for t in travs:
         with np.load(run / "descriptors" / f"{t.name}.npz") as f:
             assert np.array_equal(f["timestamps"], t.timestamps) and f["descriptors"].shape[1] == 128
+            desc[t.name] = f["descriptors"]
+    # the scores are those of the descriptors described again, not of the files they replaced
+    by_name, split = {t.name: t for t in travs}, read_split(run)
+    for row in m["methods"]["appearance"]["pairs"]:
+        tq, tdb = by_name[row["query"]], by_name[row["database"]]
+        fq, fdb = part_frames(tq, split, "test"), part_frames(tdb, split, "test")
+        want = pair_metrics(pairwise_distances(desc[tq.name][fq], desc[tdb.name][fdb], "l1"),
+                            ground_truth(tq.poses[fq], tdb.poses[fdb]), [1, 5, 10])
+        assert row["ap"] == pytest.approx(want["ap"]) and row["recall"] == pytest.approx(want["recall"])
+
+
+def _md_table(text, heading):
+    """The body rows (lists of cells) of the first table after `heading` in a report."""
+    lines = text.split(f"## {heading}\n", 1)[1].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    rows = []
+    for line in lines[start + 2:]:                  # past the header and its |---| line
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def _shows(cell, value, decimals):
+    """Whether a report cell shows `value` to its printed decimals ("-" for None)."""
+    return cell == "-" if value is None else abs(float(cell) - value) <= 0.51 * 10 ** -decimals
+
+
+def test_grid_and_timing_tables_match_the_metrics(dataset, tmp_path):
+    """Table II (structure-only runs by d_S and grid kind) and Table IV (timings) in report.md
+    hold the numbers of metrics.json, in their rows and columns."""
+    from learning.config import StageConfig
+    from learning.toy import toy_samples
+    from learning.train import train_samples
+    root, _ = dataset
+    travs = open_dataset(root)
+    # noise sets the runs' scores apart, so that a number in the wrong cell shows
+    _make_run(tmp_path / "runs" / "a", travs, "structure")
+    _make_run(tmp_path / "runs" / "b", travs, "structure", noise=0.05, data=DataConfig(grid="so"))
+    _make_run(tmp_path / "runs" / "c", travs, "structure", noise=0.1, depth_s=12)
+    cfg = TrainConfig(modality="structure", staged=False, precision="fp32", structure=StageConfig(1, 6, 1e-3))
+    # the grids' shape recorded as train_main does from the grid files (the timings' inputs)
+    train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "trained", log=lambda *a: None,
+                  extra={"grid_shape": (16, 16, 8)})
+    shutil.copy(tmp_path / "trained" / "model.pt", tmp_path / "runs" / "a" / "model.pt")   # one run to time
+    out = tmp_path / "report"
+    evaluate_main({"runs": [str(tmp_path / "runs")], "data": str(root), "out": str(out),
+                   "baselines": ["densevlad"], "densevlad": {"vocabulary": 16, "pca_dim": 8, "step": 3, "halve": False},
+                   "train_frames": 15, "precision": "fp32", "timing_repeats": 1}, log=lambda *a: None)
+    m = json.loads((out / "metrics.json").read_text())
+    text = (out / "report.md").read_text()
+    means = {name: r["mean"] for name, r in m["methods"].items()}
+    assert len({round(v["ap"], 3) for v in means.values()}) == len(means)
+
+    gs = m["grid_study"]
+    assert {d: {g: c["source"] for g, c in row.items()} for d, row in gs.items()} == {
+        "9": {"bo": "structure (bo, d_S 9)", "so": "structure (so, d_S 9)"}, "12": {"bo": "structure (bo, d_S 12)"}}
+    for row in gs.values():
+        for c in row.values():
+            assert (c["ap"], c["recall@1"]) == (means[c["source"]]["ap"], means[c["source"]]["recall"]["1"])
+    table = _md_table(text, "Grid kind and depth (structure-only descriptors, Table II)")
+    assert [r[0] for r in table] == ["9", "12"]               # by depth as a number, not as text
+    for r in table:                                           # d_S | mAP bo so ptc | R@1 % bo so ptc
+        for k, g in enumerate(["bo", "so", "ptc"]):
+            c = gs[r[0]].get(g)
+            assert _shows(r[1 + k], c and c["ap"], 3), (r, g)
+            assert _shows(r[4 + k], c and 100 * c["recall@1"], 1), (r, g)
+
+    rows = {r["descriptor"]: r for r in m["timings"]["rows"]}
+    assert list(rows) == list(m["methods"])                   # each descriptor, none a sequence method
+    timed, dv = rows["structure (bo, d_S 9)"], rows["DenseVLAD"]
+    assert (timed["precision"], timed["batch"]) == ("fp32", 8) and "batched_ms" not in dv
+    assert all(0 < x < 60_000 for x in (timed["batch1_ms"], timed["batched_ms"], dv["batch1_ms"]))  # ms, not s
+    assert rows["structure (so, d_S 9)"]["note"] == "no model.pt in the run"
+    assert f"Milliseconds per descriptor on this machine ({m['timings']['device']})" in text
+    table = _md_table(text, "Timings (Table IV)")
+    assert [r[0] for r in table] == list(rows)
+    for name, precision, one, batched in table:               # descriptor | precision | batch 1 | batched
+        r = rows[name]
+        assert precision == r.get("precision", "-")
+        assert one == r["note"] if "note" in r else _shows(one, r["batch1_ms"], 1)
+        if "batched_ms" in r:
+            value, batch = batched.split(" (batch ")
+            assert _shows(value, r["batched_ms"], 1) and batch == f"{r['batch']})"
+        else:
+            assert batched == "-"

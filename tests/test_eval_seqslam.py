@@ -56,8 +56,13 @@ def test_trajectory_scores_hand_computed():
     assert np.isinf(sc[2:, 1:4]).all()
     # v in {0.5, 1}: offsets floor(k v) = (0, 0, 1) or (0, 1, 2); the minimum is taken.
     sc = trajectory_scores(DD, ds=2, vmin=0.5, vmax=1.0)
-    assert sc[2, 2] == min(DD[2, 1] + DD[2, 2] + DD[3, 3], np.inf)
-    assert sc[0, 1] == min(DD[0, 0] + DD[0, 1] + DD[1, 2], DD[0, 0] + DD[1, 1] + DD[2, 2])
+    # from row 2, v = 1 runs past the last reference (inf): the slower trajectory's sum is left
+    assert sc[2, 2] == DD[2, 1] + DD[2, 2] + DD[3, 3] == 41
+    # rows growing by 5: the slower trajectory is the smaller, 0 + 1 + 7 against 0 + 6 + 12
+    assert sc[0, 1] == DD[0, 0] + DD[0, 1] + DD[1, 2] == 8
+    # rows shrinking by 5: the faster one is, 15 + 11 + 7 against 15 + 16 + 12
+    up = trajectory_scores(DD[::-1], ds=2, vmin=0.5, vmax=1.0)
+    assert up[0, 1] == DD[3, 0] + DD[2, 1] + DD[1, 2] == 33
 
 
 def test_find_matches_ratio_and_centre():

@@ -76,6 +76,38 @@ def test_fusion_output_sizes(fusion, dim_f, dim):
     assert out.shape == (2, dim) and m.dim == dim
 
 
+def test_fusion_values():
+    """concat [g_A, g_S]; weighted [w_A g_A, w_S g_S] (w starts at ones); linear W_c [g_A, g_S]
+    without a bias; mlp two ReLU layers on [g_A, g_S]."""
+    g_a, g_s = torch.tensor([[1.0, 2.0]]), torch.tensor([[3.0, -1.0]])
+    assert build_model("composite", "concat", c_f=2).fuse(g_a, g_s).tolist() == [[1, 2, 3, -1]]
+    weighted = build_model("composite", "weighted", c_f=2)
+    assert weighted.w.tolist() == [1, 1]
+    with torch.no_grad():
+        weighted.w.copy_(torch.tensor([2.0, -0.5]))
+    assert weighted.fuse(g_a, g_s).tolist() == [[2, 4, -1.5, 0.5]]
+    linear = build_model("composite", "linear", dim_f=2, c_f=2)
+    assert linear.head.bias is None
+    with torch.no_grad():
+        linear.head.weight.copy_(torch.tensor([[1.0, 0, 0, 1], [0, 1, -1, 0]]))
+    assert linear.fuse(g_a, g_s).tolist() == [[1 - 1, 2 - 3]]
+    assert linear.fuse(torch.zeros(1, 2), torch.zeros(1, 2)).tolist() == [[0, 0]]     # no bias
+    mlp = build_model("composite", "mlp", dim_f=3, c_f=2)
+    first, last = mlp.head[0], mlp.head[2]
+    want = torch.relu(last(torch.relu(first(torch.tensor([[1.0, 2, 3, -1]])))))
+    assert torch.equal(mlp.fuse(g_a, g_s), want)
+
+
+def test_weighted_fusion_scales_each_branch():
+    torch.manual_seed(0)
+    m = build_model("composite", "weighted")
+    with torch.no_grad():
+        m.w.copy_(torch.tensor([0.5, 3.0]))
+        images, grids = torch.rand(2, 3, 32, 32), torch.rand(2, 16, 16, 8)
+        g_a, g_s = m.appearance(images), m.structure(grids)
+        torch.testing.assert_close(m(images, grids), torch.cat([0.5 * g_a, 3.0 * g_s], 1))
+
+
 def test_c_f_256_and_single_modalities():
     m = build_model("composite", c_f=256)
     assert m(torch.rand(1, 3, 32, 32), torch.rand(1, 16, 16, 8)).shape == (1, 512)

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 import torch
@@ -129,8 +130,19 @@ def test_training_probe_leaves_model_and_rng_alone():
     model = build_model("appearance")
     before = {k: v.clone() for k, v in model.state_dict().items()}
     state = torch.get_rng_state()
+    events = []
+
+    def record(module, inputs, out):      # travels into the probe's copy with the model
+        events.append("bf16" if torch.is_autocast_enabled("cpu") else "fp32")
+        out.register_hook(lambda grad: events.append("backward"))
+    model.register_forward_hook(record)
+    t0 = time.perf_counter()
     t32, t16 = P.training_probe(model, (3, 24, 32), None, "cpu", batch=2)()
-    assert t32 > 0 and t16 > 0
+    wall = time.perf_counter() - t0
+    # a warm-up and two timed forward + backward steps in each precision, fp32 first
+    assert events == ["fp32", "backward"] * 3 + ["bf16", "backward"] * 3
+    # each time is the best of two calls that the probe's own duration includes: seconds, per call
+    assert 0 < 2 * (t32 + t16) <= wall
     assert torch.equal(state, torch.get_rng_state())
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
     assert all(p.grad is None for p in model.parameters())

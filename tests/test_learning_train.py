@@ -7,7 +7,7 @@ import torch
 from learning import build_model, checkpoint, load_model
 from learning.config import StageConfig, TrainConfig
 from learning.data import MemorySamples
-from learning.losses import pair_loss
+from learning.losses import pair_loss, triplet_loss
 from learning.mining import MiningConfig
 from learning.toy import toy_samples
 from learning.train import TrainingDiverged, describe_samples, train_samples
@@ -29,16 +29,20 @@ def quiet(*a):
     pass
 
 
-def all_pairs_loss(model, samples):
-    """Mean margin loss over every labelled pair, and mean positive / negative distances."""
+def all_pairs_loss(model, samples, kind="margin"):
+    """Mean loss `kind` over every labelled pair (every triplet of an anchor, a positive and a
+    negative for "triplet"), and mean positive / negative distances."""
     desc = describe_samples(model, samples, np.arange(len(samples)), torch.device("cpu"))
-    pairs = PairIndex(samples.poses, samples.groups)
     n = np.arange(len(samples))
-    i, j = np.nonzero(np.triu(pairs.labels(n[:, None], n[None]) != 0))
-    y = pairs.labels(i, j)
-    d = (desc[i] - desc[j]).abs().sum(1)
-    loss = pair_loss("margin", d, torch.from_numpy(y).float(), 0.3, 1.0).mean().item()
-    return loss, d[y == 1].mean().item(), d[y == -1].mean().item()
+    labels = PairIndex(samples.poses, samples.groups).labels(n[:, None], n[None])
+    d = torch.cdist(desc, desc, p=1)
+    if kind == "triplet":
+        a, p, q = np.nonzero((labels == 1)[:, :, None] & (labels == -1)[:, None, :])
+        loss = triplet_loss(d[a, p], d[a, q], 1.0).mean().item()
+    else:
+        i, j = np.nonzero(np.triu(labels != 0))
+        loss = pair_loss(kind, d[i, j], torch.from_numpy(labels[i, j]).float(), 0.3, 1.0).mean().item()
+    return loss, d[labels == 1].mean().item(), d[labels == -1].mean().item()
 
 
 def test_tiny_model_overfits_tiny_set(tmp_path):
@@ -119,10 +123,15 @@ def test_a_split_without_positive_pairs_is_refused(tmp_path):
 def test_other_losses_train(tmp_path, loss):
     train = toy_samples(traversals=2, length_m=40, seed=0)
     cfg = small_config(modality="structure", loss=loss, structure=StageConfig(12, 9, 2e-3))
+    torch.manual_seed(cfg.seed)  # the initial weights train_samples starts from
+    before, _, _ = all_pairs_loss(build_model("structure"), train, loss)
     train_samples(cfg, train, None, tmp_path / "run", log=quiet)
     hist = checkpoint.load(tmp_path / "run" / "structure" / "last.pt")["state"]["history"]
     assert hist[-1]["it"] == 12 and all(np.isfinite(h["loss"]) for h in hist)
     assert hist[-1]["k"] is not None  # mined with this loss
+    model, _ = load_model(tmp_path / "run")
+    after, d_pos, d_neg = all_pairs_loss(model, train, loss)
+    assert after < 0.5 * before and d_pos < 0.5 * d_neg     # overfits the tiny set, as the margin loss does
 
 
 def test_fine_tuning_starts_from_the_other_runs_weights(tmp_path):

@@ -38,7 +38,12 @@ def test_parallel_equals_sequential_byte_for_byte(tiny_dataset, tmp_path):
     assert cli(["voxelize", *map(str, par), "--workers", "2", *grid]) == 0
     a, b = _files(seq), _files(par)
     assert len(a) == len(b) == 3 * 4           # points, poses, grids, report per traversal
-    assert a.keys() == {k.replace("par", "seq") for k in b} or a.keys() == b.keys()
+    assert a.keys() == b.keys()          # keys relative to the dataset folder: the same names
+    recon = {f"{t.name}/{f}" for t in seq for f in ("recon/stereo-dso/points.npz", "recon/stereo-dso/poses.npz",
+                                                    "report")}
+    grids = a.keys() - recon             # and the one grid file each, of the asked-for shape
+    assert recon <= a.keys() and sorted(k.split("/grids/bo_")[0] for k in grids) == [t.name for t in seq]
+    assert all("_s16x16x8_" in k for k in grids)
     for key in a:
         assert a[key] == b[key], key
 

@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
+from _metrics import assert_every_pair_scored
 from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
 
@@ -42,7 +43,8 @@ def test_real_layout_runs_through_recon_and_eval(robotcar_shaped, tiny_dataset, 
     assert cli(["evaluate", "--data", str(data), "--models", str(sdk / "models"), "--out", str(report_dir),
                 "--config", str(config), "--baselines", "densevlad", "--max-pairs", "1"]) == 0
     metrics = json.loads((report_dir / "metrics.json").read_text())
-    assert "DenseVLAD" in json.dumps(metrics)
+    assert_every_pair_scored(metrics, ["DenseVLAD"])
+    assert len(metrics["pairs"]) == 1                          # --max-pairs
     assert (report_dir / "report.md").read_text().count("DenseVLAD") >= 1
     # the poses read from the SDK-style layout are the simulator's, about another UTM origin
     orig = open_dataset(tiny_dataset)[0]

@@ -16,6 +16,10 @@ from simworld import render
 from simworld.env import StreetDriveEnv
 from structvpr.errors import ConfigError, StructVPRError
 
+# gymnasium's checks (check_env, and the passive checker gym.make wraps every environment in)
+# only warn about an observation outside its space, a wrong dtype or shape: here they fail
+pytestmark = pytest.mark.filterwarnings("error")
+
 SMALL = dict(world="tiny", resolution=(64, 48))
 make = functools.partial(gym.make, "simworld/StreetDrive-v0", **SMALL)
 ACTIONS = np.array([[0.0, 0.6], [0.1, 0.6], [-0.1, 0.5], [0.0, 0.4]], np.float32)

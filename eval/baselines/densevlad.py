@@ -9,6 +9,10 @@ SIFT is OpenCV's descriptor on a dense upright keypoint grid (keypoint size = bi
 OpenCV's bins are 1.5 x size wide) instead of vl_phow: OpenCV smooths with its own base sigma
 (1.6) instead of bin / 6, and vl_phow's contrast threshold (zeroing flat descriptors) has no
 OpenCV counterpart, so flat patches keep their (normalised) descriptor.
+
+An image whose shorter side (after the 640 px cap) is below `min_side`, the size at which the
+largest bin still gives one descriptor, is resized up to it (aspect kept; bicubic, MATLAB
+imresize's default) instead of being refused: a thumbnail in a set no longer stops the set.
 """
 from dataclasses import dataclass
 
@@ -73,13 +77,34 @@ class DenseVLAD:
         self.__dict__.update(state)
         self.sift = cv2.SIFT_create()
 
+    @property
+    def min_side(self):
+        """Shortest image side (px, before halving) with a 4 x 4-bin window of the largest bin
+        inside it."""
+        need = 4 * max(self.config.bin_sizes) + 1
+        return 2 * need if self.config.halve else need
+
+    def _capped(self, shape):
+        """(h, w) of an image of `shape` after the max_side cap."""
+        h, w = shape[:2]
+        s = min(1.0, self.config.max_side / max(h, w))
+        return (round(h * s), round(w * s)) if s < 1 else (h, w)
+
+    def resized_up(self, shape):
+        """Whether an image of `shape` is below min_side and resized up to it."""
+        return min(self._capped(shape)) < self.min_side
+
     def local_descriptors(self, image):
         """(n x 128) dense RootSIFT of one RGB image, all scales together."""
         c = self.config
         g = gray(image)
-        s = c.max_side / max(g.shape)
-        if s < 1:
-            g = cv2.resize(g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA)
+        h, w = self._capped(g.shape)
+        if (h, w) != g.shape:
+            g = cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA)
+        if min(h, w) < self.min_side:       # as resized_up
+            s = self.min_side / min(h, w)
+            g = cv2.resize(g, (max(self.min_side, round(w * s)), max(self.min_side, round(h * s))),
+                           interpolation=cv2.INTER_CUBIC)
         if c.halve:
             g = cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2), interpolation=cv2.INTER_AREA)
         kps = []
@@ -87,8 +112,6 @@ class DenseVLAD:
             m = 2 * b     # half the 4 x 4-bin window: keep descriptors inside the image
             for y in range(m, g.shape[0] - m, c.step):
                 kps += [cv2.KeyPoint(float(x), float(y), b / 1.5, 0) for x in range(m, g.shape[1] - m, c.step)]
-        if not kps:
-            raise EvalError(f"densevlad: image {image.shape} too small for bin size {max(c.bin_sizes)}")
         _, desc = self.sift.compute(g, kps)
         return rootsift(desc)
 
