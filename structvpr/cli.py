@@ -7,6 +7,7 @@ import argparse
 import importlib
 import os
 import sys
+from importlib.metadata import version
 
 # OpenMP threads waiting for work spin by default; on a CPU shared with other jobs (two cores,
 # several processes) they steal the time of the threads doing the work: training ran 1.5-2.5x
@@ -26,6 +27,7 @@ def build_parser():
         description="Appearance-change datasets on demand and place-recognition descriptors "
                     "with structural cues. Pipeline: generate -> reconstruct -> voxelize -> "
                     "train -> evaluate; `demo` runs all of them on the embedded tiny world.")
+    parser.add_argument("--version", action="version", version=f"structvpr {version('structvpr')}")
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
     for name in STAGE_CLIS:
         importlib.import_module(name).register(sub)
