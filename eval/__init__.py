@@ -8,6 +8,8 @@
         config.images instead of config.data: an image set in the VPR-Bench layout (eval.images)
     eval.vprbench.open_image_set(path) -> ImageSet (query/, ref/, ground_truth_new.npy);
         write_image_set(root, queries, refs, ground_truth)
+    eval.export_set.main(ExportSetConfig(data=..., format=..., query=..., database=..., out=...)): a
+        query x database pair as VPR-Bench, VPR-methods-evaluation, hloc or PointNetVLAD test set
     eval.study: the sim-to-real study (runs by role, ROLE=RUN; random-init rows; spread over seeds)
     eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest,
         best_match_pr / best_match_ap (VPR-Bench's PR and AUC of each query's best match)

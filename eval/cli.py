@@ -1,4 +1,5 @@
 """Command line of the eval stage (registered by structvpr.cli)."""
+from learning.cli import add_trust_run
 
 
 def register(sub):
@@ -55,7 +56,9 @@ def register(sub):
                    help="compute missing descriptors as tasks on the Ray cluster at ADDRESS (HOST:PORT "
                         "of `ray start --head`), or auto: a local cluster of --workers CPUs; run and "
                         "data on a path every node sees. Needs: pip install 'structvpr[distributed]'")
+    add_trust_run(p)
     p.set_defaults(func=main_cli)
+    _register_export_set(sub)
 
 
 def main_cli(args):
@@ -69,5 +72,58 @@ def main_cli(args):
                                        "baselines": baselines, "part": args.part,
                                        "max_pairs": args.max_pairs, "precision": args.precision,
                                        "workers": args.workers, "ray": args.ray})
-    evaluate_main(config)
+    evaluate_main(config, trust_run=args.trust_run)
     print(f"report: {args.out}/report.md")
+
+
+def _register_export_set(sub):
+    from .export_set import FORMATS, PARTS
+    p = sub.add_parser(
+        "export-set", help="a query x database pair of traversals as other VPR tools' test sets",
+        description="Writes a pair of a dataset's traversals (query x database; 'all' for every pair, "
+                    "each in its own folder DIR/QUERY__DATABASE/) as the test set of another tool, "
+                    "with the ground truth from the poses: positives are the database frames within "
+                    "--positive metres (horizontally, UTM northing and easting). vprbench: query/, ref/, "
+                    "ground_truth_new.npy (`structvpr evaluate --images`, VPR-Bench); vpr-methods: "
+                    "queries/ and database/ named @UTM_east@UTM_north@...@.jpg (VPR-methods-"
+                    "evaluation); hloc: images, queries_with_intrinsics.txt, pairs-query-gt.txt and a "
+                    "COLMAP model of the database images at their poses; pointnetvlad: submaps of the "
+                    "reconstruction (4096 points, ground removed, in [-1, 1]) as .bin with "
+                    "pointcloud_locations CSVs and the evaluation pickles (PointNetVLAD, MinkLoc3D).")
+    p.add_argument("data", help="dataset folder (traversals of one world)")
+    p.add_argument("--format", choices=FORMATS, help="vprbench (default) | vpr-methods | hloc | pointnetvlad")
+    p.add_argument("--query", required=True, help="query traversal: its folder name or its condition "
+                                                  "(e.g. night), or all")
+    p.add_argument("--database", required=True, help="database traversal, likewise, or all")
+    p.add_argument("--part", choices=PARTS, help="split part (the dataset's split.toml, else the default "
+                                                 "split): train | val | test (default) | all frames")
+    p.add_argument("--positive", type=float, metavar="METRES", help="positive radius (default 25)")
+    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
+                   help="images resized to W x H after the crop (default: as recorded)")
+    p.add_argument("--crop", metavar="ROWS|none|CONFIG",
+                   help="hood rows cut off the bottom of the images: a number, none (default), or a "
+                        "training preset, TOML file or run folder whose data.crop_bottom is taken (paper: 160)")
+    p.add_argument("--source", help="pointnetvlad: the reconstruction cut into submaps (default "
+                                    "stereo-dso), or gt for the simulator's structure")
+    p.add_argument("--spacing", type=float, metavar="METRES",
+                   help="pointnetvlad: travel between submaps (default 20, as its test sets)")
+    p.add_argument("--points", type=int, help="pointnetvlad: points per submap (default 4096)")
+    p.add_argument("--seed", type=int, help="pointnetvlad: seed of the ground fit and the downsampling")
+    p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
+    p.add_argument("--config", help="TOML file with ExportSetConfig keys")
+    p.add_argument("--out", required=True, metavar="DIR", help="the export's folder")
+    p.add_argument("--quiet", action="store_true", default=None, help="no progress messages")
+    p.set_defaults(func=_export_set)
+
+
+def _export_set(args):
+    from structvpr.config import load
+
+    from .export_set import ExportSetConfig, main
+    config = load(ExportSetConfig, args.config, dict(
+        data=args.data, format=args.format, query=args.query, database=args.database, part=args.part,
+        positive_m=args.positive, size=args.size, crop=args.crop, source=args.source,
+        spacing_m=args.spacing, points=args.points, seed=args.seed, models=args.models, out=args.out,
+        quiet=args.quiet))
+    for folder in main(config):
+        print(folder)

@@ -27,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structvpr.config import from_dict
+from structvpr.config import from_dict, validate
 from structvpr.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
@@ -172,7 +172,7 @@ def _describe(model, ck, images, config, precision_meta):
     return q, r, ms
 
 
-def run_rows(runs, config, log=print):
+def run_rows(runs, config, log=print, trust_run=False):
     """Rows of our runs: [(role, path)] -> the appearance descriptor of each, plus (for the
     sim-to-real study) each sim run's network at its initial random weights."""
     from learning import load_model
@@ -183,7 +183,7 @@ def run_rows(runs, config, log=print):
     for role, run in runs:
         run = Path(run)
         cfg = load_train_config(run / "config.toml")
-        model, ck = load_model(run)
+        model, ck = load_model(run, trust_run=trust_run)
         label = _run_label(cfg, None)
         meta = {"run": str(run), "role": role, "seed": cfg.seed, "modality": cfg.modality,
                 "image_size": list(ck["data"]["image_size"])}
@@ -321,18 +321,19 @@ def set_metrics(distances, positives, ns=(1, 5, 10)):
     return out
 
 
-def evaluate_images(config, log=print):
+def evaluate_images(config, log=print, trust_run=False):
     """Evaluates the runs and baselines of `config` (an EvalConfig, or a dict of its keys) on
     the image set config.images; writes REPORT/report.md, metrics.json and figures/ and returns
-    the metrics dict."""
+    the metrics dict. trust_run=True also reads runs whose files hold pickled objects (an older
+    structvpr's; learning.checkpoint)."""
     from . import report
     from .protocol import EvalConfig
     if isinstance(config, dict):
         config = from_dict(EvalConfig, config, "evaluate")
+    else:
+        validate(config, "evaluate")      # built in code: checked as loading checks one
     if not config.images or not config.out:
         raise ConfigError("evaluate: images and out are required")
-    if config.sequence not in ("auto", "yes", "no"):
-        raise ConfigError(f"sequence must be auto, yes or no, got {config.sequence!r}")
     config.recall_ns = sorted(set(config.recall_ns) | {1, 5, 10})
     t_start = time.perf_counter()
     image_set = open_image_set(config.images)
@@ -346,7 +347,7 @@ def evaluate_images(config, log=print):
         f"{'yes' if sequence['used'] else 'no'} ({sequence['why']})")
 
     rows = []
-    for item in run_rows(runs, config, log):
+    for item in run_rows(runs, config, log, trust_run):
         if isinstance(item, dict):
             rows.append(item)
             continue

@@ -16,10 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr.config import from_dict, load
+from learning.precision import PRECISIONS
+from learning.split import PARTS
+from structvpr.config import COUNT_MAX, WORKERS_MAX, choice, from_dict, load, ranged, validate
 from structvpr.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
+from .study import STUDIES
 from .metrics import NoTrueMatches, average_precision, ground_truth, pairwise_distances, pr_curve, recall_at_n
 from .pca import PCA
 
@@ -30,32 +33,32 @@ class EvalConfig:
     data: str = ""                                     # dataset folder
     models: str = ""                                   # real RobotCar: the SDK's models/ folder
     out: str = ""                                      # report folder
-    part: str = "test"                                 # split part evaluated
-    baselines: list[str] = field(default_factory=lambda: ["netvlad", "densevlad", "seqslam", "mpf"])
+    part: str = choice("test", *PARTS)                 # split part evaluated
+    baselines: list[str] = choice(["netvlad", "densevlad", "seqslam", "mpf"], *baseline_registry.names())
     netvlad: dict = field(default_factory=dict)        # parameters of each baseline (its Config)
     densevlad: dict = field(default_factory=dict)
     seqslam: dict = field(default_factory=dict)
     mpf: dict = field(default_factory=dict)
-    seqslam_lengths: list[int] = field(default_factory=lambda: [40, 80])   # frames at spacing_m
-    spacing_m: float = 0.5
-    train_frames: int = 300            # training frames per traversal fitting the baselines and PCA
-    dims: list[int] = field(default_factory=lambda: [64, 128, 256, 512])
-    recall_ns: list[int] = field(default_factory=lambda: [1, 5, 10])
-    max_pairs: int = 0                 # 0: all unique pairs
-    figure_queries: int = 6
-    timing_batch: int = 8
-    timing_repeats: int = 3
-    describe_batch: int = 16
-    workers: int = 1                   # traversals described at once (structvpr.parallel; 0: one per core)
+    seqslam_lengths: list[int] = ranged([40, 80], 1, 10 ** 4)   # frames at spacing_m
+    spacing_m: float = ranged(0.5, 0.0, 1000.0)  # 0: every frame
+    train_frames: int = ranged(300, 1, COUNT_MAX)  # training frames per traversal fitting the baselines and PCA
+    dims: list[int] = ranged([64, 128, 256, 512], 1, 65536)
+    recall_ns: list[int] = ranged([1, 5, 10], 1, COUNT_MAX)
+    max_pairs: int = ranged(0, 0, COUNT_MAX)  # 0: all unique pairs
+    figure_queries: int = ranged(6, 0, 1000)
+    timing_batch: int = ranged(8, 1, 4096)
+    timing_repeats: int = ranged(3, 1, 1000)
+    describe_batch: int = ranged(16, 1, 4096)
+    workers: int = ranged(1, 0, WORKERS_MAX)  # traversals described at once (structvpr.parallel; 0: one per core)
     ray: str = ""                      # or as tasks on this Ray cluster ("auto": a local one of `workers` CPUs)
-    precision: str = "auto"            # auto | fp32 | bf16 for our networks and the CNN baselines
+    precision: str = choice("auto", *PRECISIONS)  # for our networks and the CNN baselines
     # an image set in the VPR-Bench layout instead of `data` (eval.images, eval.vprbench)
     images: str = ""                   # DATASET with query/, ref/, ground_truth_new.npy
     fit: str = ""                      # NetVLAD / DenseVLAD fitting images: "" = the set's own
     #                                    reference images; or a VPR-Bench set or traversal dataset
-    fit_images: int = 300              # at most this many fitting images
-    sequence: str = "auto"             # are query and ref sets sequences (SeqSLAM, MPF)? auto | yes | no
-    study: str = ""                    # "" | "sim-to-real" (eval.study; runs given as ROLE=RUN)
+    fit_images: int = ranged(300, 1, COUNT_MAX)  # at most this many fitting images
+    sequence: str = choice("auto", "auto", "yes", "no")  # are query and ref sets sequences (SeqSLAM, MPF)?
+    study: str = choice("", "", *STUDIES)  # eval.study; runs given as ROLE=RUN
 
 
 PRESETS = Path(__file__).parent / "presets"
@@ -92,9 +95,14 @@ def read_split(run):
     path = Path(run) / "split.json"
     try:
         table = json.loads(path.read_text())["traversals"]
-    except (OSError, ValueError, KeyError) as e:
-        raise DataError(path, f"not a split table: {e}") from None
-    return {name: (np.asarray(v["timestamps"], np.int64), np.asarray(v["part"])) for name, v in table.items()}
+        split = {name: (np.asarray(v["timestamps"], np.int64), np.asarray(v["part"], str))
+                 for name, v in table.items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:  # a damaged table
+        raise DataError(path, f"not a split table: {type(e).__name__}: {e}") from None
+    for name, (ts, part) in split.items():
+        if ts.ndim != 1 or ts.shape != part.shape:
+            raise DataError(path, f"{name}: timestamps and parts are not two lists of one length")
+    return split
 
 
 def part_frames(traversal, split, part, path="split.json"):
@@ -176,10 +184,11 @@ def run_sources(runs, traversals, config, test, train, log=print):
     structure-only branches of a staged composite run, on the frames the protocol reads (test:
     name -> frames; the final model also on `train`, for the dimension study's PCA). Descriptors
     from RUN/descriptors/ (learning.describe writes them), computed where missing or short of
-    those frames, in config.precision (meta["precision"]: the choice and its reason; absent when
-    every file was there already), all in one round of jobs (the workers start once, not once
-    a run). Frames not described are NaN."""
-    from learning import read_descriptors
+    those frames, in config.precision (meta["precision"]: the choice and its reason, made also
+    where every file was there already, so that an evaluation resumed after a stop reports as
+    an uninterrupted one; absent for a run without model.pt), all in one round of jobs (the
+    workers start once, not once a run). Frames not described are NaN."""
+    from learning import checkpoint, read_descriptors
     from learning.config import load_config as load_train_config
     planned, jobs, labels = [], [], []
     for run in map(Path, runs):
@@ -201,11 +210,12 @@ def run_sources(runs, traversals, config, test, train, log=print):
             has_model = (run / "model.pt").is_file()     # else only the files are there to read
             missing = [t for t in traversals if len(needed[t.name]) and has_model and
                        not (paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]]))]
-            if missing:
+            if has_model and any(len(f) for f in needed.values()):
                 meta["precision"] = _run_precision(run, stage, config).as_dict()
+            if missing:
                 jobs += [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
-                          meta["precision"]["precision"], config.models or None, needed[t.name].tolist())
-                         for t in missing]
+                          meta["precision"]["precision"], config.models or None, needed[t.name].tolist(),
+                          checkpoint.trusted()) for t in missing]
                 labels += [f"{run.name}{suffix} {t.name}" for t in missing]
             planned.append((src, paths, needed))
     if jobs:
@@ -230,9 +240,10 @@ def _describe_job(job):
     import sys
 
     from learning import describe
-    run, traversal, stage, out, batch, precision, models, frames = job
+    run, traversal, stage, out, batch, precision, models, frames, trust_run = job
     describe(run, traversal, stage=stage, out=out, batch=batch, precision=precision, models=models,
-             frames=frames, log=lambda msg: print(msg, file=sys.stderr))   # stderr: labelled by run_jobs
+             frames=frames, log=lambda msg: print(msg, file=sys.stderr),   # stderr: labelled by run_jobs
+             trust_run=trust_run)
 
 
 def _covers(path, timestamps):
@@ -404,15 +415,24 @@ def average(rows):
     return out
 
 
-def evaluate_main(config, log=print):
+def evaluate_main(config, log=print, trust_run=False):
     """Runs the protocol and writes REPORT/report.md, metrics.json and figures; returns the
-    metrics dict."""
+    metrics dict. trust_run=True also reads runs whose files hold pickled objects (an older
+    structvpr's; learning.checkpoint)."""
+    from learning import checkpoint
+    with checkpoint.trusting(trust_run):
+        return _evaluate_main(config, log)
+
+
+def _evaluate_main(config, log):
     from simworld.traversal import open_dataset
 
     from . import report, timing
-    if isinstance(config, dict):
+    if isinstance(config, EvalConfig):
+        validate(config, "evaluate")      # built in code: checked as loading checks one
+    elif isinstance(config, dict):
         config = from_dict(EvalConfig, config, "evaluate")
-    elif not isinstance(config, EvalConfig):
+    else:
         config = load_config(config)
     if config.images:
         if config.data:
@@ -451,11 +471,9 @@ def evaluate_main(config, log=print):
                                                   "runs compared side by side must share one split")
     else:
         from learning.config import SplitConfig
-        from learning.split import assign, dataset_split_config
-        split_cfg, source = dataset_split_config(config.data, SplitConfig())
-        labels = assign([t.poses[:, :3, 3] for t in traversals], split_cfg)
+        from learning.split import dataset_parts
+        labels, split_path = dataset_parts(config.data, traversals, SplitConfig())
         split = {t.name: (t.timestamps, l) for t, l in zip(traversals, labels)}
-        split_path = source
     test = [part_frames(t, split, config.part, split_path) for t in traversals]
     train = fitting_frames(config, [part_frames(t, split, "train", split_path) for t in traversals])
     names = [t.name for t, f in zip(traversals, test) if len(f)]
@@ -502,6 +520,8 @@ def evaluate_main(config, log=print):
                 curves[(src.name, q, db)] = (p, r)
                 if src.kind != "sequence" and (q, db) == pairs[0]:     # for the retrieval figure
                     curves[("top1", src.name, q, db)] = (fq, fdb, d.argmin(1), gt.positives)
+                if (q, db) == pairs[0] and "distances" not in curves:   # the first method's matrix
+                    curves["distances"] = (src.name, q, db, d, gt.positives)
         if hasattr(src.meta.get("baseline"), "choice"):      # the CNN baselines' precision
             src.meta["precision"] = src.meta["baseline"].choice.as_dict()
         results[src.name] = {"kind": src.kind, "metric": src.metric,

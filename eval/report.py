@@ -4,7 +4,8 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr.files import atomic_path, write_text
+from structvpr import plots
+from structvpr.files import write_text
 
 NOTES = """\
 Definitions. mAP: exhaustive pairwise matching of every query frame against every database
@@ -129,13 +130,23 @@ def write(config, metrics, curves, traversals, log=print):
     for p in pr_files:
         md.append(f"![PR {p.stem}](figures/pr/{p.name})\n")
 
+    if "distances" in curves:
+        name, q, db, _, _ = curves["distances"]
+        _plot_distances(*curves["distances"], figs / "distances.png")
+        md.append("## Distances of one pair\n")
+        md.append(f"{name}'s distances between every query of {q} (rows) and every database frame of {db} "
+                  "(columns), darker = closer, beside the ground truth (frames < 20 m apart, the "
+                  "Recall@N positives), which is outlined on the distances too.\n\n"
+                  "![distances](figures/distances.png)\n")
+
     if _plot_retrieval(config, curves, names, metrics["pairs"], traversals, figs / "retrieval.png"):
         md.append("## Retrieved places\n")
         md.append("Queries of the first pair (left column) and the top-1 database frame of each "
                   "descriptor: green = within 20 m, red = wrong.\n\n![retrieval](figures/retrieval.png)\n")
 
     _write_report(out, md, metrics)
-    log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and {len(pr_files) + 2} figures")
+    figures = len(pr_files) + 2 + ("distances" in curves)
+    log(f"wrote {out / 'report.md'}, {out / 'metrics.json'} and {figures} figures")
 
 
 def _write_report(out, md, metrics):
@@ -151,20 +162,8 @@ def _json_default(x):
     return str(x)
 
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _save(fig, path):
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-
-
 def _plot_pr(curves, names, q, db, path):
-    plt = _plt()
+    plt = plots.pyplot()
     have = [n for n in names if (n, q, db) in curves]
     if not have:
         return False
@@ -175,8 +174,7 @@ def _plot_pr(curves, names, q, db, path):
     ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=f"{q} x {db}")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    plots.save(fig, path)
     return True
 
 
@@ -192,7 +190,7 @@ def plot_dims(curves, path):
     curves = {v: s for v, s in curves.items() if s}
     if not curves:
         return False
-    plt = _plt()
+    plt = plots.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
     for v, s in curves.items():
         d = sorted(s)
@@ -207,9 +205,26 @@ def plot_dims(curves, path):
         ax.minorticks_off()
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    plots.save(fig, path)
     return True
+
+
+def _plot_distances(name, q, db, distances, positives, path):
+    """The (queries x database) distance matrix as an image with the ground truth's outline, and
+    the ground truth beside it."""
+    plt = plots.pyplot()
+    d = np.ma.masked_invalid(distances)     # +inf: places a sequence method cannot score
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), sharex=True, sharey=True)
+    im = axes[0].imshow(d, cmap="viridis", interpolation="nearest", aspect="auto")
+    if min(positives.shape) > 1 and 0 < positives.sum() < positives.size:     # contour needs an edge
+        axes[0].contour(positives, levels=[0.5], colors="red", linewidths=0.8)
+    fig.colorbar(im, ax=axes[0], shrink=0.8, label="distance")
+    axes[1].imshow(positives, cmap="Greys", interpolation="nearest", aspect="auto", vmin=0, vmax=1)
+    axes[0].set(title=f"{name}: distances (red: ground truth)", xlabel=f"database frame of {db}",
+                ylabel=f"query of {q}")
+    axes[1].set(title="ground truth: < 20 m apart (black)", xlabel=f"database frame of {db}")
+    fig.tight_layout()
+    plots.save(fig, path)
 
 
 def _plot_retrieval(config, curves, names, pairs, traversals, path):
@@ -217,7 +232,7 @@ def _plot_retrieval(config, curves, names, pairs, traversals, path):
     have = [n for n in names if ("top1", n, q, db) in curves]
     if not have or config.figure_queries <= 0:
         return False
-    plt = _plt()
+    plt = plots.pyplot()
     fq = curves[("top1", have[0], q, db)][0]
     rows = np.unique(np.linspace(0, len(fq) - 1, config.figure_queries).astype(int))
     fig, axes = plt.subplots(len(rows), 1 + len(have), figsize=(2.2 * (1 + len(have)), 1.8 * len(rows)),
@@ -245,8 +260,7 @@ def _save_grid(fig, axes, path):
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
-    _save(fig, path)
-    _plt().close(fig)
+    plots.save(fig, path)
 
 
 IMAGE_NOTES = """\
@@ -328,7 +342,7 @@ def _plot_pr_lines(curves, names, path, title):
     have = [n for n in names if (n, "query", "ref") in curves]
     if not have:
         return False
-    plt = _plt()
+    plt = plots.pyplot()
     fig, ax = plt.subplots(figsize=(5, 4))
     for n in have:
         p, r = curves[(n, "query", "ref")]
@@ -336,8 +350,7 @@ def _plot_pr_lines(curves, names, path, title):
     ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    plots.save(fig, path)
     return True
 
 
@@ -346,7 +359,7 @@ def _plot_image_retrieval(config, curves, names, image_set, path):
     queries = np.flatnonzero(image_set.has_match)
     if not have or config.figure_queries <= 0 or not len(queries):
         return False
-    plt = _plt()
+    plt = plots.pyplot()
     rows = queries[np.unique(np.linspace(0, len(queries) - 1, config.figure_queries).astype(int))]
     fig, axes = plt.subplots(len(rows), 1 + len(have), figsize=(2.2 * (1 + len(have)), 1.8 * len(rows)),
                              squeeze=False)

@@ -46,11 +46,9 @@ def parse_runs(entries):
 
 
 def check(study, roles):
-    """ConfigError unless `study` is known and the roles fit it."""
+    """ConfigError unless the roles fit `study` (one of STUDIES, EvalConfig.study checks)."""
     if not study:
         return
-    if study not in STUDIES:
-        raise ConfigError(f"unknown study {study!r}; known: {', '.join(STUDIES)}")
     if "sim" not in roles:
         raise ConfigError("--study sim-to-real needs at least one run given as sim=RUN (trained on "
                           "synthetic traversals); other roles: other-mix=RUN, real=RUN, mixed=RUN")

@@ -19,8 +19,14 @@ precision-recall curve (VPR-Bench's convention).
     s.sequence                          # sequence.json's content, None without one
     eval.vprbench.write_image_set(root, queries, refs, ground_truth, sequence=None)   # written
     eval.vprbench.known_set("ESSEX3IN1_dataset")   # ("ESSEX3IN1", False): the table below
+
+The ground truth is a pickled object array, and a downloaded set is a file from elsewhere: it
+is unpickled by _GroundTruthUnpickler, which builds numpy arrays, dtypes and scalars and
+nothing else (os.system, builtins.eval ... are refused, with exit 2 naming the file).
 """
+import codecs
 import json
+import pickle
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,12 +115,65 @@ def _listing(folder):
     return files
 
 
+class _Refused(pickle.UnpicklingError):
+    """A global that no ground truth needs."""
+
+
+def _latin1(text, encoding):
+    # protocol 2 pickles carry bytes (an array's data) as _codecs.encode(text, "latin1")
+    if encoding not in ("latin1", "latin-1"):
+        raise _Refused(f"_codecs.encode(..., {encoding!r})")
+    return codecs.encode(text, "latin1")
+
+
+def _no_bytes(*args):
+    # and empty bytes (an empty array's data) as bytes()
+    if args:
+        raise _Refused("bytes(...)")
+    return b""
+
+
+# numpy's own pickling functions (wherever this numpy keeps them), under the module names that
+# numpy 1 and Python 2's numpy (numpy.core) and numpy 2 (numpy._core) write
+_RECONSTRUCT, _SCALAR = np.empty(0).__reduce__()[0], np.int64(0).__reduce__()[0]
+_GROUND_TRUTH_GLOBALS = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype,
+                         ("_codecs", "encode"): _latin1, ("__builtin__", "bytes"): _no_bytes,
+                         ("builtins", "bytes"): _no_bytes,
+                         **{(m, f): fn for m in ("numpy.core.multiarray", "numpy._core.multiarray")
+                            for f, fn in (("_reconstruct", _RECONSTRUCT), ("scalar", _SCALAR))}}
+
+
+class _GroundTruthUnpickler(pickle.Unpickler):
+    """Numpy object arrays of ints, lists, tuples and int arrays (what VPR-Bench ground truths
+    hold: np.int64 scalars, python ints, lists, numpy arrays); any other global is refused."""
+
+    def find_class(self, module, name):
+        if (module, name) not in _GROUND_TRUTH_GLOBALS:
+            raise _Refused(f"{module}.{name}")
+        return _GROUND_TRUTH_GLOBALS[module, name]
+
+
+def _read_npy(path):
+    """The array in a .npy file; an object array through _GroundTruthUnpickler."""
+    fmt = np.lib.format
+    with open(path, "rb") as f:
+        header = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}.get(fmt.read_magic(f))
+        if header is None or not header(f)[2].hasobject:    # version 3: only for unicode field names
+            f.seek(0)
+            return np.load(f, allow_pickle=False)
+        # latin1: how a Python 2 pickle's array data must decode (no effect on Python 3 pickles)
+        return _GroundTruthUnpickler(f, encoding="latin1").load()
+
+
 def _ground_truth(path, n_query, n_ref):
     if not path.is_file():
         raise DataError(path, "missing ground truth (rows [query_index, [reference indices]])")
     try:
-        gt = np.load(path, allow_pickle=True)
-    except Exception as e:      # numpy raises several kinds for a damaged file
+        gt = _read_npy(path)
+    except _Refused as e:
+        raise DataError(path, f"holds a pickled {e}, which no ground truth needs (rows of ints and lists "
+                              f"or arrays of ints): refused, as reading it could run code") from None
+    except Exception as e:      # numpy and pickle raise several kinds for a damaged file
         raise DataError(path, f"unreadable ground truth: {e}") from None
     positives = np.zeros((n_query, n_ref), bool)
     seen = set()

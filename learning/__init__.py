@@ -21,6 +21,8 @@
         -> fn(images, grids) -> (B, D): the inference describe() uses (optionally bfloat16 +
         channels-last, the sparse structure layers, torch.compile); for timing tables.
     learning.load_model(run, stage=None) -> (model in eval mode, checkpoint dict)
+    trust_run=True (train_main, train_samples, describe, load_model): also read run files that
+        hold pickled objects (older runs; reading runs their code): learning.checkpoint.
 
 A run folder holds config.toml, split.json (per traversal: timestamps and their part,
 train | val | test | gap; evaluation should use the "test" frames), <stage>/{last,best}.pt,

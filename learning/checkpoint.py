@@ -1,14 +1,46 @@
-"""Checkpoints: written atomically (a crash never leaves a half-written file), read back whole."""
-import io
-from pathlib import Path
+"""Checkpoints: written atomically (a crash never leaves a half-written file), read back whole.
 
-import torch
+Run files (model.pt, <stage>/best.pt, <stage>/last.pt) hold tensors and plain data only
+(numbers, strings, lists, dicts: the numpy RNG state is a dict of ints, the miner's pool and the
+whitening are tensors), so load() reads them with torch.load(weights_only=True), which refuses
+anything else: a run folder from elsewhere cannot run code when it is read. Runs written by an
+older structvpr hold pickled numpy arrays; those, like any file that names other Python
+objects, are read only on an explicit opt-in (trust=True, `with trusting():`, the commands'
+--trust-run, the functions' trust_run=True), which unpickles them whole and so runs whatever
+code they name: for runs whose source you trust.
+"""
+import contextlib
+import contextvars
+import io
+import pickle
+import re
+from pathlib import Path
 
 from structvpr.errors import DataError
 from structvpr.files import write_bytes
 
+# per thread and task; worker processes get the choice in their jobs (trusted())
+_trusted = contextvars.ContextVar("trusted_runs", default=False)
+
+
+@contextlib.contextmanager
+def trusting(trust=True):
+    """Within it, load() also reads run files that hold pickled Python objects (trust=False
+    leaves an outer opt-in in force)."""
+    token = _trusted.set(_trusted.get() or bool(trust))
+    try:
+        yield
+    finally:
+        _trusted.reset(token)
+
+
+def trusted():
+    """Whether an enclosing trusting() is in force."""
+    return _trusted.get()
+
 
 def save(path, state):
+    import torch            # here, not on top: commands enter trusting() that may never need torch
     # through a buffer: torch.save names the archive inside after the file it writes, and the
     # atomic writer's temporary name is random, so the same state would give other bytes
     buf = io.BytesIO()
@@ -16,12 +48,29 @@ def save(path, state):
     write_bytes(path, buf.getvalue())
 
 
-def load(path, map_location="cpu"):
+def load(path, map_location="cpu", trust=None):
+    """The state saved at `path`: tensors and plain data; trust=True (None: as an enclosing
+    trusting() says, else no) also a file holding pickled objects, running what they name."""
     path = Path(path)
     if not path.is_file():
         raise DataError(path, "checkpoint not found")
+    import torch
+    trust = _trusted.get() if trust is None else trust
     try:
-        # Our own files: they hold numpy RNG and miner state besides tensors.
-        return torch.load(path, map_location=map_location, weights_only=False)
+        return torch.load(path, map_location=map_location, weights_only=not trust)
+    except pickle.UnpicklingError as e:     # what torch's weights-only reader raises
+        found = re.search(r"GLOBAL (\S+)", str(e))
+        if found:
+            raise DataError(path, f"holds pickled Python objects ({found.group(1)}), which reading "
+                                  f"it would run as code (a run written by an older structvpr, or a "
+                                  f"file made elsewhere); --trust-run (trust_run=True) reads it if "
+                                  f"you trust its source") from None
+        raise DataError(path, f"unreadable checkpoint: {_reason(e)}") from None
     except Exception as e:  # torch raises many kinds for a damaged file
         raise DataError(path, f"unreadable checkpoint: {e}") from None
+
+
+def _reason(error):
+    """The weights-only reader's own line of its (long, advice-laden) message."""
+    lines = [line.strip() for line in str(error).splitlines() if "WeightsUnpickler error" in line]
+    return lines[0] if lines else str(error)

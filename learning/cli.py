@@ -1,6 +1,14 @@
 """Command line of the learning stage (registered by structvpr.cli)."""
 
 
+def add_trust_run(parser):
+    """--trust-run, on every command that reads run files (learning.checkpoint)."""
+    parser.add_argument("--trust-run", action="store_true",
+                        help="also read run files (model.pt, best.pt, last.pt) that hold pickled "
+                             "Python objects, as runs of older versions do: reading them runs any "
+                             "code they name, so only for runs whose source you trust")
+
+
 def register(sub):
     p = sub.add_parser(
         "train", help="train a descriptor",
@@ -29,6 +37,7 @@ def register(sub):
                    help="fine-tune: start every stage from that run's weights (e.g. trained on "
                         "synthetic traversals, then trained here on real ones)")
     p.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
+    add_trust_run(p)
     p.set_defaults(func=_train)
 
     d = sub.add_parser(
@@ -50,6 +59,7 @@ def register(sub):
     d.add_argument("--compile", action="store_true",
                    help="torch.compile the branches (tens of seconds once; 2x faster appearance in bf16)")
     d.add_argument("--models", help="real RobotCar traversals: the SDK's models/ folder")
+    add_trust_run(d)
     d.set_defaults(func=_describe)
 
 
@@ -62,7 +72,7 @@ def _train(args):
         config.precision, config.bf16 = args.precision, None
     if args.models:
         config.data.models = args.models
-    train_main(config, args.data, args.out, resume=args.resume)
+    train_main(config, args.data, args.out, resume=args.resume, trust_run=args.trust_run)
 
 
 def _describe(args):
@@ -70,4 +80,4 @@ def _describe(args):
     for t in args.traversal:
         describe(args.run, t, stage=args.stage, batch=args.batch, device=args.device,
                  precision=args.precision, sparse=args.sparse, compile=args.compile,
-                 models=args.models)
+                 models=args.models, trust_run=args.trust_run)

@@ -1,16 +1,12 @@
 """Training curves as a PNG (TensorBoard gets the same scalars)."""
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from structvpr.files import atomic_path  # noqa: E402
+from structvpr import plots
 
 
 def plot(path, history, title):
     """history: list of dicts with 'it' and any of loss, val_recall1, val_loss, k, n, zero_fraction."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axes = plots.pyplot().subplots(1, 3, figsize=(13, 3.6))
     def series(key):
         pts = [(h["it"], h[key]) for h in history if h.get(key) is not None]
         return np.array(pts).T if pts else (np.zeros(0), np.zeros(0))
@@ -28,6 +24,4 @@ def plot(path, history, title):
         a.legend(loc="upper left", fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)
-    plt.close(fig)
+    plots.save(fig, path, dpi=90)

@@ -11,15 +11,17 @@ import cv2
 import numpy as np
 import torch
 
-from structvpr.errors import DataError
+from structvpr.errors import ConfigError, DataError
 
 
 def prepare_image(rgb, crop_bottom, size):
     """H x W x 3 uint8 -> 3 x h x w float32 in [-0.5, 0.5]: hood rows cut, resized to size=(w, h)."""
-    return _normalise(_resize(rgb, crop_bottom, size))
+    return _normalise(crop_and_resize(rgb, crop_bottom, size))
 
 
-def _resize(rgb, crop_bottom, size):
+def crop_and_resize(rgb, crop_bottom, size):
+    if crop_bottom >= rgb.shape[0]:     # the config's range cannot know the images' height
+        raise ConfigError(f"data.crop_bottom {crop_bottom} cuts all {rgb.shape[0]} rows of the image")
     if crop_bottom:
         rgb = rgb[:-crop_bottom]
     w, h = size
@@ -48,7 +50,7 @@ def _traversal_image(traversal, i, crop_bottom, size):
         key = None
     rgb = _resized.get(key)
     if rgb is None:
-        rgb = _resize(traversal.image(i), crop_bottom, size)
+        rgb = crop_and_resize(traversal.image(i), crop_bottom, size)
         if key is not None and _resized_bytes + rgb.nbytes <= CACHE_BYTES:
             _resized[key] = rgb
             _resized_bytes += rgb.nbytes

@@ -7,7 +7,7 @@ import torch
 
 from structvpr.config import from_dict
 from structvpr.errors import DataError
-from structvpr.files import write_npz
+from structvpr.files import read_npz, write_npz
 
 from . import checkpoint
 from . import precision as P
@@ -20,21 +20,36 @@ from .train import padded
 STAGES = ("appearance", "structure", "composite")
 
 
-def load_model(run, stage=None, device="cpu"):
+def load_model(run, stage=None, device="cpu", trust_run=False):
     """(model in eval mode, its checkpoint dict): RUN/model.pt, or RUN/<stage>/best.pt to get
-    the branch networks a staged run trained alone (the appearance- / structure-only rows)."""
+    the branch networks a staged run trained alone (the appearance- / structure-only rows).
+    trust_run=True also reads files holding pickled objects (learning.checkpoint)."""
     run = Path(run)
     if stage is not None and stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
-    final = checkpoint.load(run / "model.pt")
-    ck = final if stage is None else checkpoint.load(run / stage / "best.pt")
-    model = build_model(**ck["model_kwargs"])
-    model.load_state_dict(ck["model"])
+    with checkpoint.trusting(trust_run):
+        final = checkpoint.load(run / "model.pt")
+        ck = final if stage is None else checkpoint.load(checkpoint_path(run, stage))
+    if not (isinstance(final, dict) and isinstance(final.get("data"), dict)):
+        raise DataError(run / "model.pt", "not a run's model: no data settings")
+    try:
+        model = build_model(**ck["model_kwargs"])
+        model.load_state_dict(ck["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:    # another file's state, or damaged
+        detail = " ".join(str(e).split())[:200]    # load_state_dict's message runs over many lines
+        raise DataError(checkpoint_path(run, stage), f"not a model this version builds: "
+                                                     f"{type(e).__name__}: {detail}") from None
     return model.to(device).eval(), {**final, **ck}
 
 
+def checkpoint_path(run, stage=None):
+    """The file load_model reads a stage's network from: RUN/model.pt, or RUN/<stage>/best.pt."""
+    return Path(run) / "model.pt" if stage is None else Path(run) / stage / "best.pt"
+
+
 def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="auto",
-             sparse=False, compile=False, models=None, frames=None, whiten=True, log=print):
+             sparse=False, compile=False, models=None, frames=None, whiten=True, log=print,
+             trust_run=False):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
     SDK's models/ folder for a real RobotCar path) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
@@ -48,13 +63,14 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     descriptor_fn; batches are padded to one shape so that it compiles once). `frames`: indices
     of the frames to describe (default all; the file then holds only theirs). The descriptors
     are PCA-whitened when the run fitted a whitening (learning.whitening); whiten=False gives
-    the network's raw output."""
+    the network's raw output. trust_run=True also reads a run whose files hold pickled objects
+    (an older structvpr's; learning.checkpoint)."""
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
     t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal, models)
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, ck = load_model(run, stage, device)
+    model, ck = load_model(run, stage, device, trust_run)
     data = from_dict(DataConfig, {**ck["data"], "preload": False}, f"{run}/model.pt data")
     if model.uses_grids and ck.get("grid_spec"):
         data.grid = ck["grid_spec"]
@@ -73,7 +89,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     if whiten:
         desc = whitening.apply((ck.get("whitening") or {}).get(stage or "model"), desc)
     if not np.isfinite(desc).all():
-        raise DataError(run, f"the model gives non-finite descriptors on {t.path}")
+        raise DataError(checkpoint_path(run, stage), f"the model gives non-finite descriptors on {t.path}")
     ts = np.asarray(t.timestamps, dtype=np.int64)[frames]
     out = Path(out) if out else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
     write_npz(out, compressed=False, timestamps=ts, descriptors=desc.astype(np.float32))
@@ -127,8 +143,7 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=F
 
 def read_descriptors(path):
     """(timestamps, descriptors) of a file that describe() wrote."""
-    try:
-        with np.load(path) as f:
-            return f["timestamps"], f["descriptors"]
-    except (OSError, KeyError, ValueError) as e:
-        raise DataError(path, f"not a descriptor file: {e}") from None
+    f = read_npz(path, "descriptor file", timestamps=("iu", (None,)), descriptors=("f", (None, None)))
+    if len(f["timestamps"]) != len(f["descriptors"]):
+        raise DataError(path, f"{len(f['timestamps'])} timestamps but {len(f['descriptors'])} descriptors")
+    return f["timestamps"], f["descriptors"]

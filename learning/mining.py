@@ -17,19 +17,21 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from structvpr.config import ranged
+
 from .losses import pair_loss, triplet_loss
 
 
 @dataclass
 class MiningConfig:
     enabled: bool = True
-    k_start: int = 32
-    k_max: int = 256
-    k_growth: float = 1.2
-    n_start: int = 64
-    n_min: int = 4
-    n_decay: float = 0.5
-    zero_fraction_max: float = 0.25
+    k_start: int = ranged(32, 1, 4096)      # a round's distances are k x k
+    k_max: int = ranged(256, 1, 4096)
+    k_growth: float = ranged(1.2, 1.0, 100.0)
+    n_start: int = ranged(64, 1, 10 ** 6)
+    n_min: int = ranged(4, 1, 10 ** 6)
+    n_decay: float = ranged(0.5, 0.0, 1.0, open_lo=True)
+    zero_fraction_max: float = ranged(0.25, 0.0, 1.0)
 
 
 class HardMiner:
@@ -102,12 +104,15 @@ class HardMiner:
         return np.stack(out)
 
     def state_dict(self):
-        return {"k": self.k, "n": self.n, "until_next": self.until_next, "pool": self.pool,
-                "order": self._order, "next": self._next, "last": self.last}
+        # arrays as tensors: a checkpoint of plain data and tensors loads with weights_only
+        return {"k": self.k, "n": self.n, "until_next": self.until_next, "pool": torch.from_numpy(self.pool),
+                "order": torch.from_numpy(self._order), "next": self._next, "last": self.last}
 
     def load_state_dict(self, s):
+        """From state_dict(), or an older run's (numpy arrays)."""
         self.k, self.n, self.until_next = s["k"], s["n"], s["until_next"]
-        self.pool, self._order, self._next, self.last = s["pool"], s["order"], s["next"], s["last"]
+        self.pool, self._order = np.asarray(s["pool"], np.int64), np.asarray(s["order"], np.int64)
+        self._next, self.last = s["next"], s["last"]
 
 
 def random_items(rng, pairs, count, kind, loss):

@@ -7,13 +7,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from simworld import frames
+from structvpr.config import ranged
 
 
 @dataclass
 class PairConfig:
-    positive_m: float = 5.0
-    positive_deg: float = 30.0
-    negative_m: float = 20.0
+    positive_m: float = ranged(5.0, 0.0, 1000.0, open_lo=True)   # wider: quadratically many pairs
+    positive_deg: float = ranged(30.0, 0.0, 180.0, open_lo=True)
+    negative_m: float = ranged(20.0, 0.0, 1e5)
     # Positives only between different traversals: the network has to learn invariance to
     # appearance change, not to match a frame with its neighbour in the same drive.
     cross_traversal_positives: bool = True

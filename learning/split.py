@@ -37,6 +37,13 @@ def dataset_split_config(data_dir, default):
     return default, "config"
 
 
+def dataset_parts(data_dir, traversals, default):
+    """The part of every frame of a dataset's traversals by the split it carries (else `default`;
+    dataset_split_config), and where the split came from."""
+    config, source = dataset_split_config(data_dir, default)
+    return assign([t.poses[:, :3, 3] for t in traversals], config), source
+
+
 def assign(positions, config: SplitConfig):
     """Part of every sample: a list (one per traversal) of arrays of 'train' | 'val' | 'test' |
     'gap'. `positions` is a list of (N_t, 3) arrays; the first traversal is the reference."""

@@ -22,14 +22,14 @@ import numpy as np
 import torch
 
 from simworld import frames
-from structvpr.config import dumps_toml
+from structvpr.config import dumps_toml, validate
 from structvpr.errors import ConfigError, DataError, StructVPRError
 from structvpr.files import write_json, write_text
 
 from . import checkpoint, curves, precision
 from .distributed import Ranks, is_main_process, ranks
 from .config import TrainConfig, load_config, requested_precision
-from .losses import LOSSES, item_losses, pair_loss
+from .losses import item_losses, pair_loss
 from .mining import HardMiner, compose_batch
 from .networks import build_model
 from .pairs import PairIndex
@@ -83,13 +83,10 @@ def _to(x, device, used):
 
 
 def _check_config(config):
-    if config.loss not in LOSSES:
-        raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {config.loss!r}")
-    if config.optimizer not in ("sgd", "adam"):
-        raise ConfigError(f"optimizer must be sgd or adam, got {config.optimizer!r}")
+    validate(config, "train")       # a config built in code, as loading checks one
     for stage in stages_of(config):
         b = getattr(config, stage).batch_size
-        if b < 3 or b % 3:
+        if b % 3:
             raise ConfigError(f"{stage}.batch_size must be a positive multiple of 3, got {b}")
 
 
@@ -287,9 +284,16 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     return best_path
 
 
-def train_samples(config, train, val, run_dir, resume=False, log=print, extra=None):
+def train_samples(config, train, val, run_dir, resume=False, log=print, extra=None, trust_run=False):
     """All stages on sample sets already built (in memory or from disk); writes RUN/model.pt and
-    returns its path. `extra` goes into model.pt (how describe prepares inputs)."""
+    returns its path. `extra` goes into model.pt (how describe prepares inputs). trust_run=True
+    also reads checkpoints holding pickled objects (an older structvpr's: resume, init_run,
+    branches_from; learning.checkpoint)."""
+    with checkpoint.trusting(trust_run):
+        return _train_samples(config, train, val, run_dir, resume, log, extra)
+
+
+def _train_samples(config, train, val, run_dir, resume, log, extra):
     config = config if isinstance(config, TrainConfig) else load_config(config)
     _check_config(config)
     run_dir = Path(run_dir)
@@ -457,7 +461,7 @@ def _branch_state(state, branch):
     return {k.removeprefix(branch + "."): v for k, v in state.items() if k.startswith(branch + ".")}
 
 
-def train_main(config, data_dir, run_dir, resume=False, log=print):
+def train_main(config, data_dir, run_dir, resume=False, log=print, trust_run=False):
     """`structvpr train`: the dataset's traversals, split geographically, then train_samples."""
     from simworld.traversal import open_dataset
 
@@ -503,7 +507,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print):
     return train_samples(config, sets["train"], sets["val"], run_dir, resume, log,
                          extra={"grid_shape": sets["train"].grid_shape,
                                 "grid_spec": sets["train"].grid_sets[0].spec.name
-                                if sets["train"].grid_sets else None})
+                                if sets["train"].grid_sets else None}, trust_run=trust_run)
 
 
 class _NoWriter:

@@ -8,6 +8,7 @@ variance, L2-normalised; eval.pca, the same as NetVLAD's PCA-whitening) the same
 every dimension; it is stored in model.pt ("whitening", per stage) and applied by describe.
 """
 import numpy as np
+import torch
 
 from . import precision
 
@@ -17,8 +18,9 @@ SHRINK = 0.01
 
 
 def fit(model, samples, device, config, choice="fp32", log=print, ranks=None):
-    """{"mean", "W"} from the descriptors of up to config.whiten_samples training samples
-    (evenly spaced), or None (with a log line) when there are not more samples than dimensions."""
+    """{"mean", "W"} (float32 tensors: model.pt then loads with weights_only) from the
+    descriptors of up to config.whiten_samples training samples (evenly spaced), or None (with a
+    log line) when there are not more samples than dimensions."""
     from eval.pca import PCA
 
     from .distributed import Ranks
@@ -34,12 +36,15 @@ def fit(model, samples, device, config, choice="fp32", log=print, ranks=None):
                             ranks=ranks or Ranks()).numpy()
     model.train(was)
     pca = PCA(model.dim, whiten=True, shrink=SHRINK).fit(desc)
-    return {"mean": pca.mean.astype(np.float32), "W": pca.W.astype(np.float32), "samples": int(len(idx))}
+    return {"mean": torch.from_numpy(pca.mean.astype(np.float32)), "W": torch.from_numpy(pca.W.astype(np.float32)),
+            "samples": int(len(idx))}
 
 
 def apply(whitening, desc):
-    """Whitened, L2-normalised descriptors (N, D) float32; `desc` unchanged when None."""
+    """Whitened, L2-normalised descriptors (N, D) float32; `desc` unchanged when None. `whitening`:
+    fit()'s, or an older run's (numpy arrays)."""
     if whitening is None:
         return desc
-    y = (np.asarray(desc, np.float64) - whitening["mean"]) @ whitening["W"].astype(np.float64)
+    y = (np.asarray(desc, np.float64) - np.asarray(whitening["mean"], np.float64)) @ \
+        np.asarray(whitening["W"], np.float64)
     return (y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)).astype(np.float32)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from structvpr.errors import DataError
-from structvpr.files import write_json, write_npz
+from structvpr.files import read_npz, write_json, write_npz
 
 
 @dataclasses.dataclass
@@ -60,17 +60,32 @@ class Reconstruction:
         if not (folder / "report.json").exists():
             raise DataError(folder, "no finished reconstruction here (report.json missing); "
                                     "run `structvpr reconstruct` first")
-        try:
-            with np.load(folder / "points.npz") as p, np.load(folder / "poses.npz") as q:
-                return cls(p["xyz"], p["keyframe"], q["timestamps"], q["poses"], q["valid"],
-                           q["keyframes"])
-        except (OSError, KeyError, ValueError) as e:
-            raise DataError(folder, f"unreadable reconstruction: {e}") from None
+        points, poses = folder / "points.npz", folder / "poses.npz"
+        p = read_npz(points, "points file", xyz=("fi", (None, 3)), keyframe=("iu", (None,)))
+        q = read_npz(poses, "poses file", timestamps=("iu", (None,)), poses=("f", (None, 4, 4)),
+                     valid=("b", (None,)), keyframes=("iu", (None,)))
+        n = len(q["timestamps"])
+        _check(points, len(p["keyframe"]) == len(p["xyz"]), "xyz and keyframe differ in length")
+        _check(points, np.isfinite(p["xyz"]).all(), "NaN or infinite points")
+        _check(points, ((p["keyframe"] >= 0) & (p["keyframe"] < n)).all(), f"a keyframe outside 0..{n - 1}")
+        _check(poses, len(q["poses"]) == n and len(q["valid"]) == n, "poses, valid and timestamps differ in length")
+        _check(poses, (np.diff(q["timestamps"]) > 0).all(), "timestamps not increasing")
+        _check(poses, np.isfinite(q["poses"][q["valid"]]).all(), "NaN or infinite poses of tracked frames")
+        _check(poses, ((q["keyframes"] >= 0) & (q["keyframes"] < n)).all(), f"a keyframe outside 0..{n - 1}")
+        return cls(p["xyz"], p["keyframe"], q["timestamps"], q["poses"], q["valid"], q["keyframes"])
+
+
+def _check(path, ok, problem):
+    if not ok:
+        raise DataError(path, problem)
 
 
 def load_report(folder):
     path = Path(folder) / "report.json"
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError) as e:      # ValueError: bad JSON, or bytes that are not text
         raise DataError(path, f"unreadable report: {e}") from None
+    if not isinstance(report, dict):
+        raise DataError(path, f"not a report: a JSON {type(report).__name__}, not an object")
+    return report

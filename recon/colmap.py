@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from simworld.frames import invert_se3
-from structvpr.errors import DataError
+from structvpr.config import WORKERS_MAX, ranged
+from structvpr.errors import DataError, WriteError
 from structvpr.files import write_text
 
 from .cloud import Reconstruction
@@ -28,13 +29,15 @@ from .cloud import Reconstruction
 
 @dataclasses.dataclass
 class ColmapConfig:
-    max_features: int = 4096
-    overlap: int = 5                # sequential matching: each image with the next N
-    max_reprojection_error: float = 2.0  # px; looser points are dropped
-    min_track_length: int = 2
-    init_tri_angles: tuple[float, ...] = (4.0, 8.0, 2.0)  # colmap-sfm: tried in turn (degrees)
-    max_alignment_residual: float = 0.3  # colmap-sfm: metres RMS from the traversal's poses
-    threads: int = 1                # more is faster, but COLMAP then differs from run to run
+    max_features: int = ranged(4096, 1, 10 ** 6)
+    overlap: int = ranged(5, 1, 1000)  # sequential matching: each image with the next N
+    max_reprojection_error: float = ranged(2.0, 0.0, 100.0, open_lo=True)  # px; looser points are dropped
+    min_track_length: int = ranged(2, 1, 1000)
+    # colmap-sfm: tried in turn (degrees)
+    init_tri_angles: tuple[float, ...] = ranged((4.0, 8.0, 2.0), 0.0, 90.0, open_lo=True)
+    # colmap-sfm: metres RMS from the traversal's poses
+    max_alignment_residual: float = ranged(0.3, 0.0, 1e4, open_lo=True)
+    threads: int = ranged(1, 1, WORKERS_MAX)  # more is faster, but COLMAP then differs from run to run
 
 
 def _name(i):
@@ -64,7 +67,9 @@ def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
     def write_images():
         images.mkdir(exist_ok=True)
         for i in range(n):
-            cv2.imwrite(str(images / _name(i)), cv2.cvtColor(t.image(i, "left"), cv2.COLOR_RGB2BGR))
+            if not cv2.imwrite(str(images / _name(i)), cv2.cvtColor(t.image(i, "left"), cv2.COLOR_RGB2BGR)):
+                raise WriteError(images / _name(i),  # imwrite raises nothing
+                                 "the PNG encoder could not write it (disk full or a file-size limit?)")
 
     def extract():
         db.unlink(missing_ok=True)

@@ -10,8 +10,9 @@ report.json with its residual. Every point that a matched image observes is kept
 own tool has filtered them already.
 """
 import re
+import struct
 import warnings
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
@@ -43,11 +44,14 @@ def import_colmap(t, n, model, max_residual, log):
     """(Reconstruction, events, alignment report) of the COLMAP model at `model` for the first n
     frames of traversal `t`; a model that matches too few frames is a DataError."""
     import pycolmap  # imported here: the other backends must not need it
+    check_binary_model(model)
     try:
         rec = pycolmap.Reconstruction(str(model))
-    except ValueError as e:
+    except (ValueError, IndexError, RuntimeError, MemoryError) as e:  # COLMAP's checks, in its words
+        # which file is at fault COLMAP does not say: they disagree with each other
+        files = sorted(p.name for p in Path(model).glob("*") if p.suffix in (".bin", ".txt"))
         raise DataError(model, f"not a readable COLMAP model (cameras, images, points3D as .bin or "
-                               f".txt): {e}") from None
+                               f".txt; here {', '.join(files) or 'none'}): {e}") from None
     names = sorted(im.name for im in rec.images.values())
     frames, unmatched = match_frames(names, t.timestamps)
     seen = {}
@@ -85,3 +89,83 @@ def import_colmap(t, n, model, max_residual, log):
         events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
                            detail="no registered image of this frame in the model"))
     return collect(rec, t, n, poses, valid, used.get, S), events, alignment
+
+
+# -- the layout of a binary model ------------------------------------------------------------------
+
+def check_binary_model(model):
+    """Reads the .bin files of a COLMAP model through for their layout: the counts they hold must
+    account for every byte. pycolmap's reader trusts them, and a truncated or damaged file sends it
+    past its end, where it reads zeros: it then accepts the file, fails anywhere, or allocates
+    without bound. A DataError names the file."""
+    for name, walk in (("rigs.bin", _walk_rigs), ("cameras.bin", _walk_cameras), ("frames.bin", _walk_frames),
+                       ("images.bin", _walk_images), ("points3D.bin", _walk_points3d)):
+        path = Path(model) / name
+        if not path.is_file():
+            continue
+        data = _Bytes(path.read_bytes())
+        try:
+            for _ in range(data.take("Q")[0]):
+                walk(data)
+        except ValueError as e:
+            raise DataError(path, f"not a COLMAP {name}: {e}") from None
+        if data.at != len(data.data):
+            raise DataError(path, f"not a COLMAP {name}: {len(data.data) - data.at} bytes after its last record")
+
+
+class _Bytes:
+    def __init__(self, data):
+        self.data, self.at = data, 0
+
+    def take(self, fmt):
+        try:
+            values = struct.unpack_from("<" + fmt, self.data, self.at)
+        except struct.error:
+            raise ValueError(f"it ends inside a record (byte {self.at})") from None
+        self.at += struct.calcsize("<" + fmt)
+        return values
+
+    def skip(self, size):
+        if self.at + size > len(self.data):
+            raise ValueError(f"it ends inside a record (byte {self.at}, {size} more to come)")
+        self.at += size
+
+    def name(self):
+        end = self.data.find(b"\0", self.at)
+        if end < 0:
+            raise ValueError(f"an image name runs to its end (byte {self.at})")
+        self.at = end + 1
+
+
+def _walk_rigs(b):
+    _, sensors = b.take("II")
+    b.skip(8 * min(sensors, 1))                 # the reference sensor: type, id
+    for _ in range(max(sensors - 1, 0)):
+        has_pose = b.take("iIB")[2]
+        b.skip(56 * bool(has_pose))             # sensor_from_rig: quaternion, translation
+
+
+def _walk_cameras(b):
+    import pycolmap
+    _, model_id, _, _ = b.take("IiQQ")
+    try:
+        params = len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params)
+    except (ValueError, TypeError):
+        raise ValueError(f"unknown camera model {model_id} (byte {b.at - 24})") from None
+    b.skip(8 * params)
+
+
+def _walk_frames(b):
+    data_ids = b.take("II7dI")[-1]
+    b.skip(16 * data_ids)                       # sensor type, sensor id, data id
+
+
+def _walk_images(b):
+    b.take("I7dI")                              # id, quaternion, translation, camera
+    b.name()
+    b.skip(24 * b.take("Q")[0])                 # x, y, point3D id of each keypoint
+
+
+def _walk_points3d(b):
+    b.skip(8 + 24 + 3 + 8)                      # id, xyz, colour, error
+    b.skip(8 * b.take("Q")[0])                  # image id, keypoint index of each observation

@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structvpr.errors import DataError
+from structvpr.errors import DataError, WriteError
 
 from .cloud import Reconstruction
 
@@ -49,7 +49,9 @@ def _write_inputs(t, n, work):
         d = work / folder
         d.mkdir(parents=True, exist_ok=True)
         for i in range(n):
-            cv2.imwrite(str(d / f"{i:06d}.png"), cv2.cvtColor(t.image(i, cam), cv2.COLOR_RGB2GRAY))
+            if not cv2.imwrite(str(d / f"{i:06d}.png"), cv2.cvtColor(t.image(i, cam), cv2.COLOR_RGB2GRAY)):
+                raise WriteError(d / f"{i:06d}.png",  # imwrite raises nothing
+                                 "the PNG encoder could not write it (disk full or a file-size limit?)")
     K = t.intrinsics("left")
     w, h = t.image_size
     (work / "camera.txt").write_text(

@@ -25,6 +25,7 @@ import numpy as np
 
 from simworld.frames import US_PER_S, invert_se3, so3_to_quaternion
 from simworld.traversal import Traversal
+from structvpr.config import COUNT_MAX, choice, ranged, validate, within
 from structvpr.errors import ConfigError
 from structvpr.files import write_bytes, write_text
 
@@ -32,7 +33,7 @@ from .cloud import Reconstruction
 from .grids import GridSpec, load_grids, submap_windows
 from .reconstruct import output_dir
 from .submaps import load_source
-from .voxelize import DEFAULT_BOX, to_box_frame, voxel_centres
+from .voxelize import BOX_RANGE, DEFAULT_BOX, KEYFRAMES_RANGE, to_box_frame, voxel_centres
 
 FORMATS = {"points": ("ply",), "trajectory": ("tum", "kitti"), "model": ("bin", "txt"), "grids": ("ply",)}
 GREY = 128
@@ -43,12 +44,12 @@ _PLY_TYPES = {"float64": "double", "float32": "float", "uint8": "uchar", "int32"
 class ExportConfig:
     traversal: str = ""
     models: str = ""                # real RobotCar: the SDK's models/ folder
-    what: str = "points"            # points | trajectory | model | grids
+    what: str = choice("points", *FORMATS)
     format: str = ""                # one of FORMATS[what]; "" the first
     source: str = "stereo-dso"      # the reconstruction (a backend) to export, or "gt"
-    frame: int = -1                 # points: only this frame's submap (-1: all); grids: the frame
-    keyframes: int = 10             # points of a submap: its last N keyframes
-    box: tuple[float, float, float] = DEFAULT_BOX  # points of a submap: the box at the camera
+    frame: int = ranged(-1, -1, COUNT_MAX)  # points: only this frame's submap (-1: all); grids: the frame
+    keyframes: int = within(10, KEYFRAMES_RANGE)  # points of a submap: its last N keyframes
+    box: tuple[float, float, float] = within(DEFAULT_BOX, BOX_RANGE)  # points of a submap: the box at the camera
     grid: str = ""                  # grids: spec name (default: the one grid file of `source`)
     out: str = ""                   # the file (ply) or folder; default TRAVERSAL/export/...
     quiet: bool = False
@@ -56,8 +57,7 @@ class ExportConfig:
 
 def main(config):
     """Writes one export of a traversal; returns the paths written."""
-    if config.what not in FORMATS:
-        raise ConfigError(f"unknown export {config.what!r}; choose one of {', '.join(FORMATS)}")
+    validate(config, "export")      # a config built in code, as loading checks one
     fmt = config.format or FORMATS[config.what][0]
     if fmt not in FORMATS[config.what]:
         raise ConfigError(f"{config.what} are written as {' | '.join(FORMATS[config.what])}, not {fmt!r}")
@@ -184,14 +184,29 @@ def write_trajectories(t, rec, out, fmt):
     return paths
 
 
-def write_colmap_model(t, rec, out, binary=True, log=print):
-    """The tracked keyframes and their points as a COLMAP model in folder `out`."""
+def colmap_model(K, size):
+    """An empty pycolmap.Reconstruction with one PINHOLE camera (id 1): intrinsics K (pixel centres
+    at +0.5, COLMAP's convention) for images of size (w, h)."""
     import pycolmap  # imported here: the other exports must not need it
-    K = t.intrinsics("left")
-    w, h = t.image_size
     model = pycolmap.Reconstruction()
     model.add_camera_with_trivial_rig(pycolmap.Camera(
-        model="PINHOLE", width=w, height=h, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+        model="PINHOLE", width=size[0], height=size[1], params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+    return model
+
+
+def add_colmap_image(model, image_id, name, pose, keypoints=np.zeros((0, 2))):
+    """Image `image_id` of camera 1 at `pose` (camera-to-world, OpenCV axes) with its keypoints."""
+    import pycolmap
+    model.add_image_with_trivial_frame(
+        pycolmap.Image(name=name, keypoints=keypoints, camera_id=1, image_id=image_id),
+        pycolmap.Rigid3d(invert_se3(pose)[:3, :4]))
+
+
+def write_colmap_model(t, rec, out, binary=True, log=print):
+    """The tracked keyframes and their points as a COLMAP model in folder `out`."""
+    import pycolmap
+    K = t.intrinsics("left")
+    model = colmap_model(K, t.image_size)
     colours = point_colours(t, rec, rec.xyz, rec.keyframe)
     dropped = 0
     for image_id, k in enumerate((k for k in rec.keyframes if rec.valid[k]), 1):
@@ -199,20 +214,18 @@ def write_colmap_model(t, rec, out, binary=True, log=print):
         uv, z = project(K, rec.poses[k], rec.xyz[lo:hi])
         front = np.flatnonzero(z > 0)  # an observation needs a pixel
         dropped += hi - lo - len(front)
-        model.add_image_with_trivial_frame(
-            pycolmap.Image(name=t.image_path(int(k)).name, keypoints=uv[front], camera_id=1, image_id=image_id),
-            pycolmap.Rigid3d(invert_se3(rec.poses[k])[:3, :4]))
+        add_colmap_image(model, image_id, t.image_path(int(k)).name, rec.poses[k], uv[front])
         for j, p in enumerate(front):
             track = pycolmap.Track()
             track.add_element(image_id, j)
             model.add_point3D(rec.xyz[lo + p], track, colours[lo + p])
     if dropped:
         log(f"export model: {dropped} point(s) behind their keyframe's camera or of an untracked one left out")
-    _replace_dir(out, model.write_binary if binary else model.write_text)
+    replace_dir(out, model.write_binary if binary else model.write_text)
     return out
 
 
-def _replace_dir(out, write):
+def replace_dir(out, write):
     """write(folder) into a new folder beside `out`, then swapped in for it: a reader never sees
     half a model."""
     tmp, old = (out.with_name(f".{out.name}.{os.getpid()}.{end}") for end in ("tmp", "old"))

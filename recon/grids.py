@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from structvpr.errors import DataError
-from structvpr.files import write_npz
+from structvpr.files import read_npz, write_npz
 
 from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE, KINDS, voxelize_sparse
 
@@ -103,19 +103,26 @@ class GridSet:
 
     def __init__(self, path):
         self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError(self.path, "no grids of this spec; run `structvpr voxelize` first")
+        f = read_npz(self.path, "grid file", timestamps=("iu", (None,)), empty=("b", (None,)),
+                     offsets=("iu", (None,)), index=("iu", (None,)), value=("f", (None,)), spec=("U", ()))
+        self.timestamps, self.empty = f["timestamps"], f["empty"]
+        self._offsets, self._index, self._value = f["offsets"], f["index"], f["value"]
         try:
-            with np.load(self.path) as f:
-                self.timestamps = f["timestamps"]
-                self.empty = f["empty"]
-                self._offsets, self._index, self._value = f["offsets"], f["index"], f["value"]
-                self.spec = GridSpec(**{k: tuple(v) if isinstance(v, list) else v
-                                        for k, v in json.loads(str(f["spec"])).items()})
-        except FileNotFoundError:
-            raise DataError(self.path, "no grids of this spec; run `structvpr voxelize` first") from None
-        except (OSError, KeyError, ValueError, TypeError) as e:
-            raise DataError(self.path, f"unreadable grid file: {e}") from None
-        if len(self._offsets) != len(self.timestamps) + 1 or self._offsets[-1] != len(self._index):
+            spec = json.loads(str(f["spec"]))
+            self.spec = GridSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
+        except (AttributeError, ValueError, TypeError) as e:     # not JSON, not an object, bad keys
+            raise DataError(self.path, f"unreadable grid spec: {e}") from None
+        n, voxels = len(self.timestamps), int(np.prod(self.spec.shape))
+        if len(self._offsets) != n + 1 or len(self.empty) != n or self._offsets[0] != 0 or \
+                (np.diff(self._offsets.astype(np.int64)) < 0).any() or self._offsets[-1] != len(self._index) or \
+                len(self._value) != len(self._index):
             raise DataError(self.path, "grid file is inconsistent (offsets do not match the data)")
+        if len(self._index) and not (0 <= self._index.min() and self._index.max() < voxels):
+            raise DataError(self.path, f"a voxel index outside the {self.spec.shape} grid")
+        if not np.isfinite(self._value).all():
+            raise DataError(self.path, "NaN or infinite voxel values")
 
     def __len__(self):
         return len(self.timestamps)

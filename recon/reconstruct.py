@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from simworld.traversal import Traversal
+from structvpr.config import COUNT_MAX, choice, ranged, validate
 from structvpr.errors import ConfigError, DataError
-from structvpr.files import atomic_path, remove_temporaries
+from structvpr.files import atomic_path, read_npz, remove_temporaries
 
-from .cloud import load_report
+from .cloud import Reconstruction, load_report
 from .colmap import ColmapConfig, run_colmap
 from .colmap_import import import_colmap
 from .dso_external import run_dso_external
@@ -30,10 +31,10 @@ MIN_FRAMES = 2
 class ReconstructConfig:
     traversal: str = ""
     models: str = ""                # real RobotCar: the SDK's models/ folder
-    backend: str = "stereo-dso"
-    frames: int = 0                 # use only the first N frames (0: all)
+    backend: str = choice("stereo-dso", *BACKENDS)
+    frames: int = ranged(0, 0, COUNT_MAX)  # use only the first N frames (0: all)
     overwrite: bool = False         # redo a finished reconstruction
-    checkpoint_every: int = 25      # stereo-dso: frames between checkpoints
+    checkpoint_every: int = ranged(25, 1, COUNT_MAX)  # stereo-dso: frames between checkpoints
     dso_binary: str = ""            # dso-external: executable (else $DSO_BINARY)
     model: str = ""                 # colmap-import: folder of the COLMAP model to import
     quiet: bool = False
@@ -64,8 +65,7 @@ def _settings(config):
 
 def main(config):
     """Reconstructs one traversal; returns the report (also in report.json)."""
-    if config.backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {config.backend!r}; choose one of {', '.join(BACKENDS)}")
+    validate(config, "reconstruct")     # a config built in code, as loading checks one
     if not config.traversal:
         raise ConfigError("no traversal given")
     if config.backend == "colmap-import" and not config.model:
@@ -84,6 +84,8 @@ def main(config):
         report = load_report(folder)
         if report.get("settings") == json.loads(json.dumps(settings)):
             _log(config, f"{folder}: already reconstructed (overwrite=True to redo)")
+            if not (folder / "trajectory.png").exists():     # finished before the picture existed
+                _trajectory_png(t, Reconstruction.load(folder), report, folder)
             return report
         _log(config, f"{folder}: settings changed; reconstructing again")
     folder.mkdir(parents=True, exist_ok=True)
@@ -109,12 +111,18 @@ def main(config):
     report["settings"] = settings
     if alignment is not None:
         report["alignment"] = alignment
+    _trajectory_png(t, rec, report, folder)    # before report.json, the completion mark
     rec.save(folder, report)
     (folder / "progress.npz").unlink(missing_ok=True)
     for line in summary_lines(report):
         _log(config, line)
-    _log(config, f"wrote {folder}/points.npz, poses.npz, report.json")
+    _log(config, f"wrote {folder}/points.npz, poses.npz, report.json, trajectory.png")
     return report
+
+
+def _trajectory_png(t, rec, report, folder):
+    from .figure import save_trajectory_png  # matplotlib only when a picture is drawn
+    return save_trajectory_png(t, rec, report, folder / "trajectory.png")
 
 
 def make_report(t, rec, backend, events, seconds):
@@ -138,12 +146,12 @@ def _run_stereo_dso(t, n, config, folder, settings):
     first, spent = 0, 0.0
     if progress.exists() and not config.overwrite:
         try:
-            with np.load(progress) as st:
-                if str(st["settings"]) == json.dumps(settings, sort_keys=True):
-                    first = vo.restore(st)
-                    spent = float(st["seconds"])
-                    _log(config, f"{folder}: resuming at frame {first} of {n}")
-        except (OSError, KeyError, ValueError) as e:
+            st = read_npz(progress, "checkpoint")
+            if str(st["settings"]) == json.dumps(settings, sort_keys=True):
+                first = vo.restore(st)
+                spent = float(st["seconds"])
+                _log(config, f"{folder}: resuming at frame {first} of {n}")
+        except (DataError, KeyError, IndexError, TypeError, ValueError) as e:     # damaged: not ours to trust
             _log(config, f"{progress}: unreadable checkpoint ({e}); starting over")
             vo, first, spent = StereoDSO(t, config.stereo_dso), 0, 0.0
     start = time.perf_counter()

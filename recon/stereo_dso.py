@@ -40,7 +40,7 @@ import numpy as np
 
 from simworld.frames import exp_se3, invert_se3, make_rigid, rotation_angle_deg
 from simworld.traversal import DEMOSAIC
-from structvpr.errors import ConfigError
+from structvpr.config import choice, ranged, validate
 
 from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe
@@ -55,58 +55,65 @@ class StereoDSOConfig:
     # (a predicted rotation of `coarsest_turn` degrees a frame or more) and for a second try at a
     # frame the others lost: it widens the basin for turns of 4-6 degrees a frame, but pulls dark
     # frames off on the straight (night drift 3.1 against 2.5 % with it always on)
-    levels: int = 4
-    coarsest_turn: float = 2.0
-    iterations: int = 10            # Gauss-Newton iterations per level at most
-    window: int = 5                 # keyframes whose points the tracker aligns against
-    keyframe_distance: float = 1.0  # metres moved since the last keyframe
-    keyframe_angle: float = 5.0     # degrees turned since the last keyframe
-    keyframe_visible: float = 0.5   # or fewer than this fraction of window points in view
-    min_points: int = 100           # below this a keyframe cannot be made / tracking is lost
-    max_points: int = 3000          # tracking points drawn from the window
+    levels: int = ranged(4, 1, 6)
+    coarsest_turn: float = ranged(2.0, 0.0, 180.0)
+    iterations: int = ranged(10, 1, 1000)  # Gauss-Newton iterations per level at most
+    window: int = ranged(5, 1, 100)  # keyframes whose points the tracker aligns against
+    keyframe_distance: float = ranged(1.0, 0.0, 1000.0)  # metres moved since the last keyframe
+    keyframe_angle: float = ranged(5.0, 0.0, 180.0)  # degrees turned since the last keyframe
+    keyframe_visible: float = ranged(0.5, 0.0, 1.0)  # or fewer than this fraction of window points in view
+    min_points: int = ranged(100, 1, 10 ** 6)  # below this a keyframe cannot be made / tracking is lost
+    max_points: int = ranged(3000, 1, 10 ** 6)  # tracking points drawn from the window
     # metres; farther stereo points are dropped. Points 40-80 m away fix the heading (the drift
     # over 100 m at night); the grids' box ends nearer than that
-    max_depth: float = 80.0
-    min_depth: float = 2.0          # metres; sets the stereo disparity range (and its cost)
-    huber: float = 8.0              # grey levels (of the contrast-normalised images when contrast_sigma > 0)
-    affine_prior: float = 100.0     # pull of (a, b) to the previous frame's, relative to the data
-    max_rmse: float = 20.0          # grey levels of inlier residual at full resolution
-    min_inliers: float = 0.4        # fraction of visible points with residual under 2 huber
-    max_jump: float = 3.0           # metres of disagreement with the motion prediction
-    hypothesis_margin: float = 0.9  # a later motion hypothesis wins only below this times the cost of the first
+    max_depth: float = ranged(80.0, 0.0, 1e4, open_lo=True)
+    min_depth: float = ranged(2.0, 0.5, 1000.0)  # metres; sets the stereo disparity range (and its cost)
+    # grey levels (of the contrast-normalised images when contrast_sigma > 0)
+    huber: float = ranged(8.0, 0.0, 1000.0, open_lo=True)
+    # pull of (a, b) to the previous frame's, relative to the data
+    affine_prior: float = ranged(100.0, 0.0, 1e6)
+    # grey levels of inlier residual at full resolution
+    max_rmse: float = ranged(20.0, 0.0, 1000.0, open_lo=True)
+    min_inliers: float = ranged(0.4, 0.0, 1.0)  # fraction of visible points with residual under 2 huber
+    max_jump: float = ranged(3.0, 0.0, 1e4, open_lo=True)  # metres of disagreement with the motion prediction
+    # a later motion hypothesis wins only below this times the cost of the first
+    hypothesis_margin: float = ranged(0.9, 0.0, 10.0, open_lo=True)
     # tracking is also lost when its motion since the last keyframe disagrees with the traversal's
     # own relative motion (INS/odometry, as an IMU-aided VO checks) by more than this many metres
     # plus `check_fraction` of the distance; 0 turns the check off
-    check_distance: float = 0.3
-    check_fraction: float = 0.2
-    check_angle: float = 1.5        # ... or its rotation by more than this many degrees (a gyro's check)
-    cell: int = 0                   # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
+    check_distance: float = ranged(0.3, 0.0, 1000.0)
+    check_fraction: float = ranged(0.2, 0.0, 10.0)
+    # ... or its rotation by more than this many degrees (a gyro's check)
+    check_angle: float = ranged(1.5, 0.0, 180.0)
+    cell: int = ranged(0, 0, 256)  # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     # grey levels above the block median gradient (DSO: 7); 5 takes more points in dark images,
     # where few pass 7, for about a tenth of the frame rate
-    gradient_threshold: float = 5.0
+    gradient_threshold: float = ranged(5.0, 0.0, 255.0)
     # Levenberg-Marquardt iterations of the joint adjustment of the window's keyframe poses and
     # depths after each new keyframe (recon.window_ba; 0: none): on 400 m drives it cuts the ATE
     # by a third to a half by day and at night, and costs 10-30 % of the frame rate
-    window_iterations: int = 4
-    window_levels: int = 1          # ... on this many of the finest pyramid levels, coarse to fine
-    window_points: int = 1500       # ... with at most this many of the window's points
+    window_iterations: int = ranged(4, 0, 1000)
+    window_levels: int = ranged(1, 1, 6)  # ... on this many of the finest pyramid levels, coarse to fine
+    window_points: int = ranged(1500, 1, 10 ** 6)  # ... with at most this many of the window's points
     refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
-    refine_frames: int = 8          # ... once this many later frames are tracked (or on retiring)
+    refine_frames: int = ranged(8, 1, 1000)  # ... once this many later frames are tracked (or on retiring)
     # each stereo point's disparity accuracy (the depth prior of tracking and refinement):
     # photometric_sigma over the root of its patch's squared x gradients, and this many pixels
     # added in quadrature for what image noise does not explain
-    stereo_sigma_px: float = 0.3
+    stereo_sigma_px: float = ranged(0.3, 0.0, 100.0)
     joint_depth: bool = True        # False: tracking holds the depths fixed (as exact)
-    photometric_sigma: float = 4.0  # grey levels of photometric noise per pattern pixel
-    max_point_rmse: float = 10.0    # refined points with a larger photometric error are dropped
+    # grey levels of photometric noise per pattern pixel
+    photometric_sigma: float = ranged(4.0, 0.0, 255.0, open_lo=True)
+    # refined points with a larger photometric error are dropped
+    max_point_rmse: float = ranged(10.0, 0.0, 1000.0, open_lo=True)
     # tracking aligns local-contrast-normalised images: at every pyramid level each pixel's
     # difference from its Gaussian neighbourhood (sigma in that level's pixels) over the
     # neighbourhood's standard deviation plus `contrast_floor` grey levels, times `contrast_scale`:
     # smooth illumination that moves with the car (headlights, lamp glow, vignetting) and local gain
     # drop out, and dark images get the contrast of bright ones. 0 aligns raw grey levels.
-    contrast_sigma: float = 2.0
-    contrast_floor: float = 4.0
-    contrast_scale: float = 32.0
+    contrast_sigma: float = ranged(2.0, 0.0, 100.0)
+    contrast_floor: float = ranged(4.0, 0.0, 255.0, open_lo=True)
+    contrast_scale: float = ranged(32.0, 0.0, 1000.0, open_lo=True)
     # rain streaks (bright, one or two pixels wide, vertical, different in every frame) are removed
     # by a horizontal grey opening (minimum, then maximum) of this many pixels before anything else
     # sees the images (1: never), in frames where more than `streak_fraction` of the left image's
@@ -114,16 +121,16 @@ class StereoDSOConfig:
     # three pixels in a column): 0.023-0.046 in rain, at most 0.012 in sun and at night, 0.015 in
     # snow (13 of 600 frames over). The opening keeps dark thin lines, which a median takes too
     # (with the median night in rain drifted about 0.3 % more; BENCHMARKS.md)
-    streak_width: int = 3
-    streak_fraction: float = 0.012
+    streak_width: int = ranged(3, 1, 63)
+    streak_fraction: float = ranged(0.012, 0.0, 1.0)
     # stereo points whose 5x5 left and right patches at the found disparity correlate worse than
     # this (1 - ZNCC) are dropped: mismatches, occlusions, and matches pulled by rain streaks (2: off)
-    max_stereo_dissimilarity: float = 0.05
+    max_stereo_dissimilarity: float = ranged(0.05, 0.0, 2.0)
     # how stereo matching demosaics the Bayer images (simworld.traversal.DEMOSAIC): on the
     # simulator's renders bilinear gave disparities biased +0.017 (sun) to +0.035 px (rain) and
     # steps 0.5-2 % short, VNG less (rain drift 2.30 -> 1.42 %; BENCHMARKS.md). Tracking and the
     # window adjustment keep bilinear: with VNG's images the adjustment's basin was narrower
-    stereo_demosaic: str = "vng"
+    stereo_demosaic: str = choice("vng", *DEMOSAIC)
 
 
 @dataclasses.dataclass
@@ -401,9 +408,7 @@ class StereoDSO:
     def __init__(self, traversal, config=None):
         self.t = traversal
         self.cfg = config or StereoDSOConfig()
-        if self.cfg.stereo_demosaic not in DEMOSAIC:
-            raise ConfigError(f"stereo-dso: stereo_demosaic {self.cfg.stereo_demosaic!r} is none of "
-                              f"{sorted(DEMOSAIC)}")
+        validate(self.cfg, "stereo-dso")      # a config built in code, as loading checks one
         self.K = traversal.intrinsics("left")
         self.baseline = traversal.baseline
         self.tracker = Tracker(self.K, self.cfg)

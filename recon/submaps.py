@@ -11,29 +11,33 @@ from pathlib import Path
 import numpy as np
 
 from simworld.traversal import Traversal
+from structvpr.config import COUNT_MAX, choice, ranged, within
 from structvpr.errors import ConfigError, DataError
+from structvpr.files import read_npz
 
 from .cloud import Reconstruction
 from .grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
 from .gt import gt_reconstruction, select_keyframes
 from .reconstruct import output_dir
-from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE, voxelize_sparse
+from .voxelize import (BOX_RANGE, DEFAULT_BOX, DEFAULT_SHAPE, KEYFRAMES_RANGE, KINDS, SHAPE_RANGE,
+                       voxelize_sparse)
 
 
 @dataclasses.dataclass
 class VoxelizeConfig:
     traversal: str = ""
     models: str = ""                # real RobotCar: the SDK's models/ folder
-    kind: str = "bo"
-    box: tuple[float, float, float] = DEFAULT_BOX
-    shape: tuple[int, int, int] = DEFAULT_SHAPE
-    keyframes: int = 10             # N: the submap holds the points of the last N keyframes
+    kind: str = choice("bo", *KINDS)
+    box: tuple[float, float, float] = within(DEFAULT_BOX, BOX_RANGE)
+    shape: tuple[int, int, int] = within(DEFAULT_SHAPE, SHAPE_RANGE)
+    keyframes: int = within(10, KEYFRAMES_RANGE)  # N: the submap holds the points of the last N keyframes
     source: str = "stereo-dso"      # a backend's reconstruction, or "gt"
     overwrite: bool = False
     preview: bool = True            # write <spec>.png beside the grids
-    gt_stride: int = 8              # source gt: pixel lattice step (not in the spec name:
-    gt_keyframe_distance: float = 1.0  # overwrite=True after changing these two)
-    segment_frames: int = 2000      # voxelize_all: a longer traversal in segments of this many frames, a job each (0: whole)
+    gt_stride: int = ranged(8, 1, 1024)  # source gt: pixel lattice step (not in the spec name:
+    gt_keyframe_distance: float = ranged(1.0, 0.0, 1000.0)  # overwrite=True after changing these two)
+    # voxelize_all: a longer traversal in segments of this many frames, a job each (0: whole)
+    segment_frames: int = ranged(2000, 0, COUNT_MAX)
     quiet: bool = False
 
     def spec(self):
@@ -76,6 +80,8 @@ def main(config):
     log = _logger(config)
     if not config.overwrite and _newer(path, source_file):
         log(f"{path}: up to date (overwrite=True to redo)")
+        if not path.with_suffix(".png").exists():      # a run stopped between the grids and it
+            _preview(config, t, spec, path, log)
         return path
     rec = load_source(t, config.source, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
     offsets, index, value, empty = build_grids(rec, spec)
@@ -99,6 +105,10 @@ def _finish(config, t, spec, path, empty, index, log):
         log(f"voxelize: {int(empty.sum())} of {n} frames have an empty submap (flagged in "
             f"`empty`), e.g. frames {first}")
     log(f"wrote {path}: {n} grids, {len(index) / max(n, 1):.0f} non-zero voxels per grid")
+    _preview(config, t, spec, path, log)
+
+
+def _preview(config, t, spec, path, log):
     if config.preview:
         from .figure import save_submaps_png  # matplotlib only when a picture is wanted
         png = save_submaps_png(t, load_grids(t.path, spec), path.with_suffix(".png"))
@@ -129,11 +139,8 @@ def segments(config):
     if config.source == "gt":
         frames = len(t)
     else:
-        try:
-            with np.load(output_dir(t.path, config.source) / "poses.npz") as f:
-                frames = len(f["timestamps"])
-        except (OSError, KeyError, ValueError) as e:
-            raise DataError(output_dir(t.path, config.source) / "poses.npz", f"unreadable poses: {e}") from None
+        frames = len(read_npz(output_dir(t.path, config.source) / "poses.npz", "poses file",
+                              timestamps=("iu", (None,)))["timestamps"])
     if frames <= n:
         return None
     if config.overwrite:        # parts of an earlier run are not reused either
@@ -212,12 +219,9 @@ def join_segments(config, ranges):
     base = 0
     for first, end in ranges:
         part = _part_path(t.path, spec, first, end)
-        try:
-            with np.load(part) as f:
-                for k in arrays:
-                    arrays[k].append(f[k])
-        except (OSError, KeyError, ValueError) as e:
-            raise DataError(part, f"unreadable grid part: {e}") from None
+        f = read_npz(part, "grid part", **{k: ("biuf", (None,)) for k in arrays})
+        for k in arrays:
+            arrays[k].append(f[k])
         arrays["offsets"][-1] = arrays["offsets"][-1][1:] + base
         base += len(arrays["index"][-1])
     offsets = np.concatenate([np.zeros(1, np.int64)] + arrays["offsets"]).astype(np.int64)

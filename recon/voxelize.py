@@ -8,10 +8,15 @@ j to the right, k downward (k = 0 is the top of the box).
 import numpy as np
 
 from simworld.frames import yaw_frame
+from structvpr.config import Range
 
 KINDS = ("bo", "so", "ptc")
 DEFAULT_BOX = (40.0, 40.0, 20.0)
 DEFAULT_SHAPE = (96, 96, 48)
+# what configs may ask for (recon.submaps, recon.export, the benchmark and the demo)
+BOX_RANGE = Range(0.0, 1000.0, open_lo=True)    # metres
+SHAPE_RANGE = Range(1, 1024)                    # voxels per axis: flat indices are int32
+KEYFRAMES_RANGE = Range(1, 10 ** 4)             # keyframes per submap
 
 
 def _check(kind, box, shape):

@@ -20,54 +20,41 @@ from .recipe import REPO
 
 PRESETS = REPO / "scenes" / "conditions.toml"
 SEASONS = ("spring", "summer", "autumn", "winter")
-# allowed values of the numeric keys ((low, high), None: unbounded); also what randomisation ranges may span
-BOUNDS = {"rain": (0.0, 1.0), "snowfall": (0.0, 1.0), "snow_cover": (0.0, 1.0), "fog": (0.0, 1.0),
-          "exposure": (None, None), "noise": (0.0, None), "motion_blur": (0.0, None),
-          "structural.roadworks": (0, None), "structural.moved_cars": (0.0, 1.0),
-          "structural.scaffolding": (0, None), "structural.replaced_buildings": (0, None)}
+SKIES = ("clear", "overcast")
 OXFORD_LAT, OXFORD_LON = 51.75, -1.26
 
 
+# The ranges of the numeric keys are also what randomisation ranges may span (simworld.randomize).
 @dataclasses.dataclass
 class Structural:
-    roadworks: int = 0            # roadworks sites (barriers, cones, a fenced pit) along the route
-    moved_cars: float = 0.0       # fraction of parking slots whose occupancy flips
-    scaffolding: int = 0          # buildings wrapped in scaffolding
-    replaced_buildings: int = 0   # buildings replaced by a different one
+    roadworks: int = _config.ranged(0, 0, 1000)       # roadworks sites (barriers, cones, a fenced pit)
+    moved_cars: float = _config.ranged(0.0, 0.0, 1.0)  # fraction of parking slots whose occupancy flips
+    scaffolding: int = _config.ranged(0, 0, 1000)     # buildings wrapped in scaffolding
+    replaced_buildings: int = _config.ranged(0, 0, 1000)  # buildings replaced by a different one
 
 
 @dataclasses.dataclass
 class Condition:
     name: str = "summer-sun"
-    season: str = "summer"
+    season: str = _config.choice("summer", *SEASONS)
     date: str = "2015-06-16"      # YYYY-MM-DD
     time: str = "12:30:00"        # local solar time HH:MM:SS
-    sky: str = "clear"            # clear | overcast
-    rain: float = 0.0             # 0..1: wet road sheen, streaks
-    snowfall: float = 0.0         # 0..1: falling flakes
-    snow_cover: float = 0.0       # 0..1: snow on horizontal surfaces
-    fog: float = 0.0              # 0..1: 0 none, 1 visibility of about 30 m
-    exposure: float = 0.0         # EV shift of the camera (negative: under-exposed)
-    noise: float = 0.01           # sensor noise standard deviation (0..1 intensity)
-    motion_blur: float = 0.0      # shutter time in seconds (blur grows with speed)
+    sky: str = _config.choice("clear", *SKIES)
+    rain: float = _config.ranged(0.0, 0.0, 1.0)        # wet road sheen, streaks
+    snowfall: float = _config.ranged(0.0, 0.0, 1.0)    # falling flakes
+    snow_cover: float = _config.ranged(0.0, 0.0, 1.0)  # snow on horizontal surfaces
+    fog: float = _config.ranged(0.0, 0.0, 1.0)         # 0 none, 1 visibility of about 30 m
+    exposure: float = _config.ranged(0.0, -10.0, 10.0)  # EV shift of the camera (negative: under-exposed)
+    noise: float = _config.ranged(0.01, 0.0, 1.0)      # sensor noise standard deviation (0..1 intensity)
+    # shutter time in seconds (blur grows with speed; beyond a second the zoom blur turns the image over)
+    motion_blur: float = _config.ranged(0.0, 0.0, 1.0)
     flare: bool = True            # glare and ghosts when the sun is in or near the view
-    lamps: str = "auto"           # auto (on when the sun is down) | on | off
-    headlights: str = "auto"
+    lamps: str = _config.choice("auto", "auto", "on", "off")  # auto: on when the sun is down
+    headlights: str = _config.choice("auto", "auto", "on", "off")
     tags: list[str] = dataclasses.field(default_factory=list)
     structural: Structural = dataclasses.field(default_factory=Structural)
 
     def __post_init__(self):
-        if self.season not in SEASONS:
-            raise ConfigError(f"condition {self.name}: season {self.season!r} is not one of {', '.join(SEASONS)}")
-        if self.sky not in ("clear", "overcast"):
-            raise ConfigError(f"condition {self.name}: sky {self.sky!r} is not clear or overcast")
-        for key in ("lamps", "headlights"):
-            if getattr(self, key) not in ("auto", "on", "off"):
-                raise ConfigError(f"condition {self.name}: {key} {getattr(self, key)!r} is not auto, on or off")
-        for key, (lo, hi) in BOUNDS.items():
-            v = getattr(self.structural, key.split(".")[1]) if "." in key else getattr(self, key)
-            if (lo is not None and v < lo) or (hi is not None and v > hi):
-                raise ConfigError(f"condition {self.name}: {key} = {v} is outside [{lo}, {'' if hi is None else hi}]")
         try:
             self.when()
         except ValueError as e:

@@ -36,13 +36,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from structvpr.config import Range, range_of
 from structvpr.errors import ConfigError
 
 from . import conditions as C
 from . import randomize as Rz
 from . import recipe as Rc
+from .generate import GenerateConfig
 
 OPTIONS = ("condition", "world", "randomize", "start")
+STEP_SECONDS = Range(0.0, 60.0, open_lo=True)  # simulated at 120 Hz: a longer step is a long wait
+MAX_SPEED = Range(0.0, 100.0, open_lo=True)    # m/s
+START = Range(-1e7, 1e7)                       # metres along the route (wrapping round the loop)
 
 
 @functools.lru_cache(maxsize=4)
@@ -88,8 +93,9 @@ class StreetDriveEnv(gym.Env):
             self.W, self.H = (int(v) for v in resolution)
         except (TypeError, ValueError):
             raise ConfigError(f"StreetDrive-v0: resolution {resolution!r} is not (width, height)") from None
-        if self.W < 16 or self.H < 16:
-            raise ConfigError(f"StreetDrive-v0: resolution {self.W}x{self.H}: width and height must be >= 16")
+        range_of(GenerateConfig, "resolution").check((self.W, self.H), "StreetDrive-v0: resolution")
+        STEP_SECONDS.check(step_seconds, "StreetDrive-v0: step_seconds")
+        MAX_SPEED.check(max_speed, "StreetDrive-v0: max_speed")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ConfigError(f"StreetDrive-v0: render_mode {render_mode!r} is not one of "
                               f"{', '.join(self.metadata['render_modes'])}")
@@ -139,7 +145,11 @@ class StreetDriveEnv(gym.Env):
         if self._vehicle is not None:
             self._vehicle.close()
         self.route = self.world.route(float(rng.uniform(-0.4, 0.4)))
-        start = float(options["start"]) if "start" in options else float(rng.uniform(0, self.route.length))
+        if "start" in options:
+            START.check(options["start"], "StreetDrive-v0: start")
+            start = float(options["start"])
+        else:
+            start = float(rng.uniform(0, self.route.length))
         self._vehicle = Vehicle(self.route, start)
         self._frame = 0
         if self.grid is not None:

@@ -207,6 +207,12 @@ def heading_differences_deg(poses_a, poses_b):
     return heading_difference_deg(camera_heading(poses_a)[:, None], camera_heading(poses_b)[None, :])
 
 
+def world_to_utm(xyz, origin):
+    """UTM (northing, easting, down) of world positions (..., 3) (local north-east-down metres)
+    about a traversal's `origin` (its UTM northing, easting, down)."""
+    return np.asarray(xyz, dtype=np.float64) + np.asarray(origin, dtype=np.float64)
+
+
 # --- UTM (WGS84), for the latitude/longitude columns of ins.csv --------------------------------
 _A, _F = 6378137.0, 1 / 298.257223563
 _K0, _E0 = 0.9996, 500000.0

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from structvpr import config as _config
-from structvpr.errors import ConfigError, DataError
+from structvpr.errors import ConfigError, DataError, WriteError
 from structvpr.files import write_text
 
 from . import __version__
@@ -37,16 +37,21 @@ class GenerateConfig:
     world: str = "tiny"                       # recipe path or name in scenes/worlds
     conditions: list[str] = dataclasses.field(default_factory=lambda: ["summer-sun", "winter-snow"])
     out: str = "out/dataset"
-    frames: int | None = None                 # frames per traversal, spread over `distance`
-    spacing: float | None = None              # or: metres between frames (default 1.0)
-    distance: float | None = None             # metres driven (default: one lap of the route)
-    resolution: tuple[int, int] = (1280, 960)        # RobotCar's Bumblebee XB3
-    seed: int = 0                             # traversal seeds (lane, speed, stops, noise); world seed is the recipe's
-    randomize: int = 0                        # and this many traversals with conditions drawn from `randomization`
+    frames: int | None = _config.ranged(None, 1, _config.COUNT_MAX)  # frames per traversal, spread over `distance`
+    # or: metres between frames (default 1.0); at most COUNT_MAX frames over the longest distance
+    spacing: float | None = _config.ranged(None, 0.01, 1e4)
+    # metres driven (default: one lap of the route)
+    distance: float | None = _config.ranged(None, 0.0, 1e5, open_lo=True)
+    resolution: tuple[int, int] = _config.ranged((1280, 960), 16, 8192)  # RobotCar's Bumblebee XB3
+    # traversal seeds (lane, speed, stops, noise); world seed is the recipe's
+    seed: int = _config.ranged(0, 0, _config.SEED_MAX)
+    # and this many traversals with conditions drawn from `randomization`
+    randomize: int = _config.ranged(0, 0, 10 ** 4)
     randomization: str = "default"            # a spec in scenes/randomize or a TOML path (simworld.randomize)
-    workers: int = 1
+    workers: int = _config.ranged(1, 1, _config.WORKERS_MAX)
     ray: str = ""                             # a Ray cluster's address, or "auto" (local); "": local processes
-    segment_frames: int = 2000                # a longer traversal renders in segments of this many frames, a job each (0: whole)
+    # a longer traversal renders in segments of this many frames, a job each (0: whole)
+    segment_frames: int = _config.ranged(2000, 0, _config.COUNT_MAX)
     depth: bool = True                        # ground-truth depth and transient masks under sim/
     contact_sheet: bool = True
     quiet: bool = False
@@ -358,19 +363,12 @@ def _complete(path, cfg, job):
 
 
 def _check(cfg):
+    _config.validate(cfg, "generate")      # the command line builds it in code
     w, h = cfg.resolution
-    if w < 16 or h < 16 or w % 2 or h % 2:
-        raise ConfigError(f"resolution {w}x{h}: width and height must be even (Bayer mosaic) and at least 16")
-    for key in ("frames", "spacing", "distance"):
-        v = getattr(cfg, key)
-        if v is not None and v <= 0:
-            raise ConfigError(f"{key} must be positive, got {v}")
+    if w % 2 or h % 2:
+        raise ConfigError(f"resolution {w}x{h}: width and height must be even (Bayer mosaic)")
     if cfg.frames is not None and cfg.spacing is not None:
         raise ConfigError("give frames or spacing, not both")
-    if cfg.segment_frames < 0:
-        raise ConfigError(f"segment_frames must be a number of frames >= 0 (0: whole traversals), got {cfg.segment_frames}")
-    if cfg.randomize < 0:
-        raise ConfigError(f"randomize must be a number of traversals >= 0, got {cfg.randomize}")
     if not cfg.conditions and not cfg.randomize:
         raise ConfigError("no conditions given (and none to draw: randomize is 0)")
 
@@ -414,5 +412,6 @@ def contact_sheet(out, names, places=6, thumb_width=240):
     path = Path(out) / "contact_sheet.png"
     from structvpr.files import atomic_path
     with atomic_path(path) as tmp:
-        cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):  # it raises nothing
+            raise WriteError(path, "the PNG encoder could not write it (disk full or a file-size limit?)")
     return path

@@ -28,40 +28,41 @@ STRUCTURAL = ("roadworks", "moved_cars", "scaffolding", "replaced_buildings")
 COUNTS = ("roadworks", "scaffolding", "replaced_buildings")
 
 
+def _span(key):
+    """A [low, high] field of a condition key (None: the preset's value), both within its range."""
+    r = _config.range_of(C.Structural if key in STRUCTURAL else C.Condition, key)
+    return _config.within(None, dataclasses.replace(r, ordered=True))
+
+
 @dataclasses.dataclass
 class Randomization:
     conditions: list[str] = dataclasses.field(default_factory=list)  # presets to draw from (empty: the env's)
-    seasons: list[str] = dataclasses.field(default_factory=list)     # draw a season and a date in it
+    seasons: list[str] = _config.choice([], *C.SEASONS)  # draw a season and a date in it
     time: tuple[str, str] | None = None       # local solar time, uniform in [from, to] (HH:MM:SS)
-    sky: list[str] = dataclasses.field(default_factory=list)         # clear | overcast
+    sky: list[str] = _config.choice([], *C.SKIES)
     # [low, high], uniform; missing: the preset's value
-    rain: tuple[float, float] | None = None
-    snowfall: tuple[float, float] | None = None
-    snow_cover: tuple[float, float] | None = None
-    fog: tuple[float, float] | None = None
-    exposure: tuple[float, float] | None = None
-    noise: tuple[float, float] | None = None
-    motion_blur: tuple[float, float] | None = None
+    rain: tuple[float, float] | None = _span("rain")
+    snowfall: tuple[float, float] | None = _span("snowfall")
+    snow_cover: tuple[float, float] | None = _span("snow_cover")
+    fog: tuple[float, float] | None = _span("fog")
+    exposure: tuple[float, float] | None = _span("exposure")
+    noise: tuple[float, float] | None = _span("noise")
+    motion_blur: tuple[float, float] | None = _span("motion_blur")
     # structural change: counts [low, high] inclusive, moved_cars a fraction
-    roadworks: tuple[int, int] | None = None
-    moved_cars: tuple[float, float] | None = None
-    scaffolding: tuple[int, int] | None = None
-    replaced_buildings: tuple[int, int] | None = None
+    roadworks: tuple[int, int] | None = _span("roadworks")
+    moved_cars: tuple[float, float] | None = _span("moved_cars")
+    scaffolding: tuple[int, int] | None = _span("scaffolding")
+    replaced_buildings: tuple[int, int] | None = _span("replaced_buildings")
     # the world (gymnasium environment only: a dataset holds one world)
     worlds: list[str] = dataclasses.field(default_factory=list)     # recipes (paths or names) to draw from
-    world_seeds: tuple[int, int] | None = None  # the recipe's seed, uniform in [low, high] (a new seed: a build, seconds)
+    # the recipe's seed, uniform in [low, high] (a new seed: a build, seconds)
+    world_seeds: tuple[int, int] | None = _config.ranged(None, 0, _config.SEED_MAX, ordered=True)
     source: str = ""                            # where it came from, for messages (set by load)
 
     def __post_init__(self):
         where = self.source or "randomization"
         for spec in self.conditions:
             C.get(spec)
-        for s in self.seasons:
-            if s not in C.SEASONS:
-                raise ConfigError(f"{where}: season {s!r} is not one of {', '.join(C.SEASONS)}")
-        for s in self.sky:
-            if s not in ("clear", "overcast"):
-                raise ConfigError(f"{where}: sky {s!r} is not clear or overcast")
         if self.time is not None:
             try:
                 a, b = (_seconds(t) for t in self.time)
@@ -69,14 +70,6 @@ class Randomization:
                 raise ConfigError(f"{where}: time {list(self.time)} must be two times HH:MM:SS") from None
             if a > b:
                 raise ConfigError(f"{where}: time {list(self.time)}: the first is later than the second")
-        for key in RANGES + ("world_seeds",):
-            r = getattr(self, key)
-            if r is None:
-                continue
-            lo, hi = (0, None) if key == "world_seeds" else C.BOUNDS[f"structural.{key}" if key in STRUCTURAL else key]
-            if r[0] > r[1] or (lo is not None and r[0] < lo) or (hi is not None and r[1] > hi):
-                raise ConfigError(f"{where}: {key} = {list(r)} is not a range [low, high] within "
-                                  f"[{'' if lo is None else lo}, {'' if hi is None else hi}]")
         for w in self.worlds:
             Rc.load(w)
 

@@ -3,65 +3,69 @@ import dataclasses
 from pathlib import Path
 
 from structvpr import config as _config
+from structvpr.config import ranged
 
 REPO = Path(__file__).resolve().parent.parent
 WORLDS = REPO / "scenes" / "worlds"
 
 
+# Lengths in metres. Their lower bounds keep the builder's loops advancing (a building, tree,
+# lamp or parking slot every so many metres), the upper ones a world buildable in memory.
 @dataclasses.dataclass
 class Roads:
-    blocks: tuple[int, int] = (2, 1)              # grid of blocks, north x east
-    block_size: tuple[float, float] = (80.0, 60.0)  # metres between street centrelines
-    lane_width: float = 3.25
-    parking_width: float = 2.2
-    sidewalk_width: float = 3.0
-    curb_height: float = 0.15
+    blocks: tuple[int, int] = ranged((2, 1), 1, 20)                  # grid of blocks, north x east
+    block_size: tuple[float, float] = ranged((80.0, 60.0), 20.0, 1000.0)  # between street centrelines
+    lane_width: float = ranged(3.25, 1.0, 10.0)
+    parking_width: float = ranged(2.2, 0.0, 10.0)
+    sidewalk_width: float = ranged(3.0, 0.0, 20.0)
+    curb_height: float = ranged(0.15, 0.0, 1.0)
     # closed route through grid nodes [north index, east index]; consecutive nodes share a row or column
-    route: list[tuple[int, int]] = dataclasses.field(default_factory=lambda: [(0, 0), (2, 0), (2, 1), (0, 1)])
-    turn_radius: float = 9.0
-    zebra_probability: float = 0.4
+    route: list[tuple[int, int]] = ranged([(0, 0), (2, 0), (2, 1), (0, 1)], 0, 20)
+    turn_radius: float = ranged(9.0, 2.0, 500.0, open_lo=True)   # and under half a block (load)
+    zebra_probability: float = ranged(0.4, 0.0, 1.0)
 
 
 @dataclasses.dataclass
 class Buildings:
-    storeys: tuple[int, int] = (2, 6)
-    width: tuple[float, float] = (8.0, 22.0)
-    depth: tuple[float, float] = (9.0, 16.0)
-    setback: tuple[float, float] = (0.0, 3.0)
-    gap_probability: float = 0.15
-    facade_designs: int = 16      # distinct designs in the atlas: fewer means more aliasing
-    repeat_probability: float = 0.2  # a building copies its neighbour's design (terraced rows)
-    tile_px: int = 256            # atlas pixels per storey height (texture detail)
+    storeys: tuple[int, int] = ranged((2, 6), 1, 100, ordered=True)
+    width: tuple[float, float] = ranged((8.0, 22.0), 2.0, 500.0, ordered=True)
+    depth: tuple[float, float] = ranged((9.0, 16.0), 2.0, 500.0, ordered=True)
+    setback: tuple[float, float] = ranged((0.0, 3.0), 0.0, 100.0, ordered=True)
+    gap_probability: float = ranged(0.15, 0.0, 1.0)
+    # distinct designs in the atlas: fewer means more aliasing (the atlas holds designs x tile_px^2)
+    facade_designs: int = ranged(16, 1, 256)
+    repeat_probability: float = ranged(0.2, 0.0, 1.0)  # a building copies its neighbour's design (terraced rows)
+    tile_px: int = ranged(256, 32, 1024)  # atlas pixels per storey height (texture detail; smaller tiles fail)
 
 
 @dataclasses.dataclass
 class Vegetation:
-    tree_spacing: float = 16.0
-    conifer_fraction: float = 0.3
-    hedge_probability: float = 0.35
+    tree_spacing: float = ranged(16.0, 1.0, 1e4)
+    conifer_fraction: float = ranged(0.3, 0.0, 1.0)
+    hedge_probability: float = ranged(0.35, 0.0, 1.0)
 
 
 @dataclasses.dataclass
 class Furniture:
-    lamp_spacing: float = 28.0
-    sign_probability: float = 0.3
-    bus_stops: int = 2
-    bench_probability: float = 0.15
-    bin_probability: float = 0.2
+    lamp_spacing: float = ranged(28.0, 1.0, 1e4)
+    sign_probability: float = ranged(0.3, 0.0, 1.0)
+    bus_stops: int = ranged(2, 0, 1000)
+    bench_probability: float = ranged(0.15, 0.0, 1.0)
+    bin_probability: float = ranged(0.2, 0.0, 1.0)
 
 
 @dataclasses.dataclass
 class Cars:
-    parked_density: float = 0.4
-    slot_length: float = 6.0
+    parked_density: float = ranged(0.4, 0.0, 1.0)
+    slot_length: float = ranged(6.0, 1.0, 100.0)
 
 
 @dataclasses.dataclass
 class WorldRecipe:
     name: str = "tiny"
-    seed: int = 7
+    seed: int = ranged(7, 0, _config.SEED_MAX)
     # UTM position of world (0, 0, 0): northing, easting, down (Oxford by default)
-    origin: tuple[float, float, float] = (5735000.0, 620000.0, 0.0)
+    origin: tuple[float, float, float] = ranged((5735000.0, 620000.0, 0.0), -1e7, 1e7)
     utm_zone: str = "30U"
     roads: Roads = dataclasses.field(default_factory=Roads)
     buildings: Buildings = dataclasses.field(default_factory=Buildings)
@@ -93,7 +97,7 @@ def load(world, overrides=None):
         a2, b2 = route[(k + 1) % len(route)]
         if (a != a2) == (b != b2):
             raise ConfigError(f"{path}: roads.route[{k}] -> [{k + 1}] must move along one street (row or column)")
-    if not 2.0 < r.roads.turn_radius < min(r.roads.block_size) / 2 - r.roads.lane_width:
+    if not r.roads.turn_radius < min(r.roads.block_size) / 2 - r.roads.lane_width:
         raise ConfigError(f"{path}: roads.turn_radius {r.roads.turn_radius} m does not fit blocks of "
                           f"{list(r.roads.block_size)} m")
     if len(route) < 4:

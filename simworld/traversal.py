@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import yaml
 
-from structvpr.errors import DataError
+from structvpr.errors import DataError, WriteError
 from structvpr.files import remove_temporaries, write_bytes, write_json, write_text
 
 from . import frames
@@ -80,6 +80,22 @@ def _encode_png(path, array):
     write_bytes(path, buf.tobytes())
 
 
+def _read_text(path):
+    """The text of a file; a DataError naming it where it is not UTF-8 (a damaged file)."""
+    try:
+        return Path(path).read_text()
+    except UnicodeDecodeError as e:
+        raise DataError(path, f"not a text file (byte {e.start} is not UTF-8)") from None
+
+
+def _int64(text):
+    """int(text), refused (ValueError) beyond the int64 that every array of timestamps holds."""
+    value = int(text)
+    if not -2**63 <= value < 2**63:
+        raise ValueError(f"{text!r} is out of range")
+    return value
+
+
 def _read_png(path, flags=cv2.IMREAD_UNCHANGED):
     path = Path(path)
     if not path.is_file():
@@ -112,7 +128,7 @@ class CameraModel:
         path = Path(models_dir) / f"{name}.txt"
         if not path.is_file():
             raise DataError(path, f"camera model {name!r} not found (give the SDK's models/ folder)")
-        rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
+        rows = [line.split() for line in _read_text(path).splitlines() if line.strip()]
         try:
             if len(rows) < 5 or len(rows[0]) != 4 or any(len(r) != 4 for r in rows[1:5]):
                 raise ValueError("expected 'fx fy cx cy' then a 4x4 G_camera_image")
@@ -151,7 +167,7 @@ class CameraModel:
 def read_extrinsic(path):
     """extrinsics/<sensor>.txt: one line 'x y z roll pitch yaw' -> 4x4 (sensor -> vehicle)."""
     path = Path(path)
-    values = path.read_text().split()
+    values = _read_text(path).split()
     try:
         if len(values) != 6:
             raise ValueError(f"expected 6 numbers 'x y z roll pitch yaw', got {len(values)}")
@@ -170,42 +186,45 @@ def _read_csv(path, columns, parse, exact_header=True):
     out = []
     with open(path, newline="") as f:
         reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None:
-            raise DataError(path, "empty file (no header)", line=1)
-        names = [h.strip() for h in header[:len(columns)]]
-        if len(header) < len(columns) or (names != columns if exact_header else names[0] != columns[0]):
-            raise DataError(path, f"unexpected header; expected columns {','.join(columns)}", line=1)
-        for row in reader:
-            line = reader.line_num
-            if not row:
-                continue
-            if len(row) < len(columns):
-                raise DataError(path, f"truncated row: {len(row)} of {len(columns)} columns", line=line)
-            try:
-                out.append(parse(row))
-            except ValueError as e:
-                raise DataError(path, f"malformed value: {e}", line=line) from None
-            if not all(math.isfinite(v) for v in out[-1][1:] if isinstance(v, float)):
-                raise DataError(path, "NaN or infinite value in a pose", line=line)
+        try:
+            header = next(reader, None)
+            if header is None:
+                raise DataError(path, "empty file (no header)", line=1)
+            names = [h.strip() for h in header[:len(columns)]]
+            if len(header) < len(columns) or (names != columns if exact_header else names[0] != columns[0]):
+                raise DataError(path, f"unexpected header; expected columns {','.join(columns)}", line=1)
+            for row in reader:
+                line = reader.line_num
+                if not row:
+                    continue
+                if len(row) < len(columns):
+                    raise DataError(path, f"truncated row: {len(row)} of {len(columns)} columns", line=line)
+                try:
+                    out.append(parse(row))
+                except ValueError as e:
+                    raise DataError(path, f"malformed value: {e}", line=line) from None
+                if not all(math.isfinite(v) for v in out[-1][1:] if isinstance(v, float)):
+                    raise DataError(path, "NaN or infinite value in a pose", line=line)
+        except (UnicodeDecodeError, csv.Error) as e:    # a damaged file: bytes that are not text
+            raise DataError(path, f"not a CSV text file: {e}", line=reader.line_num + 1) from None
     if not out:
         raise DataError(path, "no data rows")
     return out
 
 
 def _parse_ins(row):
-    return (int(row[0]), float(row[5]), float(row[6]), float(row[7]),
+    return (_int64(row[0]), float(row[5]), float(row[6]), float(row[7]),
             float(row[12]), float(row[13]), float(row[14]))
 
 
 def _parse_rtk(row):
     # rtk.csv: northing/easting/down in columns 4:7, roll/pitch/yaw in 11:14 (ROBOTCAR.md §4).
-    return (int(row[0]), float(row[4]), float(row[5]), float(row[6]),
+    return (_int64(row[0]), float(row[4]), float(row[5]), float(row[6]),
             float(row[11]), float(row[12]), float(row[13]))
 
 
 def _parse_vo(row):
-    return (int(row[0]), int(row[1]), *(float(v) for v in row[2:8]))
+    return (_int64(row[0]), _int64(row[1]), *(float(v) for v in row[2:8]))
 
 
 RTK_COLUMNS = ["timestamp", "latitude", "longitude", "altitude", "northing", "easting", "down",
@@ -238,11 +257,7 @@ class Traversal:
         if (self.path / JOURNAL).exists():
             raise DataError(self.path, "incomplete traversal (interrupted while being written); "
                                        "run the command that wrote it again to resume")
-        sim_meta = self.path / "sim" / "meta.json"
-        try:
-            self.sim_meta = json.loads(sim_meta.read_text()) if sim_meta.is_file() else {}
-        except json.JSONDecodeError as e:
-            raise DataError(sim_meta, f"not valid JSON: {e}") from None
+        self.sim_meta = self._read_sim_meta()
         self.has_sim = bool(self.sim_meta)
         self._models_dir = Path(models) if models else self.path / "models"
         if not self._models_dir.is_dir():
@@ -257,6 +272,25 @@ class Traversal:
         self.origin = None if origin is None else np.asarray(origin, dtype=np.float64)
         self._outside = outside  # image times outside the pose record: "error" or "clamp"
         self.poses = self._read_poses(pose_source)
+
+    def _read_sim_meta(self):
+        path = self.path / "sim" / "meta.json"
+        if not path.is_file():
+            return {}
+        try:
+            meta = json.loads(_read_text(path))
+        except json.JSONDecodeError as e:
+            raise DataError(path, f"not valid JSON: {e}") from None
+        if not isinstance(meta, dict):
+            raise DataError(path, f"expected a JSON object, got {type(meta).__name__}")
+        size, origin = meta.get("image_size"), meta.get("origin")
+        if size is not None and not (isinstance(size, list) and len(size) == 2 and
+                                     all(isinstance(v, int) and v > 0 for v in size)):
+            raise DataError(path, f"image_size: expected [width, height], got {size!r:.60}")
+        if origin is not None and not (isinstance(origin, list) and len(origin) == 3 and
+                                       all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)):
+            raise DataError(path, f"origin: expected three finite numbers, got {origin!r:.60}")
+        return meta
 
     @classmethod
     def open(cls, path, models=None, **kw):
@@ -306,6 +340,7 @@ class Traversal:
             raise DataError(path, f"unexpected image layout {img.shape}, {img.dtype}")
         if rgb.dtype != np.uint8:
             raise DataError(path, f"expected 8-bit pixels, got {rgb.dtype}")
+        self._check_size(path, rgb)
         return self._models[camera].undistort(rgb, path)
 
     def intrinsics(self, camera="left"):
@@ -314,11 +349,21 @@ class Traversal:
 
     @property
     def image_size(self):
-        """(width, height) of the images, from the first left image."""
+        """(width, height) of the images: the simulator's record of them, else the first left
+        image's."""
         if not hasattr(self, "_size"):
-            h, w = _read_png(self.image_path(0)).shape[:2]
-            self._size = (w, h)
+            size = self.sim_meta.get("image_size")
+            if size is None:
+                h, w = _read_png(self.image_path(0)).shape[:2]
+                size = (w, h)
+            self._size = tuple(size)
         return self._size
+
+    def _check_size(self, path, image):
+        """A file of another size (a damaged or replaced one) would pass for a frame otherwise."""
+        (w, h), (width, height) = image.shape[1::-1], self.image_size
+        if (w, h) != (width, height):
+            raise DataError(path, f"image is {w}x{h}, the traversal's are {width}x{height}")
 
     @property
     def T_left_right(self):
@@ -339,6 +384,7 @@ class Traversal:
         d = _read_png(path)
         if d.dtype != np.uint16 or d.ndim != 2:
             raise DataError(path, f"depth must be a 16-bit single-channel PNG, got {d.dtype} {d.shape}")
+        self._check_size(path, d)
         return d.astype(np.float32) / DEPTH_SCALE
 
     def mask(self, i, camera="left", name="transient"):
@@ -378,14 +424,14 @@ class Traversal:
         if not path.is_file():
             raise DataError(path, "file missing (not a traversal folder?)")
         ts = []
-        for n, line in enumerate(path.read_text().splitlines(), 1):
+        for n, line in enumerate(_read_text(path).splitlines(), 1):
             if not line.strip():
                 continue
             tok = line.split()
             try:
                 if len(tok) != 2:
                     raise ValueError(f"expected '<unix_us> <chunk>', got {line!r}")
-                ts.append(int(tok[0]))
+                ts.append(_int64(tok[0]))
                 int(tok[1])
             except ValueError as e:
                 raise DataError(path, f"malformed line: {e}", line=n) from None
@@ -410,7 +456,7 @@ class Traversal:
         if not path.is_file():
             return []
         try:
-            tags = yaml.safe_load(path.read_text()) or []
+            tags = yaml.safe_load(_read_text(path)) or []
         except yaml.YAMLError as e:
             raise DataError(path, f"not valid YAML: {e}") from None
         if not isinstance(tags, list):
@@ -640,10 +686,13 @@ class TraversalWriter:
 
     def _record(self, timestamp, pose):
         """The frame's line in the journal, after its files: from then on it counts as written."""
-        with open(self.path / JOURNAL, "a") as f:
-            f.write(self._journal_line(timestamp, pose))
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            with open(self.path / JOURNAL, "a") as f:
+                f.write(self._journal_line(timestamp, pose))
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:    # a line cut short is dropped on resume (read_journal)
+            raise WriteError(self.path / JOURNAL, e.strerror or str(e)) from None
         self.timestamps.append(timestamp)
         self.poses.append(pose)
 
@@ -670,7 +719,7 @@ class TraversalWriter:
         ins = [",".join(INS_COLUMNS)]
         for ts, Vi, vi in zip(t, V, vel):
             x, y, z, roll, pitch, yaw = frames.se3_to_xyzrpy(Vi)
-            north, east, down = x + self.origin[0], y + self.origin[1], z + self.origin[2]
+            north, east, down = frames.world_to_utm((x, y, z), self.origin)
             lat, lon = frames.utm_to_latlon(north, east, self.utm_zone)
             ins.append(",".join([str(ts), "INS_SOLUTION_GOOD", *map(_num, (lat, lon, -down, north, east, down)),
                                  self.utm_zone, *map(_num, vi), *map(_num, (roll, pitch, yaw))]))

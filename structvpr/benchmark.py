@@ -28,8 +28,14 @@ import sys
 import time
 from pathlib import Path
 
-from learning.config import SplitConfig
+from learning.cli import add_trust_run
+from learning.config import SplitConfig, TrainConfig
+from learning.networks import FUSIONS, MODALITIES
+from recon.reconstruct import BACKENDS
+from recon.voxelize import BOX_RANGE, KEYFRAMES_RANGE, SHAPE_RANGE
+from simworld.generate import GenerateConfig
 from structvpr import config as _config
+from structvpr.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
 from structvpr.errors import ConfigError, DataError
 from structvpr.files import write_json, write_text
 
@@ -41,14 +47,15 @@ GRID_KINDS = ("bo", "so", "ptc")
 class DataRecipe:
     world: str = "default"
     conditions: list[str] = dataclasses.field(default_factory=lambda: ["summer-sun", "winter-snow"])
-    seed: int = 0                           # drive seeds: lane offset, speed, stops, noise
-    spacing: float = 1.0                    # metres between frames
-    distance: float | None = None           # metres driven (default: one lap of the route)
-    resolution: tuple[int, int] = (320, 240)
+    seed: int = ranged(0, 0, SEED_MAX)      # drive seeds: lane offset, speed, stops, noise
+    spacing: float = within(1.0, range_of(GenerateConfig, "spacing"))  # metres between frames
+    # metres driven (default: one lap of the route)
+    distance: float | None = within(None, range_of(GenerateConfig, "distance"))
+    resolution: tuple[int, int] = within((320, 240), range_of(GenerateConfig, "resolution"))
     # several worlds: the recipe's world under each of these seeds (buildings, trees, furniture),
     # every stage once per world; [] : the world as its recipe has it, in DIR itself
-    world_seeds: list[int] = dataclasses.field(default_factory=list)
-    drive_seeds: list[int] = dataclasses.field(default_factory=list)    # one per world ([] : `seed`)
+    world_seeds: list[int] = ranged([], 0, SEED_MAX)
+    drive_seeds: list[int] = ranged([], 0, SEED_MAX)    # one per world ([] : `seed`)
 
 
 @dataclasses.dataclass
@@ -63,9 +70,9 @@ class World:
 
 @dataclasses.dataclass
 class GridRecipe:
-    box: tuple[float, float, float] = (40.0, 40.0, 20.0)
-    shape: tuple[int, int, int] = (32, 32, 16)
-    keyframes: int = 10
+    box: tuple[float, float, float] = within((40.0, 40.0, 20.0), BOX_RANGE)
+    shape: tuple[int, int, int] = within((32, 32, 16), SHAPE_RANGE)
+    keyframes: int = within(10, KEYFRAMES_RANGE)
 
 
 @dataclasses.dataclass
@@ -74,11 +81,11 @@ class RunRecipe:
     grids, or "gt" for binary occupancy of the simulator's structure (the upper bound);
     grid_shape: voxels of its grids where not the recipe's [grids] shape (a resolution study)."""
     name: str = "concat"
-    modality: str = "composite"
-    fusion: str = "concat"
-    dim_f: int = 0
-    grid: str = "bo"
-    grid_shape: tuple[int, ...] = ()        # () : the recipe's
+    modality: str = choice("composite", *MODALITIES)
+    fusion: str = choice("concat", *FUSIONS)
+    dim_f: int = within(0, range_of(TrainConfig, "dim_f"))
+    grid: str = choice("bo", *GRID_KINDS, "gt")
+    grid_shape: tuple[int, ...] = within((), SHAPE_RANGE)  # () : the recipe's
     branches_from: str = ""                 # another run of the recipe: reuse its branch stages
     train: dict = dataclasses.field(default_factory=dict)   # TrainConfig keys for this run alone
 
@@ -88,17 +95,17 @@ class BenchmarkRecipe:
     name: str = "benchmark"
     data: DataRecipe = dataclasses.field(default_factory=DataRecipe)
     split: SplitConfig = dataclasses.field(default_factory=SplitConfig)
-    backend: str = "stereo-dso"
+    backend: str = choice("stereo-dso", *BACKENDS)
     grids: GridRecipe = dataclasses.field(default_factory=GridRecipe)
     train_preset: str = "cpu-small"         # learning/presets/<name>.toml, or a path
     train: dict = dataclasses.field(default_factory=dict)   # keys of TrainConfig over the preset
     runs: list[RunRecipe] = dataclasses.field(default_factory=lambda: [RunRecipe()])
-    seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
+    seeds: list[int] = ranged([0, 1, 2], 0, SEED_MAX)
     eval_preset: str = "cpu-small"          # eval/presets/<name>.toml, a path, or "": the paper's
     eval: dict = dataclasses.field(default_factory=dict)    # keys of EvalConfig over the preset
-    workers: int = 0                        # processes (0: one per core)
-    threads: int = 1                        # torch threads of each training process
-    train_workers: int = 0                  # training runs at once (0: `workers`; 1 on one GPU)
+    workers: int = ranged(0, 0, WORKERS_MAX)  # processes (0: one per core)
+    threads: int = within(1, range_of(TrainConfig, "threads"))  # torch threads of each training process
+    train_workers: int = ranged(0, 0, WORKERS_MAX)  # training runs at once (0: `workers`; 1 on one GPU)
     ray: str = ""                           # a Ray cluster ("auto": a local one) for every stage's tasks
 
 
@@ -119,9 +126,7 @@ def load_recipe(recipe, overrides=None):
     if len(set(names)) != len(names):
         raise ConfigError(f"{recipe}: run names must be unique, got {names}")
     for x in r.runs:
-        if x.grid not in GRID_KINDS + ("gt",):
-            raise ConfigError(f"{recipe}: run {x.name}: grid {x.grid!r} is not one of bo, so, ptc, gt")
-        if x.grid_shape and (len(x.grid_shape) != 3 or min(x.grid_shape) < 1):
+        if x.grid_shape and len(x.grid_shape) != 3:
             raise ConfigError(f"{recipe}: run {x.name}: grid_shape {list(x.grid_shape)} is not three voxel counts")
         if x.branches_from and x.branches_from not in names[:names.index(x.name)]:
             raise ConfigError(f"{recipe}: run {x.name}: branches_from {x.branches_from!r} must name a run "
@@ -134,6 +139,10 @@ def load_recipe(recipe, overrides=None):
                           f"seed {d.world_seeds}")
     if len(set(d.world_seeds)) != len(d.world_seeds):
         raise ConfigError(f"{recipe}: data.world_seeds {d.world_seeds} repeats a world")
+    from eval.protocol import load_config as load_eval_config
+    for x in r.runs:    # the training and evaluation configs load now, not after hours of generating
+        train_config(r, x, r.seeds[0], ".")
+    load_eval_config(r.eval_preset or None, r.eval)
     return r
 
 
@@ -260,7 +269,7 @@ def _train_job(job):
     trains again from the start one whose grids or reused branches changed since (run/inputs.json;
     a run without that record is of an older benchmark and is trained again too)."""
     from learning import train_main
-    cfg, data, run = job
+    cfg, data, run, trust_run = job
     run = Path(run)
     inputs = _run_inputs(cfg, data)
     if run.exists() and _read_json(run / "inputs.json") != inputs:
@@ -271,7 +280,7 @@ def _train_job(job):
         return str(run)
     run.mkdir(parents=True, exist_ok=True)
     write_json(run / "inputs.json", inputs)
-    train_main(cfg, data, run, resume=True, log=_log)
+    train_main(cfg, data, run, resume=True, log=_log, trust_run=trust_run)
     return str(run)
 
 
@@ -298,8 +307,9 @@ def rebuild_report(recipe, out, log=None, overrides=None):
     return benchmark_report.write(stored, out, log or _log)
 
 
-def main(recipe, out, log=None, overrides=None):
-    """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md."""
+def main(recipe, out, log=None, overrides=None, trust_run=False):
+    """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md. trust_run=True
+    also reads runs whose files hold pickled objects (an older structvpr's; learning.checkpoint)."""
     from eval import evaluate_main
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
@@ -361,8 +371,8 @@ def main(recipe, out, log=None, overrides=None):
             # longest first: the workers then finish a wave together instead of one of them
             # training the wave's last long run alone (the order does not change any result)
             order = sorted(range(len(cases)), key=lambda k: -_own_iterations(r, cases[k][1], configs[k]))
-            jobs = [(configs[k], str(cases[k][0].root / "data"), str(run_dir(cases[k][0].root, *cases[k][1:])))
-                    for k in order]
+            jobs = [(configs[k], str(cases[k][0].root / "data"), str(run_dir(cases[k][0].root, *cases[k][1:])),
+                     trust_run) for k in order]
             run_jobs(_train_job, jobs, workers=r.train_workers or workers,
                      labels=[_world_label(cases[k][0], Path(j[2]).name) for k, j in zip(order, jobs)],
                      log=log, ray=r.ray or None)
@@ -377,7 +387,7 @@ def main(recipe, out, log=None, overrides=None):
                 log(f"benchmark {r.name}: [{next(counter)}/{total}] {w.label + ': ' if w.label else ''}"
                     f"evaluate seed {seed}: done before ({target})")
                 continue
-            step(f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log), w)
+            step(f"evaluate seed {seed}", lambda: evaluate_main(ecfg, log=log, trust_run=trust_run), w)
             write_json(target / "inputs.json", inputs)
     from . import benchmark_report
     report = step("report", lambda: benchmark_report.write(r, out, log))
@@ -426,10 +436,14 @@ def register(sub):
     p.add_argument("--report-only", action="store_true",
                    help="rewrite DIR/report from the stored metrics of every world and seed, running no stage "
                         "(a finished folder's report with this version's statistics)")
+    add_trust_run(p)
     p.set_defaults(func=main_cli)
 
 
 def main_cli(args):
-    fn = rebuild_report if args.report_only else main
-    fn(args.recipe, args.out, overrides={"workers": args.workers, "ray": args.ray})
+    overrides = {"workers": args.workers, "ray": args.ray}
+    if args.report_only:
+        rebuild_report(args.recipe, args.out, overrides=overrides)
+    else:
+        main(args.recipe, args.out, overrides=overrides, trust_run=args.trust_run)
     return 0    # main returns the report's path, which sys.exit would print and exit 1 on

@@ -14,7 +14,7 @@ from importlib.metadata import version
 # slower (BENCHMARKS.md). Set before torch loads OpenMP; a value the user set wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .errors import NotBuiltYet, StructVPRError, one_line_warnings
+from .errors import NotBuiltYet, StructVPRError, WriteError, one_line_warnings
 
 # In pipeline order; each module has register(subparsers).
 STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo",
@@ -43,6 +43,13 @@ def main(argv=None):
     except NotBuiltYet as e:
         print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
         return 3
+    except WriteError as e:
+        again = "run it again with --resume to continue" if args.command == "train" else "run it again to resume"
+        print(f"structvpr {args.command}: error: {e}; once there is room, {again}", file=sys.stderr)
+        return 1
+    except OSError as e:    # the system refused something outside structvpr.files (a library's own file)
+        print(f"structvpr {args.command}: error: {e}", file=sys.stderr)
+        return 1
     except StructVPRError as e:
         print(f"structvpr {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -1,15 +1,126 @@
-"""Configs are dataclasses with defaults, loaded from TOML; nested dataclasses are TOML tables."""
+"""Configs are dataclasses with defaults, loaded from TOML; nested dataclasses are TOML tables.
+A field declares its valid values beside its default: `ranged` (numbers, element by element in
+lists) or `choice` (a fixed set); loading checks them after the types."""
 import dataclasses
+import math
 import tomllib
 import typing
 from pathlib import Path
 
 from .errors import ConfigError
 
+# Upper bounds keep an absurd value from hanging a run or exhausting memory; they are far above
+# any useful setting, not tuning: counts (iterations, frames, samples) at most COUNT_MAX,
+# processes and threads WORKERS_MAX, seeds 32-bit (faiss and OpenCV take C ints).
+COUNT_MAX = 10 ** 7
+WORKERS_MAX = 1024
+SEED_MAX = 2 ** 31 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """Valid numbers: lo <= v <= hi (lo < v where open_lo), finite. A list or tuple is checked
+    element by element, and in increasing order where `ordered`."""
+    lo: float
+    hi: float
+    open_lo: bool = False
+    ordered: bool = False
+
+    def admits(self, v):
+        return math.isfinite(v) and (v > self.lo or (v == self.lo and not self.open_lo)) and v <= self.hi
+
+    def check(self, value, where):
+        """ConfigError naming `where`, the value and the range unless every number of `value` (a
+        number, or a list or tuple of them) is admitted."""
+        numbers = _numbers(value)
+        unordered = self.ordered and any(a > b for a, b in zip(numbers, numbers[1:]))
+        if all(map(self.admits, numbers)) and not unordered:
+            return
+        kind = "an integer" if isinstance(self.lo, int) and all(isinstance(v, int) for v in numbers) else "a number"
+        each = "each " if isinstance(value, (list, tuple)) else ""
+        bounds = f"{'(' if self.open_lo else '['}{_number(self.lo)}, {_number(self.hi)}]"
+        order = ", in increasing order" if self.ordered else ""
+        raise ConfigError(f"{where}: {_shown(value)} is out of range: {each}{kind} in {bounds}{order}")
+
+
+def _number(v):
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def ranged(default, lo, hi, *, open_lo=False, ordered=False):
+    """A dataclass field of numbers (or lists or tuples of them) within [lo, hi] (see Range)."""
+    return within(default, Range(lo, hi, open_lo, ordered))
+
+
+def within(default, rng):
+    """A dataclass field whose numbers are within Range `rng` (one shared by several keys)."""
+    return _field(default, range=rng)
+
+
+def choice(default, *options):
+    """A dataclass field whose value (or each element of its list) is one of `options`."""
+    return _field(default, choice=tuple(options))
+
+
+def _field(default, **metadata):
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def range_of(cls, name):
+    """The Range a field of dataclass `cls` declares (None: none)."""
+    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata.get("range")
+
+
+def validate(config, source="config"):
+    """Checks a config built in code (not loaded) against what its fields declare, as loading does."""
+    for f in dataclasses.fields(config):
+        value, where = getattr(config, f.name), f"{source}.{f.name}"
+        if dataclasses.is_dataclass(value):
+            validate(value, where)
+        elif isinstance(value, list) and value and all(dataclasses.is_dataclass(v) for v in value):
+            for i, v in enumerate(value):
+                validate(v, f"{where}[{i}]")
+        else:
+            _declared(f, value, where)
+
+
+def _declared(f, value, where):
+    """ConfigError unless `value` of field `f` is finite and within what the field declares."""
+    rng, options = f.metadata.get("range"), f.metadata.get("choice")
+    if options is not None:
+        for v in _leaves(value):
+            if v not in options:
+                known = ", ".join(str(o) or '""' for o in options)
+                raise ConfigError(f"{where}: {v!r} is not one of {known}")
+    if rng is not None:
+        rng.check(value, where)
+    elif not all(map(math.isfinite, _numbers(value))):
+        raise ConfigError(f"{where}: {_shown(value)} is not a finite number")
+
+
+def _numbers(value):
+    return [v for v in _leaves(value) if isinstance(v, (int, float)) and not isinstance(v, bool)]
+
+
+def _leaves(value):
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            yield from _leaves(v)
+    elif value is not None and not isinstance(value, dict):
+        yield value
+
+
+def _shown(value):
+    """A value as TOML writes it (tuples as lists)."""
+    return [_shown(v) for v in value] if isinstance(value, (list, tuple)) else value
+
 
 def from_dict(cls, data, source="config"):
-    """Builds dataclass `cls` from a dict, recursing into nested dataclass fields. Unknown keys
-    and values of the wrong type are errors that name `source` and the key."""
+    """Builds dataclass `cls` from a dict, recursing into nested dataclass fields. Unknown keys,
+    values of the wrong type, non-finite numbers and values outside what a field declares
+    (`ranged`, `choice`) are errors that name `source` and the key."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -25,6 +136,7 @@ def from_dict(cls, data, source="config"):
             kwargs[name] = from_dict(kind, value, f"{source}.{name}")
         else:
             kwargs[name] = _check(kind, value, f"{source}.{name}")
+            _declared(fields[name], kwargs[name], f"{source}.{name}")
     return cls(**kwargs)
 
 
@@ -79,7 +191,7 @@ def read(path, _seen=()):
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:    # UnicodeDecodeError: a damaged file
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     base = data.pop("extends", None)
     if base is None:

@@ -9,7 +9,12 @@ import sys
 import time
 from pathlib import Path
 
+from learning.cli import add_trust_run
+from recon.reconstruct import BACKENDS
+from recon.voxelize import KEYFRAMES_RANGE, KINDS, SHAPE_RANGE
+from simworld.generate import GenerateConfig
 from structvpr import config as _config
+from structvpr.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
 
 
 @dataclasses.dataclass
@@ -20,17 +25,19 @@ class DemoConfig:
     # so that two worker processes take two each (a fifth left one core idle for its whole run)
     conditions: list[str] = dataclasses.field(default_factory=lambda: [
         "summer-sun", "winter-snow", "dusk", "summer-overcast+moved-cars"])
-    spacing: float = 1.0                    # metres between frames (stereo VO wants small steps)
-    distance: float = 240.0                 # metres driven, of the 440 m loop (the whole lap: 80 %
-    #                                         more rendering, reconstruction and evaluation)
-    resolution: tuple[int, int] = (320, 240)
-    workers: int = 0                        # processes for generate / reconstruct / voxelize (0: one per core)
-    seed: int = 0
-    backend: str = "stereo-dso"             # reconstruction behind the voxel grids
-    grid: str = "bo"
+    # metres between frames (stereo VO wants small steps)
+    spacing: float = within(1.0, range_of(GenerateConfig, "spacing"))
+    # metres driven, of the 440 m loop (the whole lap: 80 % more rendering, reconstruction and evaluation)
+    distance: float = within(240.0, range_of(GenerateConfig, "distance"))
+    resolution: tuple[int, int] = within((320, 240), range_of(GenerateConfig, "resolution"))
+    # processes for generate / reconstruct / voxelize (0: one per core)
+    workers: int = ranged(0, 0, WORKERS_MAX)
+    seed: int = ranged(0, 0, SEED_MAX)
+    backend: str = choice("stereo-dso", *BACKENDS)  # reconstruction behind the voxel grids
+    grid: str = choice("bo", *KINDS)
     # coarser than the benchmark's 32x32x16: the 3D branch's cost goes with the voxel count
-    grid_shape: tuple[int, int, int] = (24, 24, 12)
-    keyframes: int = 10
+    grid_shape: tuple[int, int, int] = within((24, 24, 12), SHAPE_RANGE)
+    keyframes: int = within(10, KEYFRAMES_RANGE)
     train_preset: str = "cpu-small"
     # keys over the preset (whichever train_preset names), table by table: sized so that the demo
     # takes under 10 minutes on 2 cores without native bf16 (AVX2 only), where every network
@@ -50,11 +57,13 @@ def register(sub):
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--config", help="TOML file with DemoConfig keys (world, conditions, spacing, "
                                     "distance, resolution, workers, backend, grid, train, ...)")
+    add_trust_run(p)
     p.set_defaults(func=main_cli)
 
 
-def main(config=None, log=None):
-    """Runs the demo; returns the path of the report."""
+def main(config=None, log=None, trust_run=False):
+    """Runs the demo; returns the path of the report. trust_run=True also reads a run of an
+    older structvpr in the folder (learning.checkpoint)."""
     from eval import evaluate_main
     from eval.protocol import load_config as load_eval_config
     from learning import train_main
@@ -68,6 +77,9 @@ def main(config=None, log=None):
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(cfg.out)
     data, run, report = out / "data", out / "run", out / "report"
+    # loaded first: a bad key of theirs fails now, not after generating and reconstructing
+    train_cfg = load_train_config(cfg.train_preset, cfg.train)
+    eval_cfg = load_eval_config(cfg.eval_preset, {"runs": [str(run)], "data": str(data), "out": str(report)})
     times = {}
 
     def step(name, fn):
@@ -93,15 +105,13 @@ def main(config=None, log=None):
     step("reconstruct + voxelize", reconstruct_and_voxelize)
 
     if not (run / "model.pt").exists():  # resume=True continues a cut run, or starts one
-        step("train", lambda: train_main(load_train_config(cfg.train_preset, cfg.train), data, run,
-                                         resume=True, log=log))
+        step("train", lambda: train_main(train_cfg, data, run, resume=True, log=log, trust_run=trust_run))
 
-    step("evaluate", lambda: evaluate_main(load_eval_config(
-        cfg.eval_preset, {"runs": [str(run)], "data": str(data), "out": str(report)}), log=log))
+    step("evaluate", lambda: evaluate_main(eval_cfg, log=log, trust_run=trust_run))
     log("demo: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
     log(f"demo: dataset {data}, model {run}, report {report / 'report.md'}")
     return report / "report.md"
 
 
 def main_cli(args):
-    main(_config.load(DemoConfig, args.config, {"out": args.out}))
+    main(_config.load(DemoConfig, args.config, {"out": args.out}), trust_run=args.trust_run)

@@ -1,4 +1,5 @@
-"""Errors every stage raises for bad input; the command line turns them into a message and exit 2."""
+"""Errors every stage raises for bad input (the command line turns them into a message and exit 2)
+and for output it cannot write (exit 1)."""
 import contextlib
 import sys
 import warnings
@@ -21,8 +22,22 @@ class DataError(StructVPRError):
         return DataError, (self.path, self.problem, self.line)
 
 
+class WriteError(StructVPRError):
+    """A file could not be written (disk full, a file-size limit, no permission). Writers go
+    through structvpr.files, which leaves nothing half-written at the file's name, so the same
+    command run again once there is room resumes."""
+
+    def __init__(self, path, problem):
+        self.path, self.problem = str(path), problem
+        super().__init__(f"{path}: could not write it: {problem}")
+
+    def __reduce__(self):
+        return WriteError, (self.path, self.problem)
+
+
 class ConfigError(StructVPRError):
-    """A config file or command-line option has an unknown key or a value of the wrong type."""
+    """A config file or command-line option has an unknown key, a value of the wrong type or one
+    outside the key's declared range."""
 
 
 class NotBuiltYet(StructVPRError):

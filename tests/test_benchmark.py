@@ -98,7 +98,7 @@ def test_recipe_errors_name_the_problem(tmp_path):
     with pytest.raises(ConfigError, match="branches_from 'b' must name a run listed before it"):
         benchmark.load_recipe(bad)
     bad.write_text('[[runs]]\nname = "a"\ngrid = "xyz"\n')
-    with pytest.raises(ConfigError, match="grid 'xyz'"):
+    with pytest.raises(ConfigError, match="grid: 'xyz' is not one of"):
         benchmark.load_recipe(bad)
     bad.write_text('[[runs]]\nname = "a"\ngrid_shape = [16, 16]\n')
     with pytest.raises(ConfigError, match=r"run a: grid_shape \[16, 16\] is not three voxel counts"):

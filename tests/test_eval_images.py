@@ -256,14 +256,14 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
 
 def test_cli_baselines_only_and_a_baseline_that_cannot_run(image_set, tmp_path, capsys):
     cfg = tmp_path / "eval.toml"
-    cfg.write_text("[densevlad]\nvocabulary = 1000000\npca_dim = 8\n"   # more words than training descriptors
+    cfg.write_text("[densevlad]\nkmeans_descriptors = 100\npca_dim = 8\n"   # fewer training descriptors than words
                    "[seqslam]\nds = 6\n")
     out = tmp_path / "rep"
     assert cli(["evaluate", "--images", str(image_set), "--out", str(out), "--config", str(cfg),
                 "--baselines", "densevlad,seqslam", "--sequence", "no"]) == 0
     m = json.loads((out / "metrics.json").read_text())["methods"]
     assert m["DenseVLAD"]["status"].startswith("cannot run on these images: densevlad: ")
-    assert m["DenseVLAD"]["status"].endswith("training descriptors for 1000000 words")
+    assert m["DenseVLAD"]["status"].endswith("training descriptors for 128 words")
     assert m["SeqSLAM (ds 6)"]["status"].startswith("not run: the query and reference sets are not "
                                                     "sequences (sequence = no;")
     assert "cannot run on these images" in (out / "report.md").read_text()

@@ -135,6 +135,20 @@ def test_no_overlap_gives_explicit_row(dataset, tmp_path):
     assert "no true matches" in (tmp_path / "rep" / "report.md").read_text()
 
 
+def test_report_shows_the_first_pairs_distances_with_their_ground_truth(dataset, tmp_path):
+    root, _ = dataset
+    run = _make_run(tmp_path / "run", open_dataset(root))
+    out = tmp_path / "rep"
+    evaluate_main({"runs": [str(run)], "data": str(root), "out": str(out), "baselines": [], "timing_repeats": 1},
+                  log=lambda *a: None)
+    assert "![distances](figures/distances.png)" in (out / "report.md").read_text()
+    img = cv2.imread(str(out / "figures" / "distances.png"))
+    assert img is not None and img.shape[0] >= 400 and img.shape[1] >= 900
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50              # an image, not a blank canvas
+    red = (img[..., 2] > 200) & (img[..., 1] < 60) & (img[..., 0] < 60)
+    assert red.sum() > 50                                                # the ground truth's outline
+
+
 def test_missing_descriptors_is_a_clear_error(dataset, tmp_path):
     root, _ = dataset
     run = _make_run(tmp_path / "run", open_dataset(root), drop=5)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from learning import describe, load_model, train_main
+from learning import checkpoint, describe, load_model, train_main
 from learning.data import TraversalSamples
 from learning.whitening import apply
 from simworld.traversal import Traversal
@@ -28,7 +28,7 @@ def small(**kw):
 
 def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp_path):
     train_main(small(), data, tmp_path / "run", log=lambda *a: None)
-    ck = torch.load(tmp_path / "run" / "model.pt", weights_only=False)
+    ck = checkpoint.load(tmp_path / "run" / "model.pt")
     assert set(ck["whitening"]) == {"model", "appearance", "structure"}
     assert ck["whitening"]["model"]["W"].shape == (16, 16)
     model, ck = load_model(tmp_path / "run")
@@ -52,7 +52,7 @@ def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp
         x = model(*train.load(np.arange(len(train)))).numpy().astype(np.float64)
     w = ck["whitening"]["model"]
     assert w["samples"] == len(train)
-    cov = np.cov(((x - w["mean"]) @ w["W"]).T, bias=True)
+    cov = np.cov(((x - w["mean"].numpy()) @ w["W"].numpy()).T, bias=True)
     assert np.abs(cov - np.diag(np.diag(cov))).max() < 1e-3 and np.diag(cov).max() < 1 + 1e-3
     assert np.abs(np.cov(x.T) - np.diag(np.diag(np.cov(x.T)))).max() > 1e-2     # the raw ones are not
     _, d2 = describe(tmp_path / "run", trav, stage="structure", precision="fp32", log=lambda *a: None)
@@ -80,10 +80,10 @@ def test_branches_from_reuses_branches_trained_alike(data, tmp_path):
     assert any("[appearance] taken from" in m for m in lines) and any("[structure] taken from" in m for m in lines)
     # the same network as when the weighted run trains its own branches
     train_main(small(fusion="weighted"), data, tmp_path / "whole", log=lambda *a: None)
-    w = torch.load(tmp_path / "weighted" / "model.pt", weights_only=False)
-    whole = torch.load(tmp_path / "whole" / "model.pt", weights_only=False)
+    w = checkpoint.load(tmp_path / "weighted" / "model.pt")
+    whole = checkpoint.load(tmp_path / "whole" / "model.pt")
     assert all(torch.equal(w["model"][k], whole["model"][k]) for k in whole["model"])
-    assert np.array_equal(w["whitening"]["model"]["W"], whole["whitening"]["model"]["W"])
+    assert torch.equal(w["whitening"]["model"]["W"], whole["whitening"]["model"]["W"])
     # the same dataset by another path (a link) splits alike
     lines.clear()
     (tmp_path / "link").symlink_to(data, target_is_directory=True)

@@ -174,7 +174,7 @@ def test_too_few_frames_and_missing_images(tiny_dataset, tmp_path):
     path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
     with pytest.raises(DataError, match="at least 2"):
         reconstruct_main(quiet(traversal=str(path), frames=1))
-    with pytest.raises(ConfigError, match="stereo_demosaic 'nearest'"):
+    with pytest.raises(ConfigError, match="stereo_demosaic: 'nearest' is not one of"):
         StereoDSO(Traversal.open(path), StereoDSOConfig(stereo_demosaic="nearest"))
     victim = Traversal.open(path).image_path(5, "right")
     victim.unlink()

@@ -4,6 +4,7 @@ with pycolmap from a traversal, with the errors of a model that does not match t
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pycolmap
 import pytest
@@ -106,6 +107,25 @@ def test_trajectories_read_by_evo(summer):
     e, g = file_interface.read_kitti_poses_file(est), file_interface.read_kitti_poses_file(gt)
     assert np.allclose(np.stack(e.poses_se3), rec.poses[rec.valid], atol=1e-8)
     assert np.allclose(np.stack(g.poses_se3), Traversal.open(path).poses[:N][rec.valid], atol=1e-8)
+
+
+def _has_colour(img, rgb, tol=12):
+    return bool((np.abs(img.astype(int) - rgb[::-1]).max(axis=2) <= tol).sum() > 20)   # BGR
+
+
+def test_reconstruct_draws_its_trajectory(summer, tmp_path):
+    from recon.figure import save_trajectory_png
+    path, report, rec = summer
+    img = cv2.imread(str(output_dir(path, "stereo-dso") / "trajectory.png"))
+    assert img is not None and img.shape[0] >= 300 and img.shape[1] >= 700
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20          # not a blank canvas
+    tab_blue, tab_red = (31, 119, 180), (214, 39, 40)
+    assert _has_colour(img, tab_blue) and not _has_colour(img, tab_red)   # the estimate; nothing lost
+    valid = rec.valid.copy()
+    valid[5:8] = False
+    lost = Reconstruction(rec.xyz, rec.keyframe, rec.timestamps, rec.poses, valid, rec.keyframes)
+    img = cv2.imread(str(save_trajectory_png(Traversal.open(path), lost, report, tmp_path / "t.png")))
+    assert _has_colour(img, tab_red)                                       # lost frames marked
 
 
 @pytest.mark.parametrize("fmt", ["bin", "txt"])

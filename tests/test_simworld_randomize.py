@@ -32,7 +32,7 @@ def test_condition_keys_set_inline():
         C.get("dusk+fgo=1")
     with pytest.raises(ConfigError, match="fog='thick' is not a float"):
         C.get("dusk+fog=thick")
-    with pytest.raises(ConfigError, match=r"fog = 2.0 is outside \[0.0, 1.0\]"):
+    with pytest.raises(ConfigError, match=r"fog: 2.0 is out of range: a number in \[0, 1\]"):
         C.get("dusk+fog=2")
     with pytest.raises(ConfigError, match="'name' is not a condition key"):
         C.get("dusk+name=x")
@@ -43,9 +43,9 @@ def test_specs_load_and_bad_ones_are_named(tmp_path):
         assert Rz.load(name).conditions
     f = tmp_path / "mine.toml"
     f.write_text('conditions = ["night"]\nfog = [0.6, 0.2]\n')
-    with pytest.raises(ConfigError, match=r"mine.toml: fog = \[0.6, 0.2\] is not a range"):
+    with pytest.raises(ConfigError, match=r"mine.toml.fog: \[0.6, 0.2\] is out of range: .* in increasing order"):
         Rz.load(str(f))
-    bad = [({"fog": [0.0, 1.5]}, "fog"), ({"seasons": ["summr"]}, "season 'summr'"),
+    bad = [({"fog": [0.0, 1.5]}, "fog"), ({"seasons": ["summr"]}, "seasons: 'summr'"),
            ({"conditions": ["nite"]}, "no condition preset 'nite'"), ({"worlds": ["nowhere"]}, "nowhere"),
            ({"time": ["08:00:00", "07:00:00"]}, "later"), ({"time": ["8 am", "9 am"]}, "HH:MM:SS"),
            ({"roadworks": [-1, 2]}, "roadworks"), ({"fogg": [0, 1]}, "unknown key.*fogg"),
@@ -123,7 +123,7 @@ def test_generate_randomize_draws_conditions(tmp_path):
     r = subprocess.run([sys.executable, "-m", "structvpr", "generate", "--world", "tiny", "--randomize", "1",
                         "--randomization", str(_spec(tmp_path, "fog = [0.5, 0.1]\n")), "--out", str(tmp_path / "b")],
                        capture_output=True, text=True)
-    assert r.returncode == 2 and "spec.toml: fog" in r.stderr
+    assert r.returncode == 2 and "spec.toml.fog" in r.stderr
 
 
 def _spec(tmp_path, text):

@@ -20,7 +20,8 @@ import cv2
 import faiss
 import numpy as np
 
-from structvpr.config import from_dict
+from structvpr.config import COUNT_MAX, SEED_MAX, from_dict, ranged
+from structvpr.errors import ConfigError
 
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA
@@ -29,14 +30,14 @@ from .images import check_images, gray, sequences
 
 @dataclass
 class DenseVLADConfig:
-    max_side: int = 640                  # resize to at most this, then halve (vl_imdown)
+    max_side: int = ranged(640, 16, 8192)  # resize to at most this, then halve (vl_imdown)
     halve: bool = True
-    bin_sizes: tuple[int, ...] = (4, 6, 8, 10)
-    step: int = 2                        # grid spacing in px (after halving)
-    vocabulary: int = 128
-    pca_dim: int | None = 256            # None: the raw 16384-D VLAD
-    kmeans_descriptors: int = 200_000    # the paper used 25 M on a GPU cluster
-    seed: int = 0
+    bin_sizes: tuple[int, ...] = ranged((4, 6, 8, 10), 1, 64)
+    step: int = ranged(2, 1, 256)        # grid spacing in px (after halving)
+    vocabulary: int = ranged(128, 1, 4096)  # the VLAD has 128 x this many dimensions
+    pca_dim: int | None = ranged(256, 1, 65536)  # None: the raw 16384-D VLAD
+    kmeans_descriptors: int = ranged(200_000, 1, COUNT_MAX)  # the paper used 25 M on a GPU cluster
+    seed: int = ranged(0, 0, SEED_MAX)
 
 
 def rootsift(desc):
@@ -67,6 +68,8 @@ class DenseVLAD:
 
     def __init__(self, **params):
         self.config = from_dict(DenseVLADConfig, params, "densevlad")  # unknown keys, wrong types: ConfigError
+        if not self.config.bin_sizes:
+            raise ConfigError("densevlad.bin_sizes: give at least one bin size")
         self.sift = cv2.SIFT_create()
         self.centres = self.pca = None
 

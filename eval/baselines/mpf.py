@@ -22,7 +22,9 @@ import cv2
 import numpy as np
 import torch
 
-from structvpr.config import from_dict
+from learning.precision import PRECISIONS
+from structvpr.config import SEED_MAX, choice, from_dict, ranged
+from structvpr.errors import ConfigError
 
 from ..metrics import EvalError
 from .images import check_images, gray
@@ -34,24 +36,24 @@ METHODS = ("cnn", "cnn_dist", "hog", "sad")     # order = tie-break order of fin
 
 @dataclass
 class MPFConfig:
-    cnn_size: tuple[int, int] = (227, 227)
+    cnn_size: tuple[int, int] = ranged((227, 227), 32, 4096)
     weights: str | None = None          # pytorch-NetVlad checkpoint whose encoder to use
-    hog_size: tuple[int, int] = (320, 640)   # (h, w)
-    hog_cell: int = 32
-    sad_size: tuple[int, int] = (32, 64)
-    sad_patch: int = 8
-    crop_bottom: int = 0                # px removed at the bottom (Oxford: 140)
-    epsilon: float = 0.001
-    obs_threshold: float = 0.5
-    r_window: int = 20
-    max_seq_length: int = 20
-    min_seq_length: int = 5
-    qt: float = 0.1
-    max_velocity: int = 5               # states per step (min velocity 0)
-    low_prob: float = 0.001             # transition probability outside the velocity range
-    batch: int = 8
-    seed: int = 0
-    precision: str = "auto"             # auto | fp32 | bf16 for the CNN (learning.precision)
+    hog_size: tuple[int, int] = ranged((320, 640), 8, 4096)   # (h, w)
+    hog_cell: int = ranged(32, 1, 1024)
+    sad_size: tuple[int, int] = ranged((32, 64), 8, 4096)
+    sad_patch: int = ranged(8, 1, 256)
+    crop_bottom: int = ranged(0, 0, 4096)  # px removed at the bottom (Oxford: 140)
+    epsilon: float = ranged(0.001, 0.0, 1.0, open_lo=True)  # observations are logged
+    obs_threshold: float = ranged(0.5, 0.0, 1.0)
+    r_window: int = ranged(20, 0, 10 ** 4)
+    max_seq_length: int = ranged(20, 1, 10 ** 4)
+    min_seq_length: int = ranged(5, 1, 10 ** 4)
+    qt: float = ranged(0.1, 0.0, 100.0)
+    max_velocity: int = ranged(5, 0, 1000)  # states per step (min velocity 0)
+    low_prob: float = ranged(0.001, 0.0, 1.0, open_lo=True)  # transition probability outside the velocity range
+    batch: int = ranged(8, 1, 4096)
+    seed: int = ranged(0, 0, SEED_MAX)
+    precision: str = choice("auto", *PRECISIONS)  # for the CNN (learning.precision)
 
 
 def patch_normalize_minmax(img, side=8):
@@ -176,7 +178,10 @@ class MultiProcessFusion:
     def features(self, images):
         """{method: per-image features} for a sequence of images."""
         c = self.config
-        ims = [np.asarray(im)[:im.shape[0] - c.crop_bottom] for im in check_images(images)]
+        ims = [np.asarray(im) for im in check_images(images)]
+        if any(c.crop_bottom >= im.shape[0] for im in ims):
+            raise ConfigError(f"mpf.crop_bottom {c.crop_bottom} cuts all rows of an image")
+        ims = [im[:im.shape[0] - c.crop_bottom] for im in ims]
         cnn, pos = [], []
         with torch.inference_mode():
             for i in range(0, len(ims), c.batch):

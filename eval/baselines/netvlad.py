@@ -21,8 +21,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from structvpr.config import from_dict
-from structvpr.errors import ConfigError, DataError
+from learning.precision import PRECISIONS
+from structvpr.config import COUNT_MAX, SEED_MAX, choice, from_dict, ranged
+from structvpr.errors import DataError
 
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA
@@ -32,20 +33,20 @@ from .vgg import conv5_parameters, forward, set_precision, to_tensor, vgg16_feat
 
 @dataclass
 class NetVLADConfig:
-    image_size: tuple[int, int] = (240, 320)     # (h, w) the network sees
-    num_clusters: int = 64
-    pca_dim: int | None = 256                    # None: the raw K*512 descriptor
+    image_size: tuple[int, int] = ranged((240, 320), 32, 4096)  # (h, w) the network sees
+    num_clusters: int = ranged(64, 1, 1024)
+    pca_dim: int | None = ranged(256, 1, 65536)  # None: the raw K*512 descriptor
     weights: str | None = None                   # pytorch-NetVlad checkpoint.pth.tar
-    trainable: str = "auto"                      # "conv5" | "all" | "none" | "auto"
-    iterations: int = 200                        # training triplets batches (0: k-means + PCA only)
-    batch_size: int = 4                          # triplets per step
-    num_negatives: int = 4                       # negatives per triplet (hardest one used)
-    lr: float = 1e-4
-    margin: float = 0.1 ** 0.5                   # pytorch-NetVlad's TripletMarginLoss margin
-    kmeans_descriptors: int = 50_000             # conv5 descriptors for the centroids
-    batch: int = 8                               # images per forward pass when describing
-    seed: int = 0
-    precision: str = "auto"                      # auto | fp32 | bf16 (learning.precision)
+    trainable: str = choice("auto", "auto", "conv5", "all", "none")
+    iterations: int = ranged(200, 0, COUNT_MAX)  # training triplets batches (0: k-means + PCA only)
+    batch_size: int = ranged(4, 1, 1024)         # triplets per step
+    num_negatives: int = ranged(4, 1, 1000)      # negatives per triplet (hardest one used)
+    lr: float = ranged(1e-4, 0.0, 10.0, open_lo=True)
+    margin: float = ranged(0.1 ** 0.5, 0.0, 100.0, open_lo=True)  # pytorch-NetVlad's TripletMarginLoss margin
+    kmeans_descriptors: int = ranged(50_000, 1, COUNT_MAX)  # conv5 descriptors for the centroids
+    batch: int = ranged(8, 1, 4096)              # images per forward pass when describing
+    seed: int = ranged(0, 0, SEED_MAX)
+    precision: str = choice("auto", *PRECISIONS)  # learning.precision
 
 
 class NetVLADLayer(nn.Module):
@@ -110,8 +111,6 @@ class NetVLAD:
     def __init__(self, **params):
         self.config = from_dict(NetVLADConfig, params, "netvlad")  # unknown keys, wrong types: ConfigError
         c = self.config
-        if c.trainable not in ("auto", "conv5", "all", "none"):
-            raise ConfigError(f"netvlad: trainable must be auto, conv5, all or none, got {c.trainable!r}")
         torch.manual_seed(c.seed)
         self.net = NetVLADNet(c.num_clusters)
         self.pca = self._wpca = None

@@ -16,7 +16,7 @@ import cv2
 import faiss
 import numpy as np
 
-from structvpr.config import from_dict
+from structvpr.config import from_dict, ranged
 from structvpr.errors import ConfigError
 
 from .images import check_images, gray
@@ -24,13 +24,13 @@ from .images import check_images, gray
 
 @dataclass
 class SeqSLAMConfig:
-    size: tuple[int, int] = (32, 64)     # (h, w) after downsampling
-    side_length: int = 8                 # patch normalisation block
-    contrast_r: int = 10                 # local contrast enhancement window (rows +-R/2)
-    ds: int = 10                         # sequence length (the protocol uses 40 and 80 at 0.5 m)
-    vmin: float = 0.8
-    vmax: float = 1.2
-    r_window: int = 10                   # exclusion window of the second-best score
+    size: tuple[int, int] = ranged((32, 64), 8, 4096)  # (h, w) after downsampling
+    side_length: int = ranged(8, 2, 256)  # patch normalisation block (a standard deviation of its pixels)
+    contrast_r: int = ranged(10, 2, 10 ** 4)  # local contrast enhancement window (rows +-R/2)
+    ds: int = ranged(10, 1, 10 ** 4)     # sequence length (the protocol uses 40 and 80 at 0.5 m)
+    vmin: float = ranged(0.8, 0.0, 10.0)  # and at most vmax
+    vmax: float = ranged(1.2, 0.0, 10.0)
+    r_window: int = ranged(10, 0, 10 ** 4)  # exclusion window of the second-best score
 
 
 def _matlab_round(x):
@@ -141,8 +141,8 @@ class SeqSLAM:
         self.config = from_dict(SeqSLAMConfig, params, "seqslam")  # unknown keys, wrong types: ConfigError
         c = self.config
         self.ds = c.ds + c.ds % 2          # OpenSeqSLAM forces ds even
-        if self.ds < 2:
-            raise ConfigError("seqslam: ds must be at least 2")
+        if c.vmin > c.vmax:
+            raise ConfigError(f"seqslam: vmin {c.vmin} is above vmax {c.vmax}: no velocity to try")
 
     def fit(self, train_images, poses=None):
         return self     # nothing is learned
