@@ -69,7 +69,11 @@ def load_config(path=None, overrides=None):
     eval/presets/) and overrides (a dict; None values skipped)."""
     if path is not None and not Path(path).exists() and (PRESETS / f"{path}.toml").exists():
         path = PRESETS / f"{path}.toml"
-    return load(EvalConfig, path, overrides)
+    config = load(EvalConfig, path, overrides)
+    from .baselines import check_params, names
+    for name in names():
+        check_params(name, getattr(config, name), f"{path or 'evaluate'}: {name}")
+    return config
 
 
 # -- inputs -------------------------------------------------------------------------------------

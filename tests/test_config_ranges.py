@@ -198,3 +198,13 @@ def test_train_refuses_nonsense_settings_before_training(tmp_path, capsys, table
     assert err.startswith("structvpr train: error: ") and len(err.strip().splitlines()) == 1, err
     assert re.search(rf"cfg.toml.{message}", err), err
     assert not run.exists()     # refused at load: nothing trained, nothing written
+
+
+def test_a_baseline_setting_out_of_range_stops_evaluate_at_load(tmp_path):
+    from eval.protocol import load_config
+    for table, key, value in (("densevlad", "vocabulary", 0), ("netvlad", "iterations", -1),
+                              ("seqslam", "vmin", float("nan")), ("mpf", "r_window", 10 ** 12)):
+        with pytest.raises(ConfigError, match=f"{table}.{key}: .* out of range"):
+            load_config("cpu-small", {table: {key: value}})
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_config(None, {"mpf": {"no_such_key": 1}})

@@ -10,12 +10,12 @@ import importlib
 
 from structvpr.errors import ConfigError
 
-# name -> (module, class); imported lazily so that e.g. SeqSLAM does not load torch.
+# name -> (module, class, its config class); imported lazily so that e.g. SeqSLAM does not load torch.
 _REGISTRY = {
-    "netvlad": ("netvlad", "NetVLAD"),
-    "densevlad": ("densevlad", "DenseVLAD"),
-    "seqslam": ("seqslam", "SeqSLAM"),
-    "mpf": ("mpf", "MultiProcessFusion"),
+    "netvlad": ("netvlad", "NetVLAD", "NetVLADConfig"),
+    "densevlad": ("densevlad", "DenseVLAD", "DenseVLADConfig"),
+    "seqslam": ("seqslam", "SeqSLAM", "SeqSLAMConfig"),
+    "mpf": ("mpf", "MultiProcessFusion", "MPFConfig"),
 }
 
 
@@ -27,5 +27,13 @@ def get(name, **params):
     """A baseline by name with its parameters (each class documents them)."""
     if name not in _REGISTRY:
         raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(_REGISTRY)}")
-    module, cls = _REGISTRY[name]
+    module, cls, _ = _REGISTRY[name]
     return getattr(importlib.import_module(f"{__name__}.{module}"), cls)(**params)
+
+
+def check_params(name, params, source):
+    """ConfigError naming `source` unless `params` are valid settings of baseline `name` (keys,
+    types and ranges, as building it would check): a bad setting stops evaluate at load."""
+    from structvpr.config import from_dict
+    module, _, config = _REGISTRY[name]
+    from_dict(getattr(importlib.import_module(f"{__name__}.{module}"), config), params, source)
