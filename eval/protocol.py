@@ -561,7 +561,7 @@ def study_random_init_runs(runs, roles, folder, log=print):
     out = []
     for r in [r for r in runs if roles.get(r) == "sim"]:
         cfg = load_train_config(r / "config.toml")
-        ck = checkpoint.load(r / "model.pt")
+        ck = checkpoint.load(r / "model.pt", keys=("model", "model_kwargs"))
         target = folder / r.name
         init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
         state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state", "whitening")},

@@ -48,16 +48,17 @@ def save(path, state):
     write_bytes(path, buf.getvalue())
 
 
-def load(path, map_location="cpu", trust=None):
+def load(path, map_location="cpu", trust=None, keys=()):
     """The state saved at `path`: tensors and plain data; trust=True (None: as an enclosing
-    trusting() says, else no) also a file holding pickled objects, running what they name."""
+    trusting() says, else no) also a file holding pickled objects, running what they name.
+    A DataError unless it is a table holding `keys` (a checkpoint's "model", a last.pt's "state")."""
     path = Path(path)
     if not path.is_file():
         raise DataError(path, "checkpoint not found")
     import torch
     trust = _trusted.get() if trust is None else trust
     try:
-        return torch.load(path, map_location=map_location, weights_only=not trust)
+        state = torch.load(path, map_location=map_location, weights_only=not trust)
     except pickle.UnpicklingError as e:     # what torch's weights-only reader raises
         found = re.search(r"GLOBAL (\S+)", str(e))
         if found:
@@ -68,6 +69,10 @@ def load(path, map_location="cpu", trust=None):
         raise DataError(path, f"unreadable checkpoint: {_reason(e)}") from None
     except Exception as e:  # torch raises many kinds for a damaged file
         raise DataError(path, f"unreadable checkpoint: {e}") from None
+    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise DataError(path, f"not a structvpr checkpoint: no {', '.join(missing)} in it")
+    return state
 
 
 def _reason(error):

@@ -178,7 +178,7 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     st = {"it": 0, "best": None, "best_it": None, "history": [], "mining_s": 0.0, "train_s": 0.0,
           "window": [], "saved_it": None}
     if resume and last_path.is_file():
-        ck = checkpoint.load(last_path)
+        ck = checkpoint.load(last_path, keys=("model", "state"))
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         rng.bit_generator.state = ck["rng"]
@@ -321,7 +321,7 @@ def _train_samples(config, train, val, run_dir, resume, log, extra):
         for stage in stages_of(config):
             init = None
             if stage == "composite" and best:
-                init = {b: _branch_state(checkpoint.load(best[b])["model"], b) for b in best}
+                init = {b: _branch_state(checkpoint.load(best[b], keys=("model",))["model"], b) for b in best}
             if stage in reused:
                 best[stage] = reused[stage]
                 continue
@@ -329,7 +329,7 @@ def _train_samples(config, train, val, run_dir, resume, log, extra):
         out = run_dir / "model.pt"
         whitening = fit_whitening(config, best, train, device, log, rk, reused)
         if rk.main:
-            final = checkpoint.load(best[stages_of(config)[-1]])
+            final = checkpoint.load(best[stages_of(config)[-1]], keys=("model",))
             checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {}),
                                   "whitening": whitening})
             log(f"wrote {out}")
@@ -349,7 +349,7 @@ def fit_whitening(config, best, train, device, log=print, ranks=Ranks(), reused=
     for stage, path in best.items():
         if stage in reused:             # its descriptors are read from that run
             continue
-        ck = checkpoint.load(path)
+        ck = checkpoint.load(path, keys=("model", "model_kwargs"))
         model = build_model(**ck["model_kwargs"])
         model.load_state_dict(ck["model"])
         model.to(device)
@@ -431,7 +431,7 @@ def reused_branches(config, run_dir, log=print):
         if not same_split:
             log(f"[{stage}] trained here: {src} has another split")
         elif not (last.is_file() and best.is_file()) or \
-                checkpoint.load(last)["state"]["it"] < getattr(config, stage).iterations:
+                checkpoint.load(last, keys=("state",))["state"]["it"] < getattr(config, stage).iterations:
             raise DataError(src / stage, f"branches_from: the {stage} stage is not finished; train {src} first")
         else:
             log(f"[{stage}] taken from {best}")
@@ -451,7 +451,7 @@ def _load_pretrained(model, stage, config):
     path = Path(config.init_run) / stage / "best.pt"
     if not path.is_file():
         raise DataError(path, f"no {stage} checkpoint to start from (init_run {config.init_run})")
-    ck = checkpoint.load(path)
+    ck = checkpoint.load(path, keys=("model", "model_kwargs"))
     if ck["model_kwargs"] != model_kwargs(config, stage):
         raise DataError(path, f"a {ck['model_kwargs']} network; this run builds {model_kwargs(config, stage)}")
     model.load_state_dict(ck["model"])

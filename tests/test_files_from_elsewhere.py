@@ -178,3 +178,14 @@ def test_killed_runs_resume_to_the_same_bytes_an_old_one_with_trust_run(run, dat
         assert cli([*resume, "--out", str(cut)] + (["--trust-run"] if old else [])) == 0
         assert (cut / "model.pt").read_bytes() == (run / "model.pt").read_bytes(), name
         assert (cut / "appearance" / "best.pt").read_bytes() == (run / "appearance" / "best.pt").read_bytes()
+
+
+def test_a_checkpoint_without_its_keys_is_an_error_naming_it(tmp_path):
+    path = tmp_path / "last.pt"
+    checkpoint.save(path, {"model": {}})        # loads, but holds no training state
+    with pytest.raises(DataError, match=r"last.pt: not a structvpr checkpoint: no state in it"):
+        checkpoint.load(path, keys=("model", "state"))
+    checkpoint.save(path, [1, 2])
+    with pytest.raises(DataError, match="no model in it"):
+        checkpoint.load(path, keys=("model",))
+    assert checkpoint.load(path) == [1, 2]      # no keys asked: any tensors and plain data
