@@ -12,6 +12,7 @@ floor, and reduced). "hub" is the share of the queries that the most-returned da
 takes as its nearest neighbour (averaged over pairs): a hub-ridden descriptor returns the same
 few frames for many queries.
 """
+
 import argparse
 import itertools
 import platform
@@ -22,7 +23,9 @@ import numpy as np
 
 
 def cpu_model():
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").is_file() else []:
+    for line in (
+        Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").is_file() else []
+    ):
         if line.startswith("model name"):
             return line.split(":", 1)[1].strip()
     return platform.machine()
@@ -47,14 +50,23 @@ def main():
     split = read_split(run)
     trs = [t for t in open_dataset(args.data) if t.name in split]
     test = [part_frames(t, split, "test") for t in trs]
-    train = fitting_frames(load_config(None, {"train_frames": args.train_frames}),
-                           [part_frames(t, split, "train") for t in trs])
+    train = fitting_frames(
+        load_config(None, {"train_frames": args.train_frames}),
+        [part_frames(t, split, "train") for t in trs],
+    )
     tmp = Path(tempfile.mkdtemp())
     desc, fit = {}, []
     for t, fq, ft in zip(trs, test, train):
         frames = np.union1d(fq, ft)
-        _, d = describe(run, t, stage=args.stage, out=tmp / f"{t.name}.npz", frames=frames, whiten=False,
-                        log=lambda *a: None)
+        _, d = describe(
+            run,
+            t,
+            stage=args.stage,
+            out=tmp / f"{t.name}.npz",
+            frames=frames,
+            whiten=False,
+            log=lambda *a: None,
+        )
         pos = {int(f): i for i, f in enumerate(frames)}
         desc[t.name] = d[[pos[int(f)] for f in fq]]
         fit.append(d[[pos[int(f)] for f in ft]])
@@ -76,9 +88,11 @@ def main():
 
     dim = fit.shape[1]
     mean = fit.mean(0)
-    rows = [("raw, L1 (the paper's)", lambda x: x, "l1"),
-            ("L2-normalised, L1", lambda x: x / np.linalg.norm(x, axis=1, keepdims=True), "l1"),
-            ("centred on the training mean, L1", lambda x: x - mean, "l1")]
+    rows = [
+        ("raw, L1 (the paper's)", lambda x: x, "l1"),
+        ("L2-normalised, L1", lambda x: x / np.linalg.norm(x, axis=1, keepdims=True), "l1"),
+        ("centred on the training mean, L1", lambda x: x - mean, "l1"),
+    ]
     full = min(dim, len(fit) - 1)
     for shrink in (0.0, SHRINK):
         p = PCA(full, whiten=True, shrink=shrink).fit(fit)
@@ -87,8 +101,10 @@ def main():
         if k < full:
             p = PCA(k, whiten=True, shrink=SHRINK).fit(fit)
             rows.append((f"PCA-whitened to {k}, floor {SHRINK:g}, L1", p.transform, "l1"))
-    print(f"# {cpu_model()}; run {run} ({args.stage or 'final model'}), "
-          f"{dim} dimensions, {len(pairs)} test pairs, fitted on {len(fit)} training frames")
+    print(
+        f"# {cpu_model()}; run {run} ({args.stage or 'final model'}), "
+        f"{dim} dimensions, {len(pairs)} test pairs, fitted on {len(fit)} training frames"
+    )
     print("| descriptor | Recall@1 [%] | mAP | hub |")
     print("|---|---|---|---|")
     for name, tf, metric in rows:

@@ -7,6 +7,7 @@ and GT voxel observations, alone and as a SyncVectorEnv of two.
 Prints a table: resolution, observations, environments, reset seconds, median ms per step,
 steps per second (summed over the vector's environments).
 """
+
 import argparse
 import functools
 import sys
@@ -25,7 +26,11 @@ import simworld  # noqa: E402,F401  (registers simworld/StreetDrive-v0)
 
 def run(make, n_envs, steps):
     env = make() if n_envs == 1 else SyncVectorEnv([make] * n_envs)
-    action = np.array([0.0, 0.5], np.float32) if n_envs == 1 else np.tile([0.0, 0.5], (n_envs, 1)).astype(np.float32)
+    action = (
+        np.array([0.0, 0.5], np.float32)
+        if n_envs == 1
+        else np.tile([0.0, 0.5], (n_envs, 1)).astype(np.float32)
+    )
     t0 = time.perf_counter()
     env.reset(seed=0, options=None if n_envs > 1 else {"start": 20.0})
     reset_s = time.perf_counter() - t0
@@ -47,16 +52,32 @@ def main(argv=None):
     ap.add_argument("--resolutions", default="160x120,320x240")
     ap.add_argument("--condition", default="summer-sun")
     args = ap.parse_args(argv)
-    cases = [("colour", {}, 1), ("colour+depth", {"depth": True}, 1),
-             ("colour+depth+voxels", {"depth": True, "voxels": "bo"}, 1), ("colour", {}, 2)]
+    cases = [
+        ("colour", {}, 1),
+        ("colour+depth", {"depth": True}, 1),
+        ("colour+depth+voxels", {"depth": True, "voxels": "bo"}, 1),
+        ("colour", {}, 2),
+    ]
     # the world is built once per process: keep its build out of the first reset
-    run(functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", resolution=(64, 48)), 1, 3)
-    print(f"{'resolution':>10} {'observations':<20} {'envs':>4} {'reset s':>7} {'ms/step':>8} {'steps/s':>7}")
+    run(
+        functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", resolution=(64, 48)),
+        1,
+        3,
+    )
+    print(
+        f"{'resolution':>10} {'observations':<20} {'envs':>4} {'reset s':>7} {'ms/step':>8} {'steps/s':>7}"
+    )
     for res in args.resolutions.split(","):
         w, h = (int(v) for v in res.split("x"))
         for label, kw, n in cases:
-            make = functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", condition=args.condition,
-                                     resolution=(w, h), **kw)
+            make = functools.partial(
+                gym.make,
+                "simworld/StreetDrive-v0",
+                world="tiny",
+                condition=args.condition,
+                resolution=(w, h),
+                **kw,
+            )
             reset_s, ms, sps = run(make, n, args.steps)
             print(f"{res:>10} {label:<20} {n:>4} {reset_s:7.2f} {ms:8.1f} {sps:7.1f}", flush=True)
 

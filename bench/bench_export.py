@@ -6,6 +6,7 @@ demo` renders it, reconstructed by stereo-dso and voxelized with the demo's grid
 
 Without --traversal, renders that traversal into DIR (once) and reconstructs it there.
 """
+
 import argparse
 import sys
 import tempfile
@@ -27,10 +28,20 @@ DEMO = DemoConfig()
 
 def demo_traversal(out):
     from simworld.generate import GenerateConfig, main
+
     data = Path(out) / "demo-summer-sun"
     if not (data / "DONE").exists():
-        main(GenerateConfig(world=DEMO.world, conditions=["summer-sun"], spacing=DEMO.spacing,
-                            resolution=DEMO.resolution, seed=DEMO.seed, out=str(data), quiet=True))
+        main(
+            GenerateConfig(
+                world=DEMO.world,
+                conditions=["summer-sun"],
+                spacing=DEMO.spacing,
+                resolution=DEMO.resolution,
+                seed=DEMO.seed,
+                out=str(data),
+                quiet=True,
+            )
+        )
         (data / "DONE").write_text("ok\n")
     return next(p for p in sorted(data.iterdir()) if (p / "stereo.timestamps").exists())
 
@@ -54,29 +65,56 @@ def main():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         reconstruct_main(ReconstructConfig(traversal=str(path), backend=DEMO.backend, quiet=True))
-    grid = voxelize_main(VoxelizeConfig(traversal=str(path), kind=DEMO.grid, shape=DEMO.grid_shape,
-                                        keyframes=DEMO.keyframes, source=DEMO.backend, preview=False, quiet=True))
+    grid = voxelize_main(
+        VoxelizeConfig(
+            traversal=str(path),
+            kind=DEMO.grid,
+            shape=DEMO.grid_shape,
+            keyframes=DEMO.keyframes,
+            source=DEMO.backend,
+            preview=False,
+            quiet=True,
+        )
+    )
     rec = Reconstruction.load(output_dir(path, DEMO.backend))
     middle = len(rec.timestamps) // 2
-    print(f"{path}: {len(rec.timestamps)} frames, {len(rec.keyframes)} keyframes, {len(rec.xyz)} points")
-    cases = [("points (all)", dict(what="points")),
-             ("points (one submap)", dict(what="points", frame=middle)),
-             ("trajectory tum", dict(what="trajectory", format="tum")),
-             ("trajectory kitti", dict(what="trajectory", format="kitti")),
-             ("model bin", dict(what="model", format="bin")),
-             ("model txt", dict(what="model", format="txt")),
-             ("grid (one frame)", dict(what="grids", frame=middle, grid=grid.stem))]
+    print(
+        f"{path}: {len(rec.timestamps)} frames, {len(rec.keyframes)} keyframes, {len(rec.xyz)} points"
+    )
+    cases = [
+        ("points (all)", dict(what="points")),
+        ("points (one submap)", dict(what="points", frame=middle)),
+        ("trajectory tum", dict(what="trajectory", format="tum")),
+        ("trajectory kitti", dict(what="trajectory", format="kitti")),
+        ("model bin", dict(what="model", format="bin")),
+        ("model txt", dict(what="model", format="txt")),
+        ("grid (one frame)", dict(what="grids", frame=middle, grid=grid.stem)),
+    ]
     rows = []
     for label, kw in cases:
-        seconds, paths = best_of(args.repeats, lambda: export_main(
-            ExportConfig(traversal=str(path), source=DEMO.backend, quiet=True, **kw)))
+        seconds, paths = best_of(
+            args.repeats,
+            lambda: export_main(
+                ExportConfig(traversal=str(path), source=DEMO.backend, quiet=True, **kw)
+            ),
+        )
         size = sum(f.stat().st_size for p in paths for f in ([p] if p.is_file() else p.iterdir()))
         rows.append((label, seconds, size))
     model = path / "export" / f"{DEMO.backend}-colmap-bin"
     with warnings.catch_warnings():  # the drift of stereo-dso over the loop: "poor model"
         warnings.simplefilter("ignore")
-        seconds, _ = best_of(args.repeats, lambda: reconstruct_main(ReconstructConfig(
-            traversal=str(path), backend="colmap-import", model=str(model), overwrite=True, quiet=True)))
+        seconds, _ = best_of(
+            args.repeats,
+            lambda: reconstruct_main(
+                ReconstructConfig(
+                    traversal=str(path),
+                    backend="colmap-import",
+                    model=str(model),
+                    overwrite=True,
+                    quiet=True,
+                )
+            ),
+        )
     rows.append(("reconstruct --backend colmap-import (the model bin)", seconds, None))
     print(f"\nbest of {args.repeats}")
     print("| export | seconds | size (MB) |")

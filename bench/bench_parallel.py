@@ -9,6 +9,7 @@ Wall times include starting the workers (spawned interpreters; for Ray, the clus
 the structure branch on toy places, global batch 48, one CPU thread a process; seconds per
 iteration from the run's own clock (no start-up).
 """
+
 import argparse
 import os
 import shutil
@@ -28,7 +29,16 @@ from structvpr.parallel import run_jobs  # noqa: E402
 
 TRAIN_ITERATIONS = 20
 
-CONDITIONS = ["summer-sun", "night", "winter-snow", "autumn-sun", "dawn", "summer-overcast", "rain", "dusk"]
+CONDITIONS = [
+    "summer-sun",
+    "night",
+    "winter-snow",
+    "autumn-sun",
+    "dawn",
+    "summer-overcast",
+    "rain",
+    "dusk",
+]
 
 
 def train(run):
@@ -37,19 +47,44 @@ def train(run):
     from learning.mining import MiningConfig
     from learning.toy import toy_samples
     from learning.train import train_samples
-    cfg = TrainConfig(modality="structure", optimizer="sgd", precision="fp32", threads=1, log_every=10,
-                      val_every=10 ** 6, checkpoint_every=TRAIN_ITERATIONS, mining=MiningConfig(k_start=32),
-                      structure=StageConfig(TRAIN_ITERATIONS, 48, 0.1))
-    train_samples(cfg, toy_samples(traversals=3, length_m=60, seed=0), None, run, log=lambda *a: None)
+
+    cfg = TrainConfig(
+        modality="structure",
+        optimizer="sgd",
+        precision="fp32",
+        threads=1,
+        log_every=10,
+        val_every=10**6,
+        checkpoint_every=TRAIN_ITERATIONS,
+        mining=MiningConfig(k_start=32),
+        structure=StageConfig(TRAIN_ITERATIONS, 48, 0.1),
+    )
+    train_samples(
+        cfg, toy_samples(traversals=3, length_m=60, seed=0), None, run, log=lambda *a: None
+    )
 
 
 def train_seconds_per_iteration(out, processes):
     from learning import checkpoint
+
     run = out / f"train-{processes}"
     shutil.rmtree(run, ignore_errors=True)
-    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
-                    str(processes), __file__, "--train-rank", str(run)],
-                   check=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            str(processes),
+            __file__,
+            "--train-rank",
+            str(run),
+        ],
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        capture_output=True,
+    )
     st = checkpoint.load(run / "structure" / "last.pt")["state"]
     return st["train_s"] / st["it"]
 
@@ -60,7 +95,7 @@ def main():
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--workers", default="1,2")
     ap.add_argument("--out", help="scratch folder (default: a temporary one, removed)")
-    ap.add_argument("--train-rank", metavar="RUN", help=argparse.SUPPRESS)   # a torchrun process
+    ap.add_argument("--train-rank", metavar="RUN", help=argparse.SUPPRESS)  # a torchrun process
     args = ap.parse_args()
     if args.train_rank:
         return train(args.train_rank)
@@ -72,9 +107,18 @@ def main():
     for name, w, ray in runs:
         data = out / f"gen-{name}-{w}"
         shutil.rmtree(data, ignore_errors=True)
-        cfg = GenerateConfig(world="tiny", conditions=CONDITIONS[:args.traversals], frames=args.frames,
-                             distance=float(args.frames), resolution=(160, 120), workers=w, ray=ray,
-                             out=str(data), contact_sheet=False, quiet=True)
+        cfg = GenerateConfig(
+            world="tiny",
+            conditions=CONDITIONS[: args.traversals],
+            frames=args.frames,
+            distance=float(args.frames),
+            resolution=(160, 120),
+            workers=w,
+            ray=ray,
+            out=str(data),
+            contact_sheet=False,
+            quiet=True,
+        )
         t = time.perf_counter()
         generate(cfg)
         gen_s = time.perf_counter() - t
@@ -96,7 +140,9 @@ def main():
     print("| --- | --- | --- | --- | --- | --- |")
     for name, w, gs, gr, rs, rr in rows:
         print(f"| {name} | {w} | {gs:.1f} | {gr:.1f} | {rs:.1f} | {rr:.1f} |")
-    print(f"\ntraining (torchrun, gloo): structure branch, toy places, global batch 48, {TRAIN_ITERATIONS} iterations")
+    print(
+        f"\ntraining (torchrun, gloo): structure branch, toy places, global batch 48, {TRAIN_ITERATIONS} iterations"
+    )
     print("| processes | s/iteration | pairs/s |")
     print("| --- | --- | --- |")
     for w, spi in trains:

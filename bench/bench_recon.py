@@ -7,6 +7,7 @@ Renders one traversal of the default world in clear daylight (simworld.generate,
 frames) into DIR unless it is there already, reconstructs it with each backend (quality against
 the ground truth included), then voxelizes real submaps of the stereo-dso reconstruction.
 """
+
 import argparse
 import sys
 import tempfile
@@ -27,10 +28,20 @@ from recon.voxelize import voxelize, voxelize_sparse  # noqa: E402
 
 def traversal(out, frames):
     from simworld.generate import GenerateConfig, main
+
     data = Path(out) / f"default-640-{frames}"
     if not (data / "DONE").exists():
-        main(GenerateConfig(world="default", conditions=["summer-sun"], frames=frames,
-                            distance=frames * 0.5, resolution=(640, 480), out=str(data), quiet=True))
+        main(
+            GenerateConfig(
+                world="default",
+                conditions=["summer-sun"],
+                frames=frames,
+                distance=frames * 0.5,
+                resolution=(640, 480),
+                out=str(data),
+                quiet=True,
+            )
+        )
         (data / "DONE").write_text("ok\n")
     return next(p for p in sorted(data.iterdir()) if (p / "stereo.timestamps").exists())
 
@@ -44,19 +55,35 @@ def bench_backends(path, backends, frames):
     for backend in backends:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            r = reconstruct_main(ReconstructConfig(traversal=str(path), backend=backend, frames=frames,
-                                                   overwrite=True, quiet=True))
+            r = reconstruct_main(
+                ReconstructConfig(
+                    traversal=str(path), backend=backend, frames=frames, overwrite=True, quiet=True
+                )
+            )
         acc, traj = r.get("accuracy", {}), r["trajectory"]
-        rows.append((backend, r["frames_per_second"], r["points_per_frame"], r["tracked_frames"], r["frames"],
-                     acc.get("median_relative_error_within_20m", float("nan")),
-                     acc.get("median_error_m", float("nan")),
-                     _num(traj.get("relative_drift")), _num(traj.get("ate_m"))))
-    print("| backend | frames/s | points/frame | tracked | median error within 20 m (% of depth) | "
-          "median error (m) | drift over 10 m | ATE (m) |")
+        rows.append(
+            (
+                backend,
+                r["frames_per_second"],
+                r["points_per_frame"],
+                r["tracked_frames"],
+                r["frames"],
+                acc.get("median_relative_error_within_20m", float("nan")),
+                acc.get("median_error_m", float("nan")),
+                _num(traj.get("relative_drift")),
+                _num(traj.get("ate_m")),
+            )
+        )
+    print(
+        "| backend | frames/s | points/frame | tracked | median error within 20 m (% of depth) | "
+        "median error (m) | drift over 10 m | ATE (m) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for b, fps, ppf, tr, n, rel, med, drift, ate in rows:
-        print(f"| {b} | {fps:.2f} | {ppf:.0f} | {tr}/{n} | {100 * rel:.2f} | {med:.3f} | "
-              f"{100 * drift:.2f} % | {ate:.3f} |")
+        print(
+            f"| {b} | {fps:.2f} | {ppf:.0f} | {tr}/{n} | {100 * rel:.2f} | {med:.3f} | "
+            f"{100 * drift:.2f} % | {ate:.3f} |"
+        )
 
 
 def bench_voxelize(path, repeats=3):
@@ -64,8 +91,10 @@ def bench_voxelize(path, repeats=3):
     windows = submap_windows(rec.keyframes, len(rec.timestamps), 10)
     subs = [(rec.points_between(*w), rec.poses[i]) for i, w in enumerate(windows) if w is not None]
     npts = np.mean([len(p) for p, _ in subs])
-    print(f"\nvoxelization: {len(subs)} real submaps of {npts:.0f} points (N = 10 keyframes), "
-          f"box 40x40x20 m, 96x96x48, best of {repeats}")
+    print(
+        f"\nvoxelization: {len(subs)} real submaps of {npts:.0f} points (N = 10 keyframes), "
+        f"box 40x40x20 m, 96x96x48, best of {repeats}"
+    )
     print("| kind | dense grids/s (recon.voxelize) | sparse grids/s (voxelize_sparse, as stored) |")
     print("|---|---|---|")
     for kind in ("bo", "so", "ptc"):

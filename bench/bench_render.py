@@ -6,6 +6,7 @@ the transient-mask pass where a condition has one), on the default world, along 
 Prints a table: condition, resolution, draw calls, triangles, median ms per pair, pairs/s,
 and the share spent in OpenGL (render + read-back) versus the numpy post-processing.
 """
+
 import argparse
 import sys
 import time
@@ -28,16 +29,21 @@ def main(argv=None):
     ap.add_argument("--resolutions", default="640x480,1280x960")
     args = ap.parse_args(argv)
     from simworld.render import StereoRenderer
+
     t = time.time()
     world = W.build(recipe.load(args.world))
     route = world.route()
-    print(f"world {args.world}: built in {time.time() - t:.1f} s, route {route.length:.0f} m, "
-          f"{len(world.buildings)} buildings, {len(world.trees)} trees")
+    print(
+        f"world {args.world}: built in {time.time() - t:.1f} s, route {route.length:.0f} m, "
+        f"{len(world.buildings)} buildings, {len(world.trees)} trees"
+    )
     poses = []
     for k in range(args.frames):
         xy, h = route.at(15.0 + k * route.length / args.frames)
         poses.append(frames.build_se3([xy[0], xy[1], -1.5, 0, 0, h]) @ frames.T_VEHICLE_CAMERA)
-    print(f"{'condition':<14} {'resolution':>10} {'draws':>5} {'triangles':>9} {'ms/pair':>8} {'pairs/s':>7} {'GL %':>5}")
+    print(
+        f"{'condition':<14} {'resolution':>10} {'draws':>5} {'triangles':>9} {'ms/pair':>8} {'pairs/s':>7} {'GL %':>5}"
+    )
     for res in args.resolutions.split(","):
         w, h = (int(v) for v in res.split("x"))
         for name in args.conditions.split(","):
@@ -51,6 +57,7 @@ def main(argv=None):
                 out = render(*a, **kw)
                 gl[0] += time.perf_counter() - t0
                 return out
+
             r.renderer.render = timed
             r.render(poses[0])  # warm-up: uploads, shader compilation
             times, gl_times = [], []
@@ -62,8 +69,10 @@ def main(argv=None):
                 gl_times.append(gl[0])
             r.close()
             med = float(np.median(times))
-            print(f"{name:<14} {res:>10} {r.draw_calls:>5} {tris:>9} {med * 1e3:>8.1f} {1 / med:>7.1f} "
-                  f"{100 * np.sum(gl_times) / np.sum(times):>5.0f}")
+            print(
+                f"{name:<14} {res:>10} {r.draw_calls:>5} {tris:>9} {med * 1e3:>8.1f} {1 / med:>7.1f} "
+                f"{100 * np.sum(gl_times) / np.sum(times):>5.0f}"
+            )
 
 
 if __name__ == "__main__":

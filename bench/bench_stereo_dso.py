@@ -14,6 +14,7 @@ ATE are over the others only), and frames/s (one BLAS thread, as in the pipeline
 With --gt-depth every run is repeated with the keyframes' depths taken from the simulator (where
 stereo found one), which leaves the alignment's own errors.
 """
+
 import argparse
 import dataclasses
 import os
@@ -22,7 +23,9 @@ import time
 import warnings
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pipeline's workers; set before numpy loads
+os.environ.setdefault(
+    "OPENBLAS_NUM_THREADS", "1"
+)  # as the pipeline's workers; set before numpy loads
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -79,8 +82,15 @@ def run(t, first, last, config, gt_depth=False):
             distance += step
     lost = len({e["frame"] for e in vo.events if e["event"] == "tracking lost"})
     untracked = int(np.count_nonzero(~valid[first:last]))
-    return (traj["relative_drift"], long, along / max(distance, 1e-9), traj["ate_aligned_m"], lost, untracked,
-            (last - first) / seconds)
+    return (
+        traj["relative_drift"],
+        long,
+        along / max(distance, 1e-9),
+        traj["ate_aligned_m"],
+        lost,
+        untracked,
+        (last - first) / seconds,
+    )
 
 
 def main(argv=None):
@@ -89,28 +99,39 @@ def main(argv=None):
     ap.add_argument("--traversals", default="", help="folder names, comma-separated (default: all)")
     ap.add_argument("--frames", default="0:720", help="FIRST:LAST")
     ap.add_argument("--variant", action="append", default=[], help="LABEL:key=value,key=value")
-    ap.add_argument("--gt-depth", action="store_true", help="also run each variant on the simulator's depths")
+    ap.add_argument(
+        "--gt-depth", action="store_true", help="also run each variant on the simulator's depths"
+    )
     args = ap.parse_args(argv)
     first, last = (int(v) for v in args.frames.split(":"))
     names = [n for n in args.traversals.split(",") if n]
-    folders = [p for p in sorted(Path(args.dataset).iterdir()) if (p / "stereo.timestamps").exists()
-               and (not names or p.name in names)]
+    folders = [
+        p
+        for p in sorted(Path(args.dataset).iterdir())
+        if (p / "stereo.timestamps").exists() and (not names or p.name in names)
+    ]
     variants = [("default", {}, False)] + [(*parse_variant(v), False) for v in args.variant]
     if args.gt_depth:
         variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
-    print("| traversal | condition | variant | drift over 10 m [%] | over 100 m [%] | step-length error [%] "
-          "| ATE aligned [m] | lost | untracked | frames/s |")
+    print(
+        "| traversal | condition | variant | drift over 10 m [%] | over 100 m [%] | step-length error [%] "
+        "| ATE aligned [m] | lost | untracked | frames/s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for folder in folders:
         t = Traversal.open(folder)
         condition = t.sim_meta["condition"]["name"] if t.has_sim else ""
         for label, kw, gt_depth in variants:
-            drift, long, along, ate, lost, untracked, fps = run(t, first, min(last, len(t)), StereoDSOConfig(**kw),
-                                                                gt_depth)
+            drift, long, along, ate, lost, untracked, fps = run(
+                t, first, min(last, len(t)), StereoDSOConfig(**kw), gt_depth
+            )
             long = "-" if long is None else f"{100 * long:.2f}"
-            print(f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | "
-                  f"{ate:.2f} | {lost} | {untracked} | {fps:.1f} |", flush=True)
+            print(
+                f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | "
+                f"{ate:.2f} | {lost} | {untracked} | {fps:.1f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

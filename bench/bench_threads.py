@@ -4,6 +4,7 @@ step (batch 24 at 96x72, fp32, Adam) timed in fresh processes with OMP_WAIT_POLI
 
     .venv/bin/python bench/bench_threads.py [--rounds 2] [--steps 10]
 """
+
 import argparse
 import os
 import subprocess
@@ -26,11 +27,17 @@ for _ in range(int(sys.argv[2])):
 print(1000 * (time.perf_counter() - t0) / int(sys.argv[2]))
 """
 
-VARIANTS = {"2 threads, spinning": (2, None), "2 threads, PASSIVE": (2, "PASSIVE"), "1 thread": (1, None)}
+VARIANTS = {
+    "2 threads, spinning": (2, None),
+    "2 threads, PASSIVE": (2, "PASSIVE"),
+    "1 thread": (1, None),
+}
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--steps", type=int, default=10)
     args = ap.parse_args()
@@ -41,10 +48,18 @@ def main():
             env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
             if policy:
                 env["OMP_WAIT_POLICY"] = policy
-            out = subprocess.run([sys.executable, "-c", STEP, str(threads), str(args.steps)], env=env,
-                                 cwd=root, capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", STEP, str(threads), str(args.steps)],
+                env=env,
+                cwd=root,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             times[name].append(float(out.stdout.strip().splitlines()[-1]))
-    print(f"load average {os.getloadavg()[0]:.1f}, ONEDNN_MAX_CPU_ISA={os.environ.get('ONEDNN_MAX_CPU_ISA', '-')}")
+    print(
+        f"load average {os.getloadavg()[0]:.1f}, ONEDNN_MAX_CPU_ISA={os.environ.get('ONEDNN_MAX_CPU_ISA', '-')}"
+    )
     print("| variant | ms / step, each round |")
     print("| --- | --- |")
     for name, ts in times.items():

@@ -31,6 +31,7 @@ VPR-methods-evaluation and PointNetVLAD count them. Frames: the split part (the 
 split.toml, else the default split, as `evaluate` without runs) or all of them. Images: the left
 camera's, demosaiced RGB, hood rows cut (`crop`) and resized (`size`). Same settings, same bytes.
 """
+
 import dataclasses
 import hashlib
 import json
@@ -57,23 +58,35 @@ INFO = "export.json"
 
 @dataclasses.dataclass
 class ExportSetConfig:
-    data: str = ""                  # dataset folder of traversals
-    models: str = ""                # real RobotCar: the SDK's models/ folder
+    data: str = ""  # dataset folder of traversals
+    models: str = ""  # real RobotCar: the SDK's models/ folder
     format: str = choice("vprbench", *FORMATS)
-    query: str = ""                 # traversal or condition name, or "all"
-    database: str = ""              # traversal or condition name, or "all"
-    part: str = choice("test", *PARTS)                  # all: every frame
-    positive_m: float = ranged(25.0, 0.0, 1e4, open_lo=True)   # positives: database frames within this horizontal distance
-    size: tuple[int, int] = ranged((0, 0), 0, 8192)     # images: (W, H) after the crop; (0, 0): as recorded
-    crop: str = "none"              # images: hood rows cut off the bottom: none, a number, or a
+    query: str = ""  # traversal or condition name, or "all"
+    database: str = ""  # traversal or condition name, or "all"
+    part: str = choice("test", *PARTS)  # all: every frame
+    positive_m: float = ranged(
+        25.0, 0.0, 1e4, open_lo=True
+    )  # positives: database frames within this horizontal distance
+    size: tuple[int, int] = ranged(
+        (0, 0), 0, 8192
+    )  # images: (W, H) after the crop; (0, 0): as recorded
+    crop: str = "none"  # images: hood rows cut off the bottom: none, a number, or a
     #                                 training preset, TOML or run folder (its data.crop_bottom)
-    source: str = "stereo-dso"      # pointnetvlad: the reconstruction cut into submaps, or "gt"
-    spacing_m: float = ranged(20.0, 0.0, 1e4, open_lo=True)    # pointnetvlad: travel between submaps (its test sets: 20 m)
-    keyframes: int = within(10, KEYFRAMES_RANGE)        # pointnetvlad: a submap's keyframes, as recon's grids
-    box: tuple[float, float, float] = within(DEFAULT_BOX, BOX_RANGE)  # pointnetvlad: the box at the camera (m)
-    points: int = ranged(4096, 1, 10 ** 6)              # pointnetvlad: points per submap
-    ground_m: float = ranged(0.25, 0.0, 100.0, open_lo=True)   # pointnetvlad: points this close to the ground plane are removed
-    seed: int = ranged(0, 0, SEED_MAX)                  # pointnetvlad: RANSAC and downsampling draws
+    source: str = "stereo-dso"  # pointnetvlad: the reconstruction cut into submaps, or "gt"
+    spacing_m: float = ranged(
+        20.0, 0.0, 1e4, open_lo=True
+    )  # pointnetvlad: travel between submaps (its test sets: 20 m)
+    keyframes: int = within(
+        10, KEYFRAMES_RANGE
+    )  # pointnetvlad: a submap's keyframes, as recon's grids
+    box: tuple[float, float, float] = within(
+        DEFAULT_BOX, BOX_RANGE
+    )  # pointnetvlad: the box at the camera (m)
+    points: int = ranged(4096, 1, 10**6)  # pointnetvlad: points per submap
+    ground_m: float = ranged(
+        0.25, 0.0, 100.0, open_lo=True
+    )  # pointnetvlad: points this close to the ground plane are removed
+    seed: int = ranged(0, 0, SEED_MAX)  # pointnetvlad: RANSAC and downsampling draws
     out: str = ""
     quiet: bool = False
 
@@ -83,21 +96,28 @@ def main(config):
     from recon.export import replace_dir
 
     from .protocol import unique_pairs
+
     _check(config)
     log = (lambda m: None) if config.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     traversals = open_dataset(config.data, config.models or None)
     frames, split = part_frames(config, traversals)
-    queries, databases = (_chosen(config, traversals, frames, which) for which in ("query", "database"))
+    queries, databases = (
+        _chosen(config, traversals, frames, which) for which in ("query", "database")
+    )
     if config.query == config.database == "all":
         pairs = unique_pairs(queries)
     else:
         pairs = [(q, d) for q in queries for d in databases if q is not d]
     if not pairs:
-        raise ConfigError(f"export-set: no pair of different traversals in {config.query} x {config.database}")
+        raise ConfigError(
+            f"export-set: no pair of different traversals in {config.query} x {config.database}"
+        )
     out = Path(config.out)
     if "@" in str(out.resolve()) and config.format == "vpr-methods":
-        raise ConfigError(f"export-set: {out.resolve()} holds an '@': VPR-methods-evaluation reads the "
-                          "UTM coordinates from the whole path split at '@'; choose another folder")
+        raise ConfigError(
+            f"export-set: {out.resolve()} holds an '@': VPR-methods-evaluation reads the "
+            "UTM coordinates from the whole path split at '@'; choose another folder"
+        )
     crop = hood_rows(config.crop)
     folders = []
     for q, db in pairs:
@@ -109,13 +129,22 @@ def main(config):
             log(f"export-set {q.name} x {db.name}: {folder} is up to date")
             continue
         start = time.perf_counter()
-        info = {"format": config.format, "dataset": str(config.data), "part": config.part, "split": split,
-                "positive_m": config.positive_m, "query": _describe(q, fq), "database": _describe(db, fdb),
-                "settings": settings}
+        info = {
+            "format": config.format,
+            "dataset": str(config.data),
+            "part": config.part,
+            "split": split,
+            "positive_m": config.positive_m,
+            "query": _describe(q, fq),
+            "database": _describe(db, fdb),
+            "settings": settings,
+        }
         replace_dir(folder, lambda tmp: _write(Path(tmp), config, crop, q, fq, db, fdb, info))
-        log(f"export-set {q.name} x {db.name}: {len(fq)} queries, {len(fdb)} database frames, "
+        log(
+            f"export-set {q.name} x {db.name}: {len(fq)} queries, {len(fdb)} database frames, "
             f"{info['queries_with_positives']} with a positive within {config.positive_m:g} m -> {folder} "
-            f"({time.perf_counter() - start:.1f} s)")
+            f"({time.perf_counter() - start:.1f} s)"
+        )
     return folders
 
 
@@ -123,13 +152,19 @@ def _check(config):
     if not config.data or not config.out:
         raise ConfigError("export-set: data (a dataset folder) and out are required")
     if not config.query or not config.database:
-        raise ConfigError("export-set: give the query and the database (traversal or condition names, or all)")
+        raise ConfigError(
+            "export-set: give the query and the database (traversal or condition names, or all)"
+        )
     validate(config, "export-set")
     if 0 in config.size and any(config.size):
-        raise ConfigError(f"export-set: size must be two positive numbers W H (or 0 0: as recorded), "
-                          f"got {config.size}")
+        raise ConfigError(
+            f"export-set: size must be two positive numbers W H (or 0 0: as recorded), "
+            f"got {config.size}"
+        )
     if config.format == "pointnetvlad" and (any(config.size) or hood_rows(config.crop)):
-        raise ConfigError("export-set: size and crop are for the image formats; pointnetvlad writes point clouds")
+        raise ConfigError(
+            "export-set: size and crop are for the image formats; pointnetvlad writes point clouds"
+        )
 
 
 def hood_rows(crop):
@@ -140,6 +175,7 @@ def hood_rows(crop):
     if crop.isdigit():
         return int(crop)
     from learning.config import load_config
+
     path = Path(crop)
     return load_config(path / "config.toml" if path.is_dir() else crop).data.crop_bottom
 
@@ -150,6 +186,7 @@ def part_frames(config, traversals):
         return {t.name: np.arange(len(t)) for t in traversals}, "all frames"
     from learning.config import SplitConfig
     from learning.split import dataset_parts
+
     labels, source = dataset_parts(config.data, traversals, SplitConfig())
     return {t.name: np.flatnonzero(l == config.part) for t, l in zip(traversals, labels)}, source
 
@@ -164,14 +201,20 @@ def _chosen(config, traversals, frames, which):
     if name == "all":
         chosen = [t for t in traversals if len(frames[t.name])]
     else:
-        chosen = [t for t in traversals if t.name == name] or [t for t in traversals if condition(t) == name]
+        chosen = [t for t in traversals if t.name == name] or [
+            t for t in traversals if condition(t) == name
+        ]
         if not chosen:
             known = ", ".join(f"{t.name} ({condition(t) or 'no condition'})" for t in traversals)
-            raise ConfigError(f"export-set: {which} {name!r} is no traversal or condition of {config.data}; "
-                              f"there are {known}")
+            raise ConfigError(
+                f"export-set: {which} {name!r} is no traversal or condition of {config.data}; "
+                f"there are {known}"
+            )
         if len(chosen) > 1:
-            raise ConfigError(f"export-set: {len(chosen)} traversals have condition {name!r} "
-                              f"({', '.join(t.name for t in chosen)}); give the {which} by traversal name")
+            raise ConfigError(
+                f"export-set: {len(chosen)} traversals have condition {name!r} "
+                f"({', '.join(t.name for t in chosen)}); give the {which} by traversal name"
+            )
         if not len(frames[chosen[0].name]):
             raise DataError(chosen[0].path, f"no frames in the {config.part} part of the split")
     return chosen
@@ -179,12 +222,25 @@ def _chosen(config, traversals, frames, which):
 
 def _settings(config, crop, q, fq, db, fdb):
     """What an export in a folder must have been made with to be kept: the config and the frames."""
-    keep = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("out", "quiet", "query", "database")}
+    keep = {
+        k: v
+        for k, v in dataclasses.asdict(config).items()
+        if k not in ("out", "quiet", "query", "database")
+    }
     digest = hashlib.sha256()
     for t, f in ((q, fq), (db, fdb)):
         digest.update(t.name.encode() + t.timestamps[f].tobytes())
-    return json.loads(json.dumps({**keep, "crop_bottom": crop, "query": q.name, "database": db.name,
-                                  "frames_sha256": digest.hexdigest()}))
+    return json.loads(
+        json.dumps(
+            {
+                **keep,
+                "crop_bottom": crop,
+                "query": q.name,
+                "database": db.name,
+                "frames_sha256": digest.hexdigest(),
+            }
+        )
+    )
 
 
 def _done(folder, settings):
@@ -192,8 +248,10 @@ def _done(folder, settings):
     if not folder.exists() or not any(folder.iterdir()):
         return False
     if not info.is_file():
-        raise ConfigError(f"export-set: {folder} exists and holds no {INFO}: not an export of this "
-                          "command; give a new or empty folder")
+        raise ConfigError(
+            f"export-set: {folder} exists and holds no {INFO}: not an export of this "
+            "command; give a new or empty folder"
+        )
     try:
         return json.loads(info.read_text()).get("settings") == settings
     except (OSError, json.JSONDecodeError):
@@ -214,6 +272,7 @@ def utm(t, frames):
 def positives(utm_query, utm_database, radius):
     """(Q x D) bool: database positions within `radius` metres of each query's, horizontally."""
     from scipy.spatial.distance import cdist
+
     return cdist(utm_query[:, :2], utm_database[:, :2]) <= radius
 
 
@@ -224,11 +283,12 @@ def _write(folder, config, crop, q, fq, db, fdb, info):
         info["submaps"] = write_pointnetvlad(folder, config, [(db, fdb), (q, fq)])
     else:
         images = _Images(crop, config.size)
-        {"vprbench": write_vprbench, "vpr-methods": write_vpr_methods, "hloc": write_hloc}[config.format](
-            folder, images, q, fq, db, fdb, gt)
+        {"vprbench": write_vprbench, "vpr-methods": write_vpr_methods, "hloc": write_hloc}[
+            config.format
+        ](folder, images, q, fq, db, fdb, gt)
         info["image_size"] = images.sizes
         info["crop_bottom"] = crop
-    write_json(folder / INFO, info)     # last: a folder with it is a finished export
+    write_json(folder / INFO, info)  # last: a folder with it is a finished export
 
 
 class _Images:
@@ -240,13 +300,16 @@ class _Images:
     def out_size(self, t):
         w, h = t.image_size
         if self.crop >= h:
-            raise ConfigError(f"export-set: crop {self.crop} cuts all {h} rows of the images of {t.path}")
+            raise ConfigError(
+                f"export-set: crop {self.crop} cuts all {h} rows of the images of {t.path}"
+            )
         size = self.size if any(self.size) else (w, h - self.crop)
         self.sizes[t.name] = list(size)
         return size
 
     def __call__(self, t, frames):
         from learning.data import crop_and_resize
+
         size = self.out_size(t)
         for i in frames:
             yield crop_and_resize(t.image(int(i), "left"), self.crop, size)
@@ -263,8 +326,11 @@ class _Images:
 
 
 def _encode(path, rgb, ext):
-    ok, buf = cv2.imencode(ext, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, 95] if ext == ".jpg" else [])
+    ok, buf = cv2.imencode(
+        ext,
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+        [cv2.IMWRITE_JPEG_QUALITY, 95] if ext == ".jpg" else [],
+    )
     if not ok:
         raise DataError(path, "could not encode the image")
     write_bytes(path, buf.tobytes())
@@ -272,12 +338,15 @@ def _encode(path, rgb, ext):
 
 def write_vprbench(folder, images, q, fq, db, fdb, gt):
     from .vprbench import write_image_set
-    write_image_set(folder, images(q, fq), images(db, fdb), [np.flatnonzero(row) for row in gt], sequence=True)
+
+    write_image_set(
+        folder, images(q, fq), images(db, fdb), [np.flatnonzero(row) for row in gt], sequence=True
+    )
 
 
 def vpr_methods_name(t, i, position):
     """`@<UTM easting>@<UTM northing>@<traversal>@<timestamp>@.jpg` of frame i at UTM `position`."""
-    return f"@{float(position[1])!r}@{float(position[0])!r}@{t.name}@{int(t.timestamps[i])}@.jpg"   # exact floats
+    return f"@{float(position[1])!r}@{float(position[0])!r}@{t.name}@{int(t.timestamps[i])}@.jpg"  # exact floats
 
 
 def write_vpr_methods(folder, images, q, fq, db, fdb, gt):
@@ -288,21 +357,28 @@ def write_vpr_methods(folder, images, q, fq, db, fdb, gt):
 
 def write_hloc(folder, images, q, fq, db, fdb, gt):
     from recon.export import add_colmap_image, colmap_model
+
     names = {}
     for sub, t, f in (("query", q, fq), ("db", db, fdb)):
         names[sub] = [f"{sub}/{int(t.timestamps[i])}.png" for i in f]
         for name, rgb in zip(names[sub], images(t, f)):
             _encode(folder / "images" / name, rgb, ".png")
     K, (w, h) = images.intrinsics(q)
-    write_text(folder / "queries_with_intrinsics.txt", "".join(
-        f"{n} PINHOLE {w} {h} {' '.join(repr(float(v)) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))}\n"
-        for n in names["query"]))
+    write_text(
+        folder / "queries_with_intrinsics.txt",
+        "".join(
+            f"{n} PINHOLE {w} {h} {' '.join(repr(float(v)) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))}\n"
+            for n in names["query"]
+        ),
+    )
     write_text(folder / "db_list.txt", "".join(n + "\n" for n in names["db"]))
-    write_text(folder / "pairs-query-gt.txt", "".join(f"{names['query'][a]} {names['db'][b]}\n"
-                                                      for a, b in zip(*np.nonzero(gt))))
+    write_text(
+        folder / "pairs-query-gt.txt",
+        "".join(f"{names['query'][a]} {names['db'][b]}\n" for a, b in zip(*np.nonzero(gt))),
+    )
     lines = []
     for name, pose in zip(names["query"], q.poses[fq]):
-        T = invert_se3(pose)        # hloc's results: world-to-camera, quaternion w first
+        T = invert_se3(pose)  # hloc's results: world-to-camera, quaternion w first
         values = (*so3_to_quaternion(T[:3, :3]), *T[:3, 3])
         lines.append(" ".join([name, *(repr(float(v)) for v in values)]) + "\n")
     write_text(folder / "query_poses.txt", "".join(lines))
@@ -316,10 +392,12 @@ def write_hloc(folder, images, q, fq, db, fdb, gt):
 
 # -- point clouds ---------------------------------------------------------------------------------
 
+
 def write_pointnetvlad(folder, config, runs):
     """The submaps of each (traversal, frames) of `runs` with their CSVs and the evaluation sets;
     returns {traversal: {"submaps": written, "padded": those with fewer points, repeated}}."""
     from .protocol import spaced
+
     tag = f"{config.spacing_m:g}m"
     sets, written = [], {}
     for t, f in runs:
@@ -330,14 +408,28 @@ def write_pointnetvlad(folder, config, runs):
             write_bytes(folder / name, np.ascontiguousarray(cloud, "<f8").tobytes())
             north, east, _ = utm(t, [i])[0]
             rows.append(f"{int(t.timestamps[i])},{float(north)!r},{float(east)!r}\n")
-            entries[len(entries)] = {"query": name, "northing": float(north), "easting": float(east)}
+            entries[len(entries)] = {
+                "query": name,
+                "northing": float(north),
+                "easting": float(east),
+            }
         if not entries:
-            raise DataError(t.path, f"no submap of {config.source} with points in the {config.part} part")
-        write_text(folder / t.name / f"pointcloud_locations_{tag}.csv", "timestamp,northing,easting\n" + "".join(rows))
+            raise DataError(
+                t.path, f"no submap of {config.source} with points in the {config.part} part"
+            )
+        write_text(
+            folder / t.name / f"pointcloud_locations_{tag}.csv",
+            "timestamp,northing,easting\n" + "".join(rows),
+        )
         sets.append(entries)
         written[t.name] = {"submaps": len(entries), "padded": padded}
-    queries = [{k: {**e, **{m: _within(e, other, config.positive_m) for m, other in enumerate(sets)}}
-                for k, e in s.items()} for s in sets]
+    queries = [
+        {
+            k: {**e, **{m: _within(e, other, config.positive_m) for m, other in enumerate(sets)}}
+            for k, e in s.items()
+        }
+        for s in sets
+    ]
     write_bytes(folder / "evaluation_database.pickle", pickle.dumps(sets, protocol=4))
     write_bytes(folder / "evaluation_query.pickle", pickle.dumps(queries, protocol=4))
     return written
@@ -345,8 +437,11 @@ def write_pointnetvlad(folder, config, runs):
 
 def _within(entry, database, radius):
     """Indices of the entries of `database` within `radius` of `entry` (northing, easting)."""
-    return [k for k, e in database.items()
-            if math.hypot(e["northing"] - entry["northing"], e["easting"] - entry["easting"]) <= radius]
+    return [
+        k
+        for k, e in database.items()
+        if math.hypot(e["northing"] - entry["northing"], e["easting"] - entry["easting"]) <= radius
+    ]
 
 
 def submaps(t, frames, config):
@@ -354,6 +449,7 @@ def submaps(t, frames, config):
     from recon.grids import submap_windows
     from recon.submaps import load_source
     from recon.voxelize import to_box_frame
+
     rec = load_source(t, config.source)
     windows = submap_windows(rec.keyframes, len(rec.timestamps), config.keyframes)
     half = np.asarray(config.box) / 2
@@ -362,7 +458,7 @@ def submaps(t, frames, config):
         if i >= len(rec.timestamps) or windows[i] is None or not rec.valid[i]:
             continue
         local = to_box_frame(rec.points_between(*windows[i]), rec.poses[i])
-        local = local[np.all((local >= -half) & (local < half), axis=1)]   # as recon.voxelize bins
+        local = local[np.all((local >= -half) & (local < half), axis=1)]  # as recon.voxelize bins
         rng = np.random.default_rng([config.seed, i])
         local = remove_ground(local, config.ground_m, rng)
         if len(local):
@@ -383,14 +479,14 @@ def remove_ground(xyz, threshold, rng, iterations=200, max_tilt_deg=15.0):
         length = np.linalg.norm(normal)
         if length < 1e-9 or abs(normal[2]) < length * math.cos(math.radians(max_tilt_deg)):
             continue
-        normal = normal / length * np.sign(normal[2])       # pointing down
+        normal = normal / length * np.sign(normal[2])  # pointing down
         count = int((np.abs((low - a) @ normal) < threshold).sum())
         if count > most:
             best, most = (a, normal), count
     if best is None:
         return xyz
     a, normal = best
-    return xyz[(xyz - a) @ normal < -threshold]     # above the plane (z down): negative height
+    return xyz[(xyz - a) @ normal < -threshold]  # above the plane (z down): negative height
 
 
 def downsample(xyz, count, rng):
@@ -399,10 +495,10 @@ def downsample(xyz, count, rng):
     if len(xyz) <= count:
         return np.concatenate([xyz, xyz[np.sort(rng.choice(len(xyz), count - len(xyz)))]])
     hi = float(np.ptp(xyz, axis=0).max()) + 1.0
-    lo = hi * 1e-6          # at most 1e6 voxels an axis: the keys fit in int64
-    cells = xyz             # (nearly) repeated points: fewer distinct voxels than `count` at any size
+    lo = hi * 1e-6  # at most 1e6 voxels an axis: the keys fit in int64
+    cells = xyz  # (nearly) repeated points: fewer distinct voxels than `count` at any size
     if len(np.unique(_voxel_keys(xyz, lo))) >= count:
-        for _ in range(30):     # bisection of the voxel size
+        for _ in range(30):  # bisection of the voxel size
             mid = (lo + hi) / 2
             if len(np.unique(_voxel_keys(xyz, mid))) >= count:
                 lo = mid

@@ -20,6 +20,7 @@ precision-recall curve of each query's best match (label: the match is true; sco
 distance), by the trapezoid, as VPR-Bench's `auc(recall, precision)`; the encoding time per
 image (descriptor or features, not reading the file).
 """
+
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -33,10 +34,17 @@ from structvpr.errors import ConfigError, DataError
 from . import baselines as baseline_registry
 from . import study as study_mod
 from .baselines.images import gray
-from .metrics import EvalError, NoTrueMatches, best_match_ap, best_match_pr, pairwise_distances, recall_at_n
+from .metrics import (
+    EvalError,
+    NoTrueMatches,
+    best_match_ap,
+    best_match_pr,
+    pairwise_distances,
+    recall_at_n,
+)
 from .vprbench import SEQUENCE_FILE, known_set, open_image_set
 
-CACHE_BYTES = 2 * 1024 ** 3      # hold the decoded images in memory below this size
+CACHE_BYTES = 2 * 1024**3  # hold the decoded images in memory below this size
 # Content test: sequences where the median distance between consecutive images is below this
 # share of the median between random ones. Measured: drives 0.32-0.49 (Corridor, GardensPoint),
 # unrelated places 0.88 (ESSEX3IN1); Nordland's every 100th frame, 0.89, is too sparse to show
@@ -52,7 +60,7 @@ class Images:
         first = image_set.query_image(0)
         total = first.nbytes * (len(image_set.query_paths) + len(image_set.ref_paths))
         self.cache = {} if total < CACHE_BYTES else None
-        self.shapes = {"query": {}, "ref": {}}      # index -> shape of the images decoded so far
+        self.shapes = {"query": {}, "ref": {}}  # index -> shape of the images decoded so far
 
     def count(self, which):
         return len(self.set.query_paths if which == "query" else self.set.ref_paths)
@@ -76,9 +84,17 @@ class Images:
 
 # -- rows -----------------------------------------------------------------------------------------
 
+
 def _row(name, kind, metric, meta=None):
-    return {"name": name, "kind": kind, "metric": metric, "meta": dict(meta or {}), "status": "ok",
-            "distances": None, "encode_ms": None}
+    return {
+        "name": name,
+        "kind": kind,
+        "metric": metric,
+        "meta": dict(meta or {}),
+        "status": "ok",
+        "distances": None,
+        "encode_ms": None,
+    }
 
 
 def order_ratio(images, which, pairs=200, seed=0):
@@ -91,8 +107,12 @@ def order_ratio(images, which, pairs=200, seed=0):
         return None
     starts = np.unique(np.linspace(0, n - 2, min(pairs, n - 1)).astype(int))
     idx = np.unique(np.concatenate([starts, starts + 1]))
-    t = np.stack([cv2.resize(gray(im), (16, 12), interpolation=cv2.INTER_AREA).ravel()
-                  for im in images.get(which, idx)]).astype(np.float64)
+    t = np.stack(
+        [
+            cv2.resize(gray(im), (16, 12), interpolation=cv2.INTER_AREA).ravel()
+            for im in images.get(which, idx)
+        ]
+    ).astype(np.float64)
     t = (t - t.mean(1, keepdims=True)) / np.maximum(t.std(1, keepdims=True), 1e-6)
     at = {int(i): k for k, i in enumerate(idx)}
     consecutive = [np.abs(t[at[i]] - t[at[i + 1]]).mean() for i in starts]
@@ -109,25 +129,41 @@ def sequence_decision(config, image_set, images):
     out = {"setting": config.sequence}
     yes_no = {True: "yes", False: "no"}
     if config.sequence != "auto":
-        return {**out, "used": config.sequence == "yes", "rule": "setting",
-                "why": f"sequence = {config.sequence}"}
+        return {
+            **out,
+            "used": config.sequence == "yes",
+            "rule": "setting",
+            "why": f"sequence = {config.sequence}",
+        }
     if image_set.sequence is not None:
         m = image_set.sequence
-        return {**out, "used": m["query"] and m["ref"], "rule": "metadata",
-                "why": f"{SEQUENCE_FILE}: query {yes_no[m['query']]}, ref {yes_no[m['ref']]}"}
+        return {
+            **out,
+            "used": m["query"] and m["ref"],
+            "rule": "metadata",
+            "why": f"{SEQUENCE_FILE}: query {yes_no[m['query']]}, ref {yes_no[m['ref']]}",
+        }
     known = known_set(image_set.name)
     if known:
         return {**out, "used": known[1], "rule": "known set", "why": f"known set {known[0]}"}
     ratio = {w: order_ratio(images, w) for w in ("query", "ref")}
     used = all(r is not None and r < ORDER_RATIO for r in ratio.values())
-    shown = ", ".join(f"{w} {'too few images' if r is None else f'{r:.2f}'}" for w, r in ratio.items())
-    return {**out, "used": used, "rule": "content test", "order_ratio": ratio,
-            "why": f"content test: consecutive / random image distance {shown}, "
-                   f"{'both' if used else 'not both'} below {ORDER_RATIO}"}
+    shown = ", ".join(
+        f"{w} {'too few images' if r is None else f'{r:.2f}'}" for w, r in ratio.items()
+    )
+    return {
+        **out,
+        "used": used,
+        "rule": "content test",
+        "order_ratio": ratio,
+        "why": f"content test: consecutive / random image distance {shown}, "
+        f"{'both' if used else 'not both'} below {ORDER_RATIO}",
+    }
 
 
 def _device():
     import torch
+
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
@@ -136,6 +172,7 @@ def appearance_model(model, ck):
     for an appearance run, the appearance branch of a composite one (its part of the descriptor;
     a weighted fusion's w_A only scales it). None for a structure-only model."""
     from learning import build_model
+
     if model.appearance is None:
         return None, ck
     if model.modality == "appearance":
@@ -153,19 +190,24 @@ def _describe(model, ck, images, config, precision_meta):
     from learning.data import prepare_image
     from learning.descriptors import descriptor_fn, inference_precision
     from learning.train import padded
+
     device = _device()
     model = model.to(device)
     batch = max(1, config.describe_batch)
     if "precision" not in precision_meta:
-        precision_meta["precision"] = inference_precision(model, ck, config.precision, device,
-                                                          batch).as_dict()
+        precision_meta["precision"] = inference_precision(
+            model, ck, config.precision, device, batch
+        ).as_dict()
     fn = descriptor_fn(model, device, precision_meta["precision"]["precision"])
     size = tuple(ck["data"]["image_size"])
 
     def encode(chunk):
         x = np.stack([prepare_image(im, 0, size) for im in chunk])
-        x = x[padded(np.arange(len(x)), batch)] if len(x) < batch else x    # one shape, one kernel build
-        return fn(torch.from_numpy(x), None)[:len(chunk)].numpy()
+        x = (
+            x[padded(np.arange(len(x)), batch)] if len(x) < batch else x
+        )  # one shape, one kernel build
+        return fn(torch.from_numpy(x), None)[: len(chunk)].numpy()
+
     q, r, ms = _encode(images, config, encode, np.concatenate, batch)
     if not (np.isfinite(q).all() and np.isfinite(r).all()):
         raise EvalError("the model gives non-finite descriptors on these images")
@@ -179,14 +221,20 @@ def run_rows(runs, config, log=print, trust_run=False):
     from learning.config import load_config as load_train_config
 
     from .protocol import _run_label
+
     rows = []
     for role, run in runs:
         run = Path(run)
         cfg = load_train_config(run / "config.toml")
         model, ck = load_model(run, trust_run=trust_run)
         label = _run_label(cfg, None)
-        meta = {"run": str(run), "role": role, "seed": cfg.seed, "modality": cfg.modality,
-                "image_size": list(ck["data"]["image_size"])}
+        meta = {
+            "run": str(run),
+            "role": role,
+            "seed": cfg.seed,
+            "modality": cfg.modality,
+            "image_size": list(ck["data"]["image_size"]),
+        }
         name = role or (label if cfg.modality == "appearance" else f"{label} appearance branch")
         row = _row(name, "ours", "l1", meta)
         app, app_ck = appearance_model(model, ck)
@@ -194,14 +242,25 @@ def run_rows(runs, config, log=print, trust_run=False):
             row["status"] = "not run: a structure-only run needs voxel grids, an image set has none"
             rows.append(row)
             continue
-        row["meta"]["descriptor"] = ("the run's model" if cfg.modality == "appearance"
-                                     else "the appearance branch of the run's model")
+        row["meta"]["descriptor"] = (
+            "the run's model"
+            if cfg.modality == "appearance"
+            else "the appearance branch of the run's model"
+        )
         rows.append((row, app, app_ck))
         if config.study and role == "sim":
             init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
             init_app, init_ck = appearance_model(init, ck)
-            r = _row("random-init", "ours", "l1", {**meta, "role": "random-init",
-                                                   "descriptor": "initial random weights of the sim run"})
+            r = _row(
+                "random-init",
+                "ours",
+                "l1",
+                {
+                    **meta,
+                    "role": "random-init",
+                    "descriptor": "initial random weights of the sim run",
+                },
+            )
             rows.append((r, init_app, init_ck))
     return rows
 
@@ -212,8 +271,14 @@ def _fit_images(config, images, log):
     if not config.fit:
         count = images.count("ref")
         idx = np.unique(np.linspace(0, count - 1, min(n, count)).astype(int))
-        return images.get("ref", idx), None, (f"{len(idx)} of the set's own reference images "
-                                              "(unsupervised: vocabulary / k-means and PCA only, no labels)")
+        return (
+            images.get("ref", idx),
+            None,
+            (
+                f"{len(idx)} of the set's own reference images "
+                "(unsupervised: vocabulary / k-means and PCA only, no labels)"
+            ),
+        )
     path = Path(config.fit)
     if (path / "ref").is_dir():
         other = open_image_set(path)
@@ -221,6 +286,7 @@ def _fit_images(config, images, log):
         idx = np.unique(np.linspace(0, count - 1, min(n, count)).astype(int))
         return list(other.images("ref", idx)), None, f"{len(idx)} reference images of {path}"
     from simworld.traversal import open_dataset
+
     travs = open_dataset(path, config.models or None)
     if not travs:
         raise DataError(path, "fit: neither a VPR-Bench dataset (ref/) nor a dataset of traversals")
@@ -230,8 +296,14 @@ def _fit_images(config, images, log):
         f = np.unique(np.linspace(0, len(t) - 1, min(per, len(t))).astype(int))
         ims.append([t.image(int(i)) for i in f])
         poses.append(t.poses[f])
-    return ims, poses, (f"{sum(map(len, ims))} frames of {len(travs)} traversal(s) of {path} "
-                        "(with poses: NetVLAD trained on their pairs)")
+    return (
+        ims,
+        poses,
+        (
+            f"{sum(map(len, ims))} frames of {len(travs)} traversal(s) of {path} "
+            "(with poses: NetVLAD trained on their pairs)"
+        ),
+    )
 
 
 def baseline_rows(config, images, sequence, log=print):
@@ -239,8 +311,10 @@ def baseline_rows(config, images, sequence, log=print):
     `sequence`: sequence_decision's dict (the sequence methods run only where it says yes)."""
     unknown = [n for n in config.baselines if n not in baseline_registry.names()]
     if unknown:
-        raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; "
-                          f"known: {', '.join(baseline_registry.names())}")
+        raise ConfigError(
+            f"unknown baseline(s) {', '.join(unknown)}; "
+            f"known: {', '.join(baseline_registry.names())}"
+        )
     rows, fit = [], []
     labels = {"netvlad": "NetVLAD", "densevlad": "DenseVLAD", "mpf": "Multi-Process Fusion"}
     for name in config.baselines:
@@ -249,12 +323,18 @@ def baseline_rows(config, images, sequence, log=print):
             params.setdefault("precision", config.precision)
         label = labels.get(name) or f"SeqSLAM (ds {params.get('ds', 10)})"
         b = baseline_registry.get(name, **params)
-        row = _row(label, "baseline" if name in ("netvlad", "densevlad") else "sequence", b.metric,
-                   {"params": params})
+        row = _row(
+            label,
+            "baseline" if name in ("netvlad", "densevlad") else "sequence",
+            b.metric,
+            {"params": params},
+        )
         rows.append(row)
         if row["kind"] == "sequence" and not sequence["used"]:
-            row["status"] = ("not run: the query and reference sets are not sequences "
-                             f"({sequence['why']}; --sequence yes runs it)")
+            row["status"] = (
+                "not run: the query and reference sets are not sequences "
+                f"({sequence['why']}; --sequence yes runs it)"
+            )
             continue
         t0 = time.perf_counter()
         try:
@@ -268,8 +348,13 @@ def baseline_rows(config, images, sequence, log=print):
                 q, r, ms = _encode(images, config, b.descriptors, np.concatenate)
                 row["distances"] = pairwise_distances(q, r, b.metric)
             else:
-                join = ((lambda parts: np.concatenate(parts, 1)) if name == "seqslam" else
-                        (lambda parts: {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}))
+                join = (
+                    (lambda parts: np.concatenate(parts, 1))
+                    if name == "seqslam"
+                    else (
+                        lambda parts: {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+                    )
+                )
                 q, r, ms = _encode(images, config, b.features, join)
                 row["distances"] = b.distances_from_features(q, r)
             row["encode_ms"] = ms
@@ -277,8 +362,10 @@ def baseline_rows(config, images, sequence, log=print):
                 shapes = [*images.shapes["query"].values(), *images.shapes["ref"].values()]
                 n = row["meta"]["resized_up"] = sum(map(b.resized_up, shapes))
                 if n:
-                    row["meta"]["note"] = (f"{n} of {len(shapes)} images below its minimum "
-                                           f"(shorter side {b.min_side} px) resized up to it")
+                    row["meta"]["note"] = (
+                        f"{n} of {len(shapes)} images below its minimum "
+                        f"(shorter side {b.min_side} px) resized up to it"
+                    )
                     log(f"{label}: {row['meta']['note']}")
             if hasattr(b, "choice"):
                 row["meta"]["precision"] = b.choice.as_dict()
@@ -307,6 +394,7 @@ def _encode(images, config, fn, join, batch=None):
 
 # -- metrics --------------------------------------------------------------------------------------
 
+
 def set_metrics(distances, positives, ns=(1, 5, 10)):
     """{recall@N..., ap, queries_with_match, best_match_correct} of a (Q x R) distance matrix
     against the ground truth; AP is 0 when no query's best match is right."""
@@ -317,7 +405,9 @@ def set_metrics(distances, positives, ns=(1, 5, 10)):
         out["ap"] = 0.0
     d = np.asarray(distances)
     best = d.argmin(1)
-    out["best_match_correct"] = int((positives[np.arange(len(d)), best] & np.isfinite(d.min(1))).sum())
+    out["best_match_correct"] = int(
+        (positives[np.arange(len(d)), best] & np.isfinite(d.min(1))).sum()
+    )
     return out
 
 
@@ -328,10 +418,11 @@ def evaluate_images(config, log=print, trust_run=False):
     structvpr's; learning.checkpoint)."""
     from . import report
     from .protocol import EvalConfig
+
     if isinstance(config, dict):
         config = from_dict(EvalConfig, config, "evaluate")
     else:
-        validate(config, "evaluate")      # built in code: checked as loading checks one
+        validate(config, "evaluate")  # built in code: checked as loading checks one
     if not config.images or not config.out:
         raise ConfigError("evaluate: images and out are required")
     config.recall_ns = sorted(set(config.recall_ns) | {1, 5, 10})
@@ -342,9 +433,11 @@ def evaluate_images(config, log=print, trust_run=False):
     runs = parse_and_find_runs(config)
     images = Images(image_set)
     sequence = sequence_decision(config, image_set, images)
-    log(f"{image_set.name}: {len(image_set.query_paths)} queries ({int(image_set.has_match.sum())} "
+    log(
+        f"{image_set.name}: {len(image_set.query_paths)} queries ({int(image_set.has_match.sum())} "
         f"with a true match), {len(image_set.ref_paths)} references; sequences: "
-        f"{'yes' if sequence['used'] else 'no'} ({sequence['why']})")
+        f"{'yes' if sequence['used'] else 'no'} ({sequence['why']})"
+    )
 
     rows = []
     for item in run_rows(runs, config, log, trust_run):
@@ -367,8 +460,13 @@ def evaluate_images(config, log=print, trust_run=False):
 
     methods, curves, units = {}, {}, {}
     for row in rows:
-        entry = {"kind": row["kind"], "metric": row["metric"], "status": row["status"],
-                 "meta": row["meta"], "encode_ms": row["encode_ms"]}
+        entry = {
+            "kind": row["kind"],
+            "metric": row["metric"],
+            "status": row["status"],
+            "meta": row["meta"],
+            "encode_ms": row["encode_ms"],
+        }
         if row["distances"] is not None:
             d = row["distances"]
             entry.update(set_metrics(d, image_set.positives, config.recall_ns))
@@ -379,15 +477,23 @@ def evaluate_images(config, log=print, trust_run=False):
                 pass
             curves[("top1", row["name"])] = d.argmin(1)
             units[row["name"]] = query_units(d, image_set.positives)
-            log(f"{row['name']}: Recall@1 {100 * entry['recall@1']:.1f} %, AP {entry['ap']:.3f}, "
-                f"{row['encode_ms']:.1f} ms per image")
+            log(
+                f"{row['name']}: Recall@1 {100 * entry['recall@1']:.1f} %, AP {entry['ap']:.3f}, "
+                f"{row['encode_ms']:.1f} ms per image"
+            )
         methods[row["name"]] = entry
 
-    metrics = {"config": asdict(config), "images": str(image_set.root), "dataset": image_set.name,
-               "queries": len(image_set.query_paths), "references": len(image_set.ref_paths),
-               "queries_with_match": int(image_set.has_match.sum()),
-               "ground_truth_rows": image_set.rows, "sequence": sequence,
-               "methods": methods}
+    metrics = {
+        "config": asdict(config),
+        "images": str(image_set.root),
+        "dataset": image_set.name,
+        "queries": len(image_set.query_paths),
+        "references": len(image_set.ref_paths),
+        "queries_with_match": int(image_set.has_match.sum()),
+        "ground_truth_rows": image_set.rows,
+        "sequence": sequence,
+        "methods": methods,
+    }
     if config.study:
         metrics["study"] = study_mod.summarise(study_rows(methods, units))
     metrics["seconds"] = time.perf_counter() - t_start
@@ -402,8 +508,10 @@ def query_units(distances, positives):
     best = d.argmin(1)
     correct = positives[np.arange(len(d)), best] & np.isfinite(d.min(1))
     has = positives.any(1)
-    return {"r1": {int(i): float(correct[i]) for i in np.flatnonzero(has)},
-            "best": (d[np.arange(len(d)), best], correct)}
+    return {
+        "r1": {int(i): float(correct[i]) for i in np.flatnonzero(has)},
+        "best": (d[np.arange(len(d)), best], correct),
+    }
 
 
 def study_rows(methods, units):
@@ -415,11 +523,27 @@ def study_rows(methods, units):
             continue
         role = m["meta"].get("role")
         if m["kind"] == "ours" and role:
-            out.append({"role": role, "name": name, "seed": m["meta"].get("seed"),
-                        "recall@1": m["recall@1"], "ap": m["ap"], "units": units[name]})
+            out.append(
+                {
+                    "role": role,
+                    "name": name,
+                    "seed": m["meta"].get("seed"),
+                    "recall@1": m["recall@1"],
+                    "ap": m["ap"],
+                    "units": units[name],
+                }
+            )
         elif m["kind"] != "ours":
-            out.append({"role": name, "name": name, "recall@1": m["recall@1"], "ap": m["ap"],
-                        "deterministic": True, "units": units[name]})
+            out.append(
+                {
+                    "role": name,
+                    "name": name,
+                    "recall@1": m["recall@1"],
+                    "ap": m["ap"],
+                    "deterministic": True,
+                    "units": units[name],
+                }
+            )
     return out
 
 
@@ -427,6 +551,7 @@ def parse_and_find_runs(config):
     """[(role, run folder)] from config.runs (`RUN` or `ROLE=RUN`; a folder of runs expands to
     its runs, each with the folder's role); the study's roles are checked."""
     from .protocol import find_runs
+
     runs = []
     for role, path in study_mod.parse_runs(config.runs):
         runs += [(role, r) for r in find_runs([path])]

@@ -7,6 +7,7 @@ retrieved / never matched" (the sequence baselines use it for places they cannot
 is always an error. AP follows `sklearn.metrics.average_precision_score` on the kept pairs:
 AP = sum_n (R_n - R_{n-1}) P_n, not interpolated, tied distances form one threshold.
 """
+
 from collections import namedtuple
 
 import faiss
@@ -32,15 +33,19 @@ heading), `should_not_match` (> 20 m), `positives` for Recall@N (< 20 m)."""
 _METRICS = {"l1": faiss.METRIC_L1, "l2": faiss.METRIC_L2}
 
 
-def ground_truth(query_poses, database_poses, match_m=5.0, match_heading_deg=30.0,
-                 no_match_m=20.0, recall_m=20.0):
+def ground_truth(
+    query_poses, database_poses, match_m=5.0, match_heading_deg=30.0, no_match_m=20.0, recall_m=20.0
+):
     """Ground truth of a traversal pair from camera-to-world poses (N x 4 x 4), paper Sec. IV-B:
     should match < `match_m` apart and < `match_heading_deg` heading difference, should not
     match > `no_match_m` apart (between: ignored), Recall@N positive < `recall_m`."""
     dist = position_distances(query_poses, database_poses)
     heading = heading_differences_deg(query_poses, database_poses)
-    return GroundTruth(should_match=(dist < match_m) & (heading < match_heading_deg),
-                       should_not_match=dist > no_match_m, positives=dist < recall_m)
+    return GroundTruth(
+        should_match=(dist < match_m) & (heading < match_heading_deg),
+        should_not_match=dist > no_match_m,
+        positives=dist < recall_m,
+    )
 
 
 def _descriptors(x, name):
@@ -48,8 +53,9 @@ def _descriptors(x, name):
     if x.ndim != 2:
         raise EvalError(f"{name}: expected an (N x D) descriptor array, got shape {x.shape}")
     if not np.isfinite(x).all():
-        raise EvalError(f"{name}: {np.count_nonzero(~np.isfinite(x).all(1))} descriptor(s) "
-                        "contain NaN or inf")
+        raise EvalError(
+            f"{name}: {np.count_nonzero(~np.isfinite(x).all(1))} descriptor(s) contain NaN or inf"
+        )
     return x
 
 
@@ -68,8 +74,8 @@ def pairwise_distances(query, database, metric="l1", chunk=4096):
     q, db = _pair(query, database, metric)
     out = np.empty((len(q), len(db)), np.float32)
     for i in range(0, len(q), chunk):
-        d = faiss.pairwise_distances(q[i:i + chunk], db, _METRICS[metric])
-        out[i:i + chunk] = np.sqrt(np.maximum(d, 0)) if metric == "l2" else d
+        d = faiss.pairwise_distances(q[i : i + chunk], db, _METRICS[metric])
+        out[i : i + chunk] = np.sqrt(np.maximum(d, 0)) if metric == "l2" else d
     return out
 
 
@@ -78,7 +84,11 @@ def nearest(query, database, k, metric="l1"):
     closest first. For databases too large for a full distance matrix."""
     q, db = _pair(query, database, metric)
     k = min(int(k), len(db))
-    index = faiss.IndexFlatL2(q.shape[1]) if metric == "l2" else faiss.IndexFlat(q.shape[1], faiss.METRIC_L1)
+    index = (
+        faiss.IndexFlatL2(q.shape[1])
+        if metric == "l2"
+        else faiss.IndexFlat(q.shape[1], faiss.METRIC_L1)
+    )
     index.add(db)
     d, i = index.search(q, k)
     return (np.sqrt(np.maximum(d, 0)) if metric == "l2" else d), i
@@ -113,7 +123,9 @@ def recall_at_n(distances, positives, ns=(1, 5, 10)):
     # ones with a smaller index than the earliest closest positive.
     dp = np.where(pos, d, np.inf).min(1)
     first = np.argmax(pos & (d == dp[:, None]), axis=1)
-    before = (d < dp[:, None]).sum(1) + ((d == dp[:, None]) & (np.arange(d.shape[1]) < first[:, None])).sum(1)
+    before = (d < dp[:, None]).sum(1) + (
+        (d == dp[:, None]) & (np.arange(d.shape[1]) < first[:, None])
+    ).sum(1)
     found = np.isfinite(dp)
     return {int(n): float(np.mean(found & (before < n))) for n in ns}
 
@@ -136,10 +148,13 @@ def recall_from_neighbors(neighbors, positives, ns=(1, 5, 10)):
 
 
 def _pr_points(distances, should_match, should_not_match):
-    d, sm, snm = _check_matrix(distances, ("should_match", should_match),
-                               ("should_not_match", should_not_match))
+    d, sm, snm = _check_matrix(
+        distances, ("should_match", should_match), ("should_not_match", should_not_match)
+    )
     if (sm & snm).any():
-        raise EvalError(f"{np.count_nonzero(sm & snm)} pairs are both should-match and should-not-match")
+        raise EvalError(
+            f"{np.count_nonzero(sm & snm)} pairs are both should-match and should-not-match"
+        )
     pos = np.sort(d[sm], axis=None)
     if pos.size == 0:
         raise NoTrueMatches("no pair should match")
@@ -177,7 +192,7 @@ def best_match_pr(distances, positives):
     thresholds are distances, the loosest first); recall's denominator is the number of queries whose best match is right.
     Raises NoTrueMatches when no query's best match is right (recall undefined)."""
     d, pos = _check_matrix(distances, ("positives", positives))
-    best = np.argmin(d, axis=1)                  # ties: the smallest index, as np.argmax in VPR-Bench
+    best = np.argmin(d, axis=1)  # ties: the smallest index, as np.argmax in VPR-Bench
     dist = d[np.arange(len(d)), best]
     keep = np.isfinite(dist)
     label, dist = pos[np.arange(len(d)), best][keep], dist[keep]
@@ -185,7 +200,7 @@ def best_match_pr(distances, positives):
         raise NoTrueMatches("no query's best match is a true match")
     order = np.argsort(dist, kind="stable")
     dist, label = dist[order], label[order]
-    last = np.r_[np.flatnonzero(np.diff(dist)), len(dist) - 1]     # tied distances: one threshold
+    last = np.r_[np.flatnonzero(np.diff(dist)), len(dist) - 1]  # tied distances: one threshold
     tp = np.cumsum(label)[last]
     fp = (last + 1) - tp
     precision, recall = tp / (tp + fp), tp / tp[-1]

@@ -2,6 +2,7 @@
 dimension study applies it to our descriptors. Port of relja's MATLAB `pca` (via Patch-NetVLAD's
 `tools.pca`): eigenvectors of the covariance, with the dual (Gram matrix) trick when the input
 dimension exceeds the number of samples; W = U diag(1/sqrt(lambda + 1e-9)); output L2-normalised."""
+
 import numpy as np
 
 from .metrics import EvalError
@@ -19,18 +20,20 @@ class PCA:
         n, d = x.shape
         rank = min(n - 1 if self.center else n, d)
         if self.dim > rank:
-            raise EvalError(f"PCA to {self.dim} dimensions needs at least {self.dim + int(self.center)} "
-                            f"training descriptors of dimension >= {self.dim}; got {n} of dimension {d}")
+            raise EvalError(
+                f"PCA to {self.dim} dimensions needs at least {self.dim + int(self.center)} "
+                f"training descriptors of dimension >= {self.dim}; got {n} of dimension {d}"
+            )
         self.mean = x.mean(0) if self.center else np.zeros(d)
         xc = x - self.mean
-        if d > n:   # dual: eigenvectors of the n x n Gram matrix, mapped back
+        if d > n:  # dual: eigenvectors of the n x n Gram matrix, mapped back
             lam, v = np.linalg.eigh(xc @ xc.T / n)
-            order = np.argsort(lam)[::-1][:self.dim]
+            order = np.argsort(lam)[::-1][: self.dim]
             lam, v = lam[order], v[:, order]
             u = xc.T @ v / np.sqrt(np.maximum(lam, 1e-12) * n)
         else:
             lam, u = np.linalg.eigh(xc.T @ xc / n)
-            order = np.argsort(lam)[::-1][:self.dim]
+            order = np.argsort(lam)[::-1][: self.dim]
             lam, u = lam[order], u[:, order]
         self.W = u / np.sqrt(lam + 1e-9 + self.shrink * max(lam.mean(), 0.0)) if self.whiten else u
         return self

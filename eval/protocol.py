@@ -9,6 +9,7 @@ The test frames are the run's own split (RUN/split.json, learning.split), so eva
 sees a frame that training used. The sequence baselines see the test frames subsampled every
 `spacing_m` of travelled distance (paper: 0.5 m).
 """
+
 import itertools
 import time
 from dataclasses import asdict, dataclass, field
@@ -22,26 +23,37 @@ from structvpr.config import COUNT_MAX, WORKERS_MAX, choice, from_dict, load, ra
 from structvpr.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
-from .study import STUDIES
-from .metrics import NoTrueMatches, average_precision, ground_truth, pairwise_distances, pr_curve, recall_at_n
+from .metrics import (
+    NoTrueMatches,
+    average_precision,
+    ground_truth,
+    pairwise_distances,
+    pr_curve,
+    recall_at_n,
+)
 from .pca import PCA
+from .study import STUDIES
 
 
 @dataclass
 class EvalConfig:
-    runs: list[str] = field(default_factory=list)      # run folders, or folders holding runs
-    data: str = ""                                     # dataset folder
-    models: str = ""                                   # real RobotCar: the SDK's models/ folder
-    out: str = ""                                      # report folder
-    part: str = choice("test", *PARTS)                 # split part evaluated
-    baselines: list[str] = choice(["netvlad", "densevlad", "seqslam", "mpf"], *baseline_registry.names())
-    netvlad: dict = field(default_factory=dict)        # parameters of each baseline (its Config)
+    runs: list[str] = field(default_factory=list)  # run folders, or folders holding runs
+    data: str = ""  # dataset folder
+    models: str = ""  # real RobotCar: the SDK's models/ folder
+    out: str = ""  # report folder
+    part: str = choice("test", *PARTS)  # split part evaluated
+    baselines: list[str] = choice(
+        ["netvlad", "densevlad", "seqslam", "mpf"], *baseline_registry.names()
+    )
+    netvlad: dict = field(default_factory=dict)  # parameters of each baseline (its Config)
     densevlad: dict = field(default_factory=dict)
     seqslam: dict = field(default_factory=dict)
     mpf: dict = field(default_factory=dict)
-    seqslam_lengths: list[int] = ranged([40, 80], 1, 10 ** 4)   # frames at spacing_m
+    seqslam_lengths: list[int] = ranged([40, 80], 1, 10**4)  # frames at spacing_m
     spacing_m: float = ranged(0.5, 0.0, 1000.0)  # 0: every frame
-    train_frames: int = ranged(300, 1, COUNT_MAX)  # training frames per traversal fitting the baselines and PCA
+    train_frames: int = ranged(
+        300, 1, COUNT_MAX
+    )  # training frames per traversal fitting the baselines and PCA
     dims: list[int] = ranged([64, 128, 256, 512], 1, 65536)
     recall_ns: list[int] = ranged([1, 5, 10], 1, COUNT_MAX)
     max_pairs: int = ranged(0, 0, COUNT_MAX)  # 0: all unique pairs
@@ -49,15 +61,19 @@ class EvalConfig:
     timing_batch: int = ranged(8, 1, 4096)
     timing_repeats: int = ranged(3, 1, 1000)
     describe_batch: int = ranged(16, 1, 4096)
-    workers: int = ranged(1, 0, WORKERS_MAX)  # traversals described at once (structvpr.parallel; 0: one per core)
-    ray: str = ""                      # or as tasks on this Ray cluster ("auto": a local one of `workers` CPUs)
+    workers: int = ranged(
+        1, 0, WORKERS_MAX
+    )  # traversals described at once (structvpr.parallel; 0: one per core)
+    ray: str = ""  # or as tasks on this Ray cluster ("auto": a local one of `workers` CPUs)
     precision: str = choice("auto", *PRECISIONS)  # for our networks and the CNN baselines
     # an image set in the VPR-Bench layout instead of `data` (eval.images, eval.vprbench)
-    images: str = ""                   # DATASET with query/, ref/, ground_truth_new.npy
-    fit: str = ""                      # NetVLAD / DenseVLAD fitting images: "" = the set's own
+    images: str = ""  # DATASET with query/, ref/, ground_truth_new.npy
+    fit: str = ""  # NetVLAD / DenseVLAD fitting images: "" = the set's own
     #                                    reference images; or a VPR-Bench set or traversal dataset
     fit_images: int = ranged(300, 1, COUNT_MAX)  # at most this many fitting images
-    sequence: str = choice("auto", "auto", "yes", "no")  # are query and ref sets sequences (SeqSLAM, MPF)?
+    sequence: str = choice(
+        "auto", "auto", "yes", "no"
+    )  # are query and ref sets sequences (SeqSLAM, MPF)?
     study: str = choice("", "", *STUDIES)  # eval.study; runs given as ROLE=RUN
 
 
@@ -71,12 +87,14 @@ def load_config(path=None, overrides=None):
         path = PRESETS / f"{path}.toml"
     config = load(EvalConfig, path, overrides)
     from .baselines import check_params, names
+
     for name in names():
         check_params(name, getattr(config, name), f"{path or 'evaluate'}: {name}")
     return config
 
 
 # -- inputs -------------------------------------------------------------------------------------
+
 
 def find_runs(paths):
     """Run folders (holding model.pt or config.toml + split.json) among `paths` and their
@@ -96,12 +114,22 @@ def find_runs(paths):
 
 def read_split(run):
     import json
+
     path = Path(run) / "split.json"
     try:
         table = json.loads(path.read_text())["traversals"]
-        split = {name: (np.asarray(v["timestamps"], np.int64), np.asarray(v["part"], str))
-                 for name, v in table.items()}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:  # a damaged table
+        split = {
+            name: (np.asarray(v["timestamps"], np.int64), np.asarray(v["part"], str))
+            for name, v in table.items()
+        }
+    except (
+        OSError,
+        ValueError,
+        KeyError,
+        TypeError,
+        AttributeError,
+        OverflowError,
+    ) as e:  # a damaged table
         raise DataError(path, f"not a split table: {type(e).__name__}: {e}") from None
     for name, (ts, part) in split.items():
         if ts.ndim != 1 or ts.shape != part.shape:
@@ -117,8 +145,11 @@ def part_frames(traversal, split, part, path="split.json"):
     chosen = set(ts[labels == part].tolist())
     idx = np.flatnonzero(np.isin(traversal.timestamps, list(chosen)))
     if len(idx) != len(chosen):
-        raise DataError(path, f"{traversal.name}: {len(chosen) - len(idx)} {part} frame(s) of the split "
-                              "are not in the traversal (was the dataset regenerated?)")
+        raise DataError(
+            path,
+            f"{traversal.name}: {len(chosen) - len(idx)} {part} frame(s) of the split "
+            "are not in the traversal (was the dataset regenerated?)",
+        )
     return idx
 
 
@@ -126,8 +157,12 @@ def fitting_frames(config, train):
     """The training frames that fit the baselines and the dimension study's PCA: at most
     config.train_frames a traversal, drawn at random (seed 0)."""
     rng = np.random.default_rng(0)
-    return [np.sort(rng.choice(f, config.train_frames, replace=False)) if len(f) > config.train_frames else f
-            for f in train]
+    return [
+        np.sort(rng.choice(f, config.train_frames, replace=False))
+        if len(f) > config.train_frames
+        else f
+        for f in train
+    ]
 
 
 def spaced(poses, frames, spacing_m):
@@ -151,15 +186,17 @@ def unique_pairs(names):
 
 # -- descriptor sources ---------------------------------------------------------------------------
 
+
 @dataclass
 class Source:
     """One descriptor (or baseline) evaluated on every pair."""
+
     name: str
-    kind: str                      # "ours" | "baseline" | "sequence"
-    metric: str                    # l1 | l2 | the sequence baseline's own
+    kind: str  # "ours" | "baseline" | "sequence"
+    metric: str  # l1 | l2 | the sequence baseline's own
     meta: dict = field(default_factory=dict)
-    descriptors: dict = field(default_factory=dict)   # traversal name -> (N_frames x D), all frames
-    frames: dict = field(default_factory=dict)        # traversal name -> frames it has, for sequence ones
+    descriptors: dict = field(default_factory=dict)  # traversal name -> (N_frames x D), all frames
+    frames: dict = field(default_factory=dict)  # traversal name -> frames it has, for sequence ones
 
 
 def _run_label(cfg, stage):
@@ -178,6 +215,7 @@ def _run_precision(run, stage, config):
 
     from learning import load_model
     from learning.descriptors import inference_precision
+
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, ck = load_model(run, stage, device)
     return inference_precision(model, ck, config.precision, device, config.describe_batch)
@@ -194,6 +232,7 @@ def run_sources(runs, traversals, config, test, train, log=print):
     workers start once, not once a run). Frames not described are NaN."""
     from learning import checkpoint, read_descriptors
     from learning.config import load_config as load_train_config
+
     planned, jobs, labels = [], [], []
     for run in map(Path, runs):
         cfg = load_train_config(run / "config.toml")
@@ -202,29 +241,62 @@ def run_sources(runs, traversals, config, test, train, log=print):
             stages += [s for s in ("appearance", "structure") if (run / s / "best.pt").is_file()]
         for stage in stages:
             modality = stage or cfg.modality
-            meta = {"run": str(run), "stage": stage, "modality": modality,
-                    "fusion": cfg.fusion if modality == "composite" else None,
-                    "dim_f": cfg.dim_f, "grid": cfg.data.grid if modality != "appearance" else None,
-                    "depth_s": cfg.depth_s if modality != "appearance" else None}
+            meta = {
+                "run": str(run),
+                "stage": stage,
+                "modality": modality,
+                "fusion": cfg.fusion if modality == "composite" else None,
+                "dim_f": cfg.dim_f,
+                "grid": cfg.data.grid if modality != "appearance" else None,
+                "depth_s": cfg.depth_s if modality != "appearance" else None,
+            }
             src = Source(_run_label(cfg, stage), "ours", "l1", meta)
             suffix = f".{stage}" if stage else ""
             paths = {t.name: run / "descriptors" / f"{t.name}{suffix}.npz" for t in traversals}
-            needed = {t.name: np.union1d(test[t.name], train[t.name]) if stage is None else test[t.name]
-                      for t in traversals}
-            has_model = (run / "model.pt").is_file()     # else only the files are there to read
-            missing = [t for t in traversals if len(needed[t.name]) and has_model and
-                       not (paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]]))]
+            needed = {
+                t.name: np.union1d(test[t.name], train[t.name]) if stage is None else test[t.name]
+                for t in traversals
+            }
+            has_model = (run / "model.pt").is_file()  # else only the files are there to read
+            missing = [
+                t
+                for t in traversals
+                if len(needed[t.name])
+                and has_model
+                and not (
+                    paths[t.name].is_file() and _covers(paths[t.name], t.timestamps[needed[t.name]])
+                )
+            ]
             if has_model and any(len(f) for f in needed.values()):
                 meta["precision"] = _run_precision(run, stage, config).as_dict()
             if missing:
-                jobs += [(str(run), str(t.path), stage, str(paths[t.name]), config.describe_batch,
-                          meta["precision"]["precision"], config.models or None, needed[t.name].tolist(),
-                          checkpoint.trusted()) for t in missing]
+                jobs += [
+                    (
+                        str(run),
+                        str(t.path),
+                        stage,
+                        str(paths[t.name]),
+                        config.describe_batch,
+                        meta["precision"]["precision"],
+                        config.models or None,
+                        needed[t.name].tolist(),
+                        checkpoint.trusted(),
+                    )
+                    for t in missing
+                ]
                 labels += [f"{run.name}{suffix} {t.name}" for t in missing]
             planned.append((src, paths, needed))
     if jobs:
         from structvpr.parallel import run_jobs
-        run_jobs(_describe_job, jobs, workers=config.workers, labels=labels, log=log, ray=config.ray or None)
+
+        run_jobs(
+            _describe_job,
+            jobs,
+            workers=config.workers,
+            labels=labels,
+            log=log,
+            ray=config.ray or None,
+        )
     for src, paths, needed in planned:
         for t in traversals:
             if not len(needed[t.name]):
@@ -234,8 +306,11 @@ def run_sources(runs, traversals, config, test, train, log=print):
             src.descriptors[t.name] = _align(path, ts, desc, t, needed[t.name])
             first = next(iter(src.descriptors.values()))
             if src.descriptors[t.name].shape[1] != first.shape[1]:
-                raise DataError(path, f"descriptors of {src.descriptors[t.name].shape[1]} dimensions, but "
-                                      f"{first.shape[1]} for {traversals[0].name} of the same run")
+                raise DataError(
+                    path,
+                    f"descriptors of {src.descriptors[t.name].shape[1]} dimensions, but "
+                    f"{first.shape[1]} for {traversals[0].name} of the same run",
+                )
     return [src for src, _, _ in planned]
 
 
@@ -244,15 +319,26 @@ def _describe_job(job):
     import sys
 
     from learning import describe
+
     run, traversal, stage, out, batch, precision, models, frames, trust_run = job
-    describe(run, traversal, stage=stage, out=out, batch=batch, precision=precision, models=models,
-             frames=frames, log=lambda msg: print(msg, file=sys.stderr),   # stderr: labelled by run_jobs
-             trust_run=trust_run)
+    describe(
+        run,
+        traversal,
+        stage=stage,
+        out=out,
+        batch=batch,
+        precision=precision,
+        models=models,
+        frames=frames,
+        log=lambda msg: print(msg, file=sys.stderr),  # stderr: labelled by run_jobs
+        trust_run=trust_run,
+    )
 
 
 def _covers(path, timestamps):
     """Whether the descriptor file holds every one of `timestamps` (else it is computed again)."""
     from learning import read_descriptors
+
     return np.isin(timestamps, read_descriptors(path)[0]).all()
 
 
@@ -266,9 +352,12 @@ def _align(path, ts, desc, traversal, frames):
     wanted = traversal.timestamps[frames]
     missing = [int(t) for t in wanted if int(t) not in where]
     if missing:
-        raise DataError(path, f"no descriptor for {len(missing)} of {len(wanted)} frames of "
-                              f"{traversal.name} (first missing timestamp {missing[0]}); delete the "
-                              "file to recompute it")
+        raise DataError(
+            path,
+            f"no descriptor for {len(missing)} of {len(wanted)} frames of "
+            f"{traversal.name} (first missing timestamp {missing[0]}); delete the "
+            "file to recompute it",
+        )
     d = np.full((len(traversal), desc.shape[1]), np.nan, np.float32)
     d[frames] = desc[[where[int(t)] for t in wanted]]
     if not np.isfinite(d[frames]).all():
@@ -285,12 +374,14 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
     the sequence baselines: keep the 0.5 m-spaced test images; they score per pair)."""
     unknown = [n for n in config.baselines if n not in baseline_registry.names()]
     if unknown:
-        raise ConfigError(f"unknown baseline(s) {', '.join(unknown)}; "
-                          f"known: {', '.join(baseline_registry.names())}")
+        raise ConfigError(
+            f"unknown baseline(s) {', '.join(unknown)}; "
+            f"known: {', '.join(baseline_registry.names())}"
+        )
     out, cached = [], []
     train = [(t, f) for t, f in zip(traversals, train_frames) if len(f)]
 
-    def train_set():    # the same training frames for every baseline, loaded once
+    def train_set():  # the same training frames for every baseline, loaded once
         if not cached:
             ims, poses = [], []
             for t, f in train:
@@ -310,24 +401,33 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
             b = baseline_registry.get(name, **params)
             ims, poses = train_set()
             b.fit(ims, poses)
-            log(f"{name}: fitted on {sum(map(len, ims))} training images in {time.perf_counter() - t0:.0f} s")
-            meta = {"params": params, "pretrained": getattr(b, "pretrained", False), "baseline": b,
-                    "raw": {}, "train_raw": getattr(b, "train_raw", None)}
-            src = Source({"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric, meta)
+            log(
+                f"{name}: fitted on {sum(map(len, ims))} training images in {time.perf_counter() - t0:.0f} s"
+            )
+            meta = {
+                "params": params,
+                "pretrained": getattr(b, "pretrained", False),
+                "baseline": b,
+                "raw": {},
+                "train_raw": getattr(b, "train_raw", None),
+            }
+            src = Source(
+                {"netvlad": "NetVLAD", "densevlad": "DenseVLAD"}[name], "baseline", b.metric, meta
+            )
             described = [(t, f) for t, f in zip(traversals, test_frames) if len(f)]
             for (t, f), d in zip(described, _describe_baseline(config, name, b, described, log)):
-                raw = d if name == "netvlad" else None      # NetVLAD's jobs give the raw vectors
+                raw = d if name == "netvlad" else None  # NetVLAD's jobs give the raw vectors
                 final = d if raw is None or b.pca is None else b.pca.transform(raw)
                 src.descriptors[t.name] = np.full((len(t), final.shape[1]), np.nan, np.float32)
-                src.descriptors[t.name][f] = final     # only test frames are ever read
+                src.descriptors[t.name][f] = final  # only test frames are ever read
                 if raw is not None:
                     src.meta["raw"][t.name] = raw
             out.append(src)
-        else:       # the sequence methods: seqslam, mpf
+        else:  # the sequence methods: seqslam, mpf
             lengths = config.seqslam_lengths if name == "seqslam" else [None]
             for ds in lengths:
                 p = {**params, **({"ds": ds} if ds else {})}
-                label = (f"SeqSLAM {ds * config.spacing_m:g} m" if ds else "Multi-Process Fusion")
+                label = f"SeqSLAM {ds * config.spacing_m:g} m" if ds else "Multi-Process Fusion"
                 src = Source(label, "sequence", name, {"params": p})
                 src.meta["baseline"] = baseline_registry.get(name, **p)
                 out.append(src)
@@ -335,7 +435,7 @@ def baseline_sources(config, traversals, train_frames, test_frames, log=print):
         if src.kind == "sequence":
             for t, f in zip(traversals, test_frames):
                 src.frames[t.name] = spaced(t.poses, f, config.spacing_m)
-            if src.metric == "mpf" and _distributed(config):    # else described per pair, as needed
+            if src.metric == "mpf" and _distributed(config):  # else described per pair, as needed
                 described = [(t, src.frames[t.name]) for t in traversals if len(src.frames[t.name])]
                 feats = _describe_baseline(config, "mpf", src.meta["baseline"], described, log)
                 src.meta["features"] = {t.name: x for (t, _), x in zip(described, feats)}
@@ -356,16 +456,24 @@ def _describe_baseline(config, name, b, described, log):
     import copy
 
     from structvpr.parallel import run_jobs
+
     if not described:
         return []
     if _distributed(config):
         if hasattr(b, "choice"):
-            b.choice        # noqa: B018 (decided once, here, and shipped)
+            b.choice  # noqa: B018 (decided once, here, and shipped)
         if getattr(b, "train_raw", None) is not None:
             b = copy.copy(b)
             b.train_raw = None
-    return run_jobs(_baseline_job, [(name, t, f) for t, f in described], workers=config.workers,
-                    labels=[f"{name} {t.name}" for t, _ in described], log=log, ray=config.ray or None, shared=b)
+    return run_jobs(
+        _baseline_job,
+        [(name, t, f) for t, f in described],
+        workers=config.workers,
+        labels=[f"{name} {t.name}" for t, _ in described],
+        log=log,
+        ray=config.ray or None,
+        shared=b,
+    )
 
 
 def _baseline_job(b, job):
@@ -382,11 +490,18 @@ def _baseline_job(b, job):
 
 # -- evaluation ---------------------------------------------------------------------------------
 
+
 def pair_metrics(distances, gt, ns):
     """{ap, recall: {N: r}, queries, queries_with_match, status} of one traversal pair; status
     'no true matches' (and no numbers) when no query has a true match."""
-    row = {"queries": int(distances.shape[0]), "database_frames": int(distances.shape[1]),
-           "queries_with_match": int(gt.positives.any(1).sum()), "status": "ok", "ap": None, "recall": None}
+    row = {
+        "queries": int(distances.shape[0]),
+        "database_frames": int(distances.shape[1]),
+        "queries_with_match": int(gt.positives.any(1).sum()),
+        "status": "ok",
+        "ap": None,
+        "recall": None,
+    }
     try:
         row["recall"] = {str(n): r for n, r in recall_at_n(distances, gt.positives, ns).items()}
     except NoTrueMatches:
@@ -407,7 +522,13 @@ def _source_distances(src, tq, tdb, fq, fdb, image_cache):
             if t.name not in feats:
                 feats[t.name] = b.features(image_cache(t, f))
         return b.distances_from_features(feats[tq.name], feats[tdb.name]), fq, fdb
-    return pairwise_distances(src.descriptors[tq.name][fq], src.descriptors[tdb.name][fdb], src.metric), fq, fdb
+    return (
+        pairwise_distances(
+            src.descriptors[tq.name][fq], src.descriptors[tdb.name][fdb], src.metric
+        ),
+        fq,
+        fdb,
+    )
 
 
 def average(rows):
@@ -424,6 +545,7 @@ def evaluate_main(config, log=print, trust_run=False):
     metrics dict. trust_run=True also reads runs whose files hold pickled objects (an older
     structvpr's; learning.checkpoint)."""
     from learning import checkpoint
+
     with checkpoint.trusting(trust_run):
         return _evaluate_main(config, log)
 
@@ -432,25 +554,30 @@ def _evaluate_main(config, log):
     from simworld.traversal import open_dataset
 
     from . import report, timing
+
     if isinstance(config, EvalConfig):
-        validate(config, "evaluate")      # built in code: checked as loading checks one
+        validate(config, "evaluate")  # built in code: checked as loading checks one
     elif isinstance(config, dict):
         config = from_dict(EvalConfig, config, "evaluate")
     else:
         config = load_config(config)
     if config.images:
         if config.data:
-            raise ConfigError("evaluate: give data (traversals) or images (a VPR-Bench set), not both")
+            raise ConfigError(
+                "evaluate: give data (traversals) or images (a VPR-Bench set), not both"
+            )
         from .images import evaluate_images
+
         return evaluate_images(config, log)
     if not config.data or not config.out:
         raise ConfigError("evaluate: data (or images) and out are required")
-    config.recall_ns = sorted(set(config.recall_ns) | {1})     # Recall@1 is the paper's headline
+    config.recall_ns = sorted(set(config.recall_ns) | {1})  # Recall@1 is the paper's headline
     t_start = time.perf_counter()
     from . import study as study_mod
+
     roles = {}
     runs = []
-    for role, path in study_mod.parse_runs(config.runs):     # RUN or ROLE=RUN
+    for role, path in study_mod.parse_runs(config.runs):  # RUN or ROLE=RUN
         for r in find_runs([path]):
             runs.append(r)
             roles[r] = role
@@ -468,32 +595,45 @@ def _evaluate_main(config, log):
         split, split_path = read_split(local[0]), local[0] / "split.json"
         for r in local[1:]:
             other = read_split(r)
-            if any(t.name in split and t.name in other and
-                   not np.array_equal(split[t.name][1] == config.part, other[t.name][1] == config.part)
-                   for t in traversals):
-                raise DataError(r / "split.json", f"its {config.part} frames differ from {split_path}; "
-                                                  "runs compared side by side must share one split")
+            if any(
+                t.name in split
+                and t.name in other
+                and not np.array_equal(
+                    split[t.name][1] == config.part, other[t.name][1] == config.part
+                )
+                for t in traversals
+            ):
+                raise DataError(
+                    r / "split.json",
+                    f"its {config.part} frames differ from {split_path}; "
+                    "runs compared side by side must share one split",
+                )
     else:
         from learning.config import SplitConfig
         from learning.split import dataset_parts
+
         labels, split_path = dataset_parts(config.data, traversals, SplitConfig())
         split = {t.name: (t.timestamps, l) for t, l in zip(traversals, labels)}
     test = [part_frames(t, split, config.part, split_path) for t in traversals]
     train = fitting_frames(config, [part_frames(t, split, "train", split_path) for t in traversals])
     names = [t.name for t, f in zip(traversals, test) if len(f)]
     if len(names) < 2:
-        raise DataError(config.data, f"{len(names)} traversal(s) with {config.part} frames; a pair needs two")
+        raise DataError(
+            config.data, f"{len(names)} traversal(s) with {config.part} frames; a pair needs two"
+        )
     pairs = unique_pairs(names)
     if config.max_pairs:
-        pairs = pairs[:config.max_pairs]
+        pairs = pairs[: config.max_pairs]
     by_name = {t.name: t for t in traversals}
     frames_of = {t.name: f for t, f in zip(traversals, test)}
     log(f"{len(names)} {config.part} traversals, {len(pairs)} pairs")
 
-    sources = run_sources(runs, traversals, config, frames_of, {t.name: f for t, f in zip(traversals, train)}, log)
+    sources = run_sources(
+        runs, traversals, config, frames_of, {t.name: f for t, f in zip(traversals, train)}, log
+    )
     for src in sources:
         role = roles.get(Path(src.meta["run"]))
-        if role and src.meta["stage"] is None:      # the study's row of this run
+        if role and src.meta["stage"] is None:  # the study's row of this run
             src.meta["role"], src.name = role, role
     sources += baseline_sources(config, traversals, train, test, log)
     if not sources:
@@ -522,20 +662,34 @@ def _evaluate_main(config, log):
             if row["status"] == "ok":
                 p, r, _ = pr_curve(d, gt.should_match, gt.should_not_match)
                 curves[(src.name, q, db)] = (p, r)
-                if src.kind != "sequence" and (q, db) == pairs[0]:     # for the retrieval figure
+                if src.kind != "sequence" and (q, db) == pairs[0]:  # for the retrieval figure
                     curves[("top1", src.name, q, db)] = (fq, fdb, d.argmin(1), gt.positives)
-                if (q, db) == pairs[0] and "distances" not in curves:   # the first method's matrix
+                if (q, db) == pairs[0] and "distances" not in curves:  # the first method's matrix
                     curves["distances"] = (src.name, q, db, d, gt.positives)
-        if hasattr(src.meta.get("baseline"), "choice"):      # the CNN baselines' precision
+        if hasattr(src.meta.get("baseline"), "choice"):  # the CNN baselines' precision
             src.meta["precision"] = src.meta["baseline"].choice.as_dict()
-        results[src.name] = {"kind": src.kind, "metric": src.metric,
-                             "meta": _jsonable_meta(src.meta), "pairs": rows, "mean": average(rows)}
-        log(f"{src.name}: {_fmt_mean(results[src.name]['mean'])} ({time.perf_counter() - t0:.1f} s)")
+        results[src.name] = {
+            "kind": src.kind,
+            "metric": src.metric,
+            "meta": _jsonable_meta(src.meta),
+            "pairs": rows,
+            "mean": average(rows),
+        }
+        log(
+            f"{src.name}: {_fmt_mean(results[src.name]['mean'])} ({time.perf_counter() - t0:.1f} s)"
+        )
 
-    metrics = {"config": asdict(config), "traversals": names, "pairs": [list(p) for p in pairs],
-               "frames": {n: int(len(frames_of[n])) for n in names}, "methods": results}
+    metrics = {
+        "config": asdict(config),
+        "traversals": names,
+        "pairs": [list(p) for p in pairs],
+        "frames": {n: int(len(frames_of[n])) for n in names},
+        "methods": results,
+    }
     metrics["grid_study"] = grid_study(results)
-    metrics["dim_study"] = dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log)
+    metrics["dim_study"] = dim_study(
+        config, sources, traversals, train, pairs, by_name, frames_of, log
+    )
     metrics["timings"] = timing.timings(config, runs, sources, traversals, frames_of, log)
     if config.study:
         metrics["study"] = study_mod.summarise(_study_rows(results, runs))
@@ -558,19 +712,30 @@ def study_random_init_runs(runs, roles, folder, log=print):
     from structvpr.files import write_text
 
     from . import study as study_mod
+
     out = []
     for r in [r for r in runs if roles.get(r) == "sim"]:
         cfg = load_train_config(r / "config.toml")
         ck = checkpoint.load(r / "model.pt", keys=("model", "model_kwargs"))
         target = folder / r.name
         init = study_mod.random_init_model(ck["model_kwargs"], cfg.seed)
-        state = {**{k: v for k, v in ck.items() if k not in ("optimizer", "rng", "torch_rng", "state", "whitening")},
-                 "model": init.state_dict(), "random_init_of": str(r)}
+        state = {
+            **{
+                k: v
+                for k, v in ck.items()
+                if k not in ("optimizer", "rng", "torch_rng", "state", "whitening")
+            },
+            "model": init.state_dict(),
+            "random_init_of": str(r),
+        }
         old = (target / "model.pt").read_bytes() if (target / "model.pt").is_file() else None
-        checkpoint.save(target / "model.pt", state)            # same state, same bytes
+        checkpoint.save(target / "model.pt", state)  # same state, same bytes
         if old != (target / "model.pt").read_bytes():
-            shutil.rmtree(target / "descriptors", ignore_errors=True)   # of another network
-        write_text(target / "config.toml", dumps_toml(dataclasses.asdict(dataclasses.replace(cfg, staged=False))))
+            shutil.rmtree(target / "descriptors", ignore_errors=True)  # of another network
+        write_text(
+            target / "config.toml",
+            dumps_toml(dataclasses.asdict(dataclasses.replace(cfg, staged=False))),
+        )
         shutil.copyfile(r / "split.json", target / "split.json")
         roles[target] = "random-init"
         log(f"random-init: {target} (the initial weights of {r}, seed {cfg.seed})")
@@ -580,6 +745,7 @@ def study_random_init_runs(runs, roles, folder, log=print):
 
 def _study_rows(results, runs):
     from learning.config import load_config as load_train_config
+
     seeds = {str(r): load_train_config(r / "config.toml").seed for r in runs}
     rows = []
     for name, res in results.items():
@@ -587,25 +753,63 @@ def _study_rows(results, runs):
         r1, ap = m.get("recall", {}).get("1"), m.get("ap")
         role = res["meta"].get("role")
         ok = [p for p in res["pairs"] if p["status"] == "ok"]
-        units = {"r1": {(p["query"], p["database"]): p["recall"]["1"] for p in ok},
-                 "ap": {(p["query"], p["database"]): p["ap"] for p in ok}}     # the study's units: pairs
+        units = {
+            "r1": {(p["query"], p["database"]): p["recall"]["1"] for p in ok},
+            "ap": {(p["query"], p["database"]): p["ap"] for p in ok},
+        }  # the study's units: pairs
         if res["kind"] == "ours" and role:
-            rows.append({"role": role, "name": name, "seed": seeds.get(res["meta"]["run"]),
-                         "recall@1": r1, "ap": ap, "units": units})
+            rows.append(
+                {
+                    "role": role,
+                    "name": name,
+                    "seed": seeds.get(res["meta"]["run"]),
+                    "recall@1": r1,
+                    "ap": ap,
+                    "units": units,
+                }
+            )
         elif res["kind"] != "ours":
-            rows.append({"role": name, "name": name, "recall@1": r1, "ap": ap, "deterministic": True,
-                         "units": units})
+            rows.append(
+                {
+                    "role": name,
+                    "name": name,
+                    "recall@1": r1,
+                    "ap": ap,
+                    "deterministic": True,
+                    "units": units,
+                }
+            )
     return rows
 
 
-_ORDER = ["concat", "weighted", "linear", "mlp", "appearance", "structure",
-          "NetVLAD", "Multi-Process Fusion", "DenseVLAD", "SeqSLAM"]
+_ORDER = [
+    "concat",
+    "weighted",
+    "linear",
+    "mlp",
+    "appearance",
+    "structure",
+    "NetVLAD",
+    "Multi-Process Fusion",
+    "DenseVLAD",
+    "SeqSLAM",
+]
 
 
 def _table_order(src):
     """Columns as the paper's Table III: our fusions, single modalities, then the baselines."""
-    key = src.meta.get("fusion") if src.meta.get("modality") == "composite" else src.meta.get("modality")
-    key = key if src.kind == "ours" else src.name.split(" ")[0] if src.name.startswith("SeqSLAM") else src.name
+    key = (
+        src.meta.get("fusion")
+        if src.meta.get("modality") == "composite"
+        else src.meta.get("modality")
+    )
+    key = (
+        key
+        if src.kind == "ours"
+        else src.name.split(" ")[0]
+        if src.name.startswith("SeqSLAM")
+        else src.name
+    )
     return _ORDER.index(key) if key in _ORDER else len(_ORDER)
 
 
@@ -630,6 +834,7 @@ def _fmt_mean(m):
 
 # -- studies ------------------------------------------------------------------------------------
 
+
 def grid_study(results):
     """Table II: structure-only descriptors by depth d_S and grid kind (mAP, Recall@1)."""
     table = {}
@@ -637,9 +842,10 @@ def grid_study(results):
         m = r["meta"]
         if r["kind"] == "ours" and m.get("modality") == "structure" and r["mean"]["pairs"]:
             key = f"{m['depth_s']}"
-            table.setdefault(key, {}).setdefault(m["grid"], {"ap": r["mean"]["ap"],
-                                                             "recall@1": r["mean"]["recall"]["1"],
-                                                             "source": name})
+            table.setdefault(key, {}).setdefault(
+                m["grid"],
+                {"ap": r["mean"]["ap"], "recall@1": r["mean"]["recall"]["1"], "source": name},
+            )
     return table
 
 
@@ -654,27 +860,45 @@ def dim_study(config, sources, traversals, train, pairs, by_name, frames_of, log
         for q, db in pairs:
             fq, fdb = frames_of[q], frames_of[db]
             gt = ground_truth(by_name[q].poses[fq], by_name[db].poses[fdb])
-            rows.append(pair_metrics(pairwise_distances(desc_of(q, fq), desc_of(db, fdb), metric), gt, [1]))
+            rows.append(
+                pair_metrics(pairwise_distances(desc_of(q, fq), desc_of(db, fdb), metric), gt, [1])
+            )
         m = average(rows)
         return {"ap": m.get("ap"), "recall@1": m.get("recall", {}).get("1"), "pairs": m["pairs"]}
 
     for s in sources:
-        if s.kind == "ours" and s.meta.get("modality") == "composite" and s.meta.get("fusion") == "linear" \
-                and s.meta.get("dim_f"):
-            study["ours linear"][str(s.meta["dim_f"])] = evaluate(lambda n, f, s=s: s.descriptors[n][f], "l1")
-    concat = next((s for s in sources if s.kind == "ours" and s.meta.get("fusion") == "concat"
-                   and s.meta.get("stage") is None), None)
+        if (
+            s.kind == "ours"
+            and s.meta.get("modality") == "composite"
+            and s.meta.get("fusion") == "linear"
+            and s.meta.get("dim_f")
+        ):
+            study["ours linear"][str(s.meta["dim_f"])] = evaluate(
+                lambda n, f, s=s: s.descriptors[n][f], "l1"
+            )
+    concat = next(
+        (
+            s
+            for s in sources
+            if s.kind == "ours" and s.meta.get("fusion") == "concat" and s.meta.get("stage") is None
+        ),
+        None,
+    )
     if concat is not None:
-        tr = np.concatenate([concat.descriptors[t.name][f] for t, f in zip(traversals, train) if len(f)])
+        tr = np.concatenate(
+            [concat.descriptors[t.name][f] for t, f in zip(traversals, train) if len(f)]
+        )
         for dim in config.dims:
-            study["ours PCA"][str(dim)] = _pca_point(dim, tr, lambda n, f: concat.descriptors[n][f], "l1",
-                                                     evaluate)
+            study["ours PCA"][str(dim)] = _pca_point(
+                dim, tr, lambda n, f: concat.descriptors[n][f], "l1", evaluate
+            )
     netvlad = next((s for s in sources if s.name == "NetVLAD"), None)
     if netvlad is not None:
-        raw = netvlad.meta["raw"]      # of the test frames, which are all that `evaluate` asks for
+        raw = netvlad.meta["raw"]  # of the test frames, which are all that `evaluate` asks for
         for dim in config.dims:
-            study["NetVLAD PCA"][str(dim)] = _pca_point(dim, netvlad.meta["train_raw"],
-                                                        lambda n, f: raw[n], "l2", evaluate)
+            study["NetVLAD PCA"][str(dim)] = _pca_point(
+                dim, netvlad.meta["train_raw"], lambda n, f: raw[n], "l2", evaluate
+            )
     return study
 
 

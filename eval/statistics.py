@@ -17,6 +17,7 @@ non-inferiority), **does not hold** when it lies below, **not shown** otherwise,
 **not shown (N seeds)** whatever the interval where a seeded side has fewer than MIN_SEEDS seeds
 in a world: two or three runs are not a spread.
 """
+
 import dataclasses
 import math
 
@@ -25,29 +26,32 @@ import numpy as np
 RESAMPLES = 4000
 MIN_SEEDS = 3
 LEVEL = 0.95
-SEED = 20200          # of the bootstrap: the same report from the same scores
+SEED = 20200  # of the bootstrap: the same report from the same scores
 HOLDS, NOT_HOLDS, NOT_SHOWN, NOT_MEASURED = "holds", "does not hold", "not shown", "not measured"
 
 
 @dataclasses.dataclass
 class Comparison:
     """a - b: the difference of the means, its interval, and the verdict."""
+
     difference: float | None
     low: float | None
     high: float | None
     verdict: str
-    seeds: int = 0          # the fewest seeds of a seeded side in a world (0: both deterministic)
-    units: int = 0          # units both scored, over the worlds
+    seeds: int = 0  # the fewest seeds of a seeded side in a world (0: both deterministic)
+    units: int = 0  # units both scored, over the worlds
     worlds: int = 0
-    dropped: int = 0        # cells only one side scored (left out of the pairing)
+    dropped: int = 0  # cells only one side scored (left out of the pairing)
 
     def text(self, scale=100.0, digits=1, unit=" points"):
-        """"+2.2 points [-1.1, +5.4]" (scale 100: fractions as points of a percentage)."""
+        """ "+2.2 points [-1.1, +5.4]" (scale 100: fractions as points of a percentage)."""
         if self.difference is None:
             return "not measured"
         f = f"{{:+.{digits}f}}"
-        return (f"{f.format(scale * self.difference)}{unit} [{f.format(scale * self.low)}, "
-                f"{f.format(scale * self.high)}]")
+        return (
+            f"{f.format(scale * self.difference)}{unit} [{f.format(scale * self.low)}, "
+            f"{f.format(scale * self.high)}]"
+        )
 
 
 def decide(low, high, seeds, margin=0.0):
@@ -96,15 +100,19 @@ class _World:
         else:
             self.paired_seeds = True
             seeds_a = seeds_b = seeds_b if self.det_a else seeds_a
-        units = sorted({u for s in a.values() for u in s} & {u for s in b.values() for u in s}, key=str)
+        units = sorted(
+            {u for s in a.values() for u in s} & {u for s in b.values() for u in s}, key=str
+        )
         self.units = units
 
         def table(score, seeds, det):
-            return np.array([[score[None if det else s].get(u, np.nan) for u in units] for s in seeds],
-                            float).reshape(len(seeds), len(units))
+            return np.array(
+                [[score[None if det else s].get(u, np.nan) for u in units] for s in seeds], float
+            ).reshape(len(seeds), len(units))
+
         self.a = table(a, seeds_a, self.det_a)
         self.b = table(b, seeds_b, self.det_b)
-        if self.paired_seeds:       # only the cells both scored
+        if self.paired_seeds:  # only the cells both scored
             both = np.isfinite(self.a) & np.isfinite(self.b)
             self.dropped = int((np.isfinite(self.a) ^ np.isfinite(self.b)).sum())
             self.a[~both], self.b[~both] = np.nan, np.nan
@@ -118,8 +126,12 @@ class _World:
         cu = rng.multinomial(len(self.units), np.full(len(self.units), 1 / len(self.units)), size=n)
         ca = self._seed_counts(rng, self.a.shape[0], n)
         cb = ca if self.paired_seeds else self._seed_counts(rng, self.b.shape[0], n)
-        return _weighted(self.a, ca, cu), _weighted(self.b, cb, cu), float(np.nanmean(self.a)), \
-            float(np.nanmean(self.b))
+        return (
+            _weighted(self.a, ca, cu),
+            _weighted(self.b, cb, cu),
+            float(np.nanmean(self.a)),
+            float(np.nanmean(self.b)),
+        )
 
     @staticmethod
     def _seed_counts(rng, s, n):
@@ -161,8 +173,16 @@ def compare(a, b, margin=0.0, resamples=RESAMPLES, seed=SEED):
     ra, rb, pa, pb, worlds = res
     low, high = interval(ra - rb)
     seeds = min(w.seeds for w in worlds)
-    return Comparison(pa - pb, low, high, decide(low, high, seeds, margin), seeds,
-                      sum(len(w.units) for w in worlds), len(worlds), sum(w.dropped for w in worlds))
+    return Comparison(
+        pa - pb,
+        low,
+        high,
+        decide(low, high, seeds, margin),
+        seeds,
+        sum(len(w.units) for w in worlds),
+        len(worlds),
+        sum(w.dropped for w in worlds),
+    )
 
 
 def mean_and_interval(a, resamples=RESAMPLES, seed=SEED):
@@ -196,7 +216,7 @@ def weighted_best_match_ap(dist, label, counts):
     precision = np.c_[precision[:, ::-1], np.ones(len(counts))]
     recall = np.c_[recall[:, ::-1], np.zeros(len(counts))]
     ap = -np.trapezoid(precision, recall, axis=1)
-    return np.where(tp[:, -1] > 0, ap, 0.0)     # no query right: AP 0, as set_metrics has it
+    return np.where(tp[:, -1] > 0, ap, 0.0)  # no query right: AP 0, as set_metrics has it
 
 
 def compare_ap(a, b, resamples=RESAMPLES, seed=SEED):
@@ -214,8 +234,13 @@ def compare_ap(a, b, resamples=RESAMPLES, seed=SEED):
         aps = np.stack([weighted_best_match_ap(*x[s], cu) for s in seeds], 1)
         point = np.mean([weighted_best_match_ap(*x[s], np.ones((1, q)))[0] for s in seeds])
         return (counts * aps).sum(1) / counts.sum(1), point
+
     ca = rng.multinomial(len(seeds_a), np.full(len(seeds_a), 1 / len(seeds_a)), size=resamples)
-    cb = ca if seeds_a == seeds_b else rng.multinomial(len(seeds_b), np.full(len(seeds_b), 1 / len(seeds_b)), size=resamples)
+    cb = (
+        ca
+        if seeds_a == seeds_b
+        else rng.multinomial(len(seeds_b), np.full(len(seeds_b), 1 / len(seeds_b)), size=resamples)
+    )
     (ra, pa), (rb, pb) = side(a, seeds_a, ca), side(b, seeds_b, cb)
     low, high = interval(ra - rb)
     seeded = [len(s) for s in (seeds_a, seeds_b) if s[0] is not None]

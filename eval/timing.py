@@ -1,11 +1,12 @@
 """Table IV: milliseconds per descriptor, one at a time and in batches, for our networks (each
 run and stage, on inputs of the run's shapes) and the descriptor baselines (on test images)."""
+
 import time
 from pathlib import Path
 
 
 def _ms_per_item(fn, items, repeats):
-    fn()                                       # warm-up (allocations, oneDNN kernels)
+    fn()  # warm-up (allocations, oneDNN kernels)
     t0 = time.perf_counter()
     for _ in range(repeats):
         fn()
@@ -14,6 +15,7 @@ def _ms_per_item(fn, items, repeats):
 
 def timings(config, runs, sources, traversals, frames_of, log=print):
     import torch
+
     rows = []
     b = config.timing_batch
     for src in sources:
@@ -25,30 +27,49 @@ def timings(config, runs, sources, traversals, frames_of, log=print):
             from learning import descriptor_fn, load_model
             from learning.descriptors import inference_precision
             from learning.precision import random_inputs
+
             model, ck = load_model(run, stage)
             w, h = ck["data"]["image_size"]
             grid = ck.get("grid_shape")
-            precision = (src.meta.get("precision") or
-                         inference_precision(model, ck, config.precision, "cpu", b).as_dict())["precision"]
+            precision = (
+                src.meta.get("precision")
+                or inference_precision(model, ck, config.precision, "cpu", b).as_dict()
+            )["precision"]
             fn = descriptor_fn(model, "cpu", precision)
             one, many = (random_inputs(model, (3, h, w), grid, n, "cpu") for n in (1, b))
-            rows.append({"descriptor": src.name, "precision": precision,
-                         "batch1_ms": _ms_per_item(lambda: fn(*one), 1, config.timing_repeats),
-                         "batched_ms": _ms_per_item(lambda: fn(*many), b, config.timing_repeats),
-                         "batch": b})
+            rows.append(
+                {
+                    "descriptor": src.name,
+                    "precision": precision,
+                    "batch1_ms": _ms_per_item(lambda: fn(*one), 1, config.timing_repeats),
+                    "batched_ms": _ms_per_item(lambda: fn(*many), b, config.timing_repeats),
+                    "batch": b,
+                }
+            )
         elif src.kind == "baseline":
             base = src.meta["baseline"]
             name = next(n for n in frames_of if len(frames_of[n]))
             t = next(t for t in traversals if t.name == name)
             ims = [t.image(int(i)) for i in frames_of[name][:b]]
-            row = {"descriptor": src.name, **({"precision": base.choice.precision} if hasattr(base, "choice") else {}),
-                   "batch1_ms": _ms_per_item(lambda: base.descriptors(ims[:1]), 1, config.timing_repeats)}
-            if src.name == "NetVLAD":     # a batch is one forward pass; DenseVLAD has no batching
+            row = {
+                "descriptor": src.name,
+                **({"precision": base.choice.precision} if hasattr(base, "choice") else {}),
+                "batch1_ms": _ms_per_item(
+                    lambda: base.descriptors(ims[:1]), 1, config.timing_repeats
+                ),
+            }
+            if src.name == "NetVLAD":  # a batch is one forward pass; DenseVLAD has no batching
                 base.config.batch = len(ims)
-                row.update(batched_ms=_ms_per_item(lambda: base.descriptors(ims), len(ims),
-                                                   config.timing_repeats), batch=len(ims))
+                row.update(
+                    batched_ms=_ms_per_item(
+                        lambda: base.descriptors(ims), len(ims), config.timing_repeats
+                    ),
+                    batch=len(ims),
+                )
             rows.append(row)
     for r in rows:
-        log(f"timing {r['descriptor']}: " + ", ".join(f"{k} {v:.1f}" for k, v in r.items()
-                                                       if k.endswith("_ms")))
+        log(
+            f"timing {r['descriptor']}: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in r.items() if k.endswith("_ms"))
+        )
     return {"device": f"{torch.get_num_threads()} CPU threads", "rows": rows}

@@ -24,6 +24,7 @@ The ground truth is a pickled object array, and a downloaded set is a file from 
 is unpickled by _GroundTruthUnpickler, which builds numpy arrays, dtypes and scalars and
 nothing else (os.system, builtins.eval ... are refused, with exit 2 naming the file).
 """
+
 import codecs
 import json
 import pickle
@@ -45,14 +46,14 @@ SEQUENCE_FILE = "sequence.json"
 # a prefix: "nordland_spring_winter_64x32" is Nordland) -> (name, query and reference sets are
 # sequences). Only sets whose recording is certain; others go to the content test.
 KNOWN_SETS = {
-    "gardenspoint": ("GardensPoint", True),     # one campus walk, day and night, frame for frame
-    "nordland": ("Nordland", True),             # a train journey in each season, frame for frame
-    "corridor": ("Corridor", True),             # a robot's drives along an indoor corridor
-    "livingroom": ("Living room", True),        # a robot's drives round a living room
-    "essex3in1": ("ESSEX3IN1", False),          # one image pair per confusing place
-    "spedtest": ("SPEDTest", False),            # one image pair per webcam
-    "tokyo247": ("Tokyo 24/7", False),          # phone photos of city places
-    "pittsburgh": ("Pittsburgh", False),        # street-view cut-outs grouped by place
+    "gardenspoint": ("GardensPoint", True),  # one campus walk, day and night, frame for frame
+    "nordland": ("Nordland", True),  # a train journey in each season, frame for frame
+    "corridor": ("Corridor", True),  # a robot's drives along an indoor corridor
+    "livingroom": ("Living room", True),  # a robot's drives round a living room
+    "essex3in1": ("ESSEX3IN1", False),  # one image pair per confusing place
+    "spedtest": ("SPEDTest", False),  # one image pair per webcam
+    "tokyo247": ("Tokyo 24/7", False),  # phone photos of city places
+    "pittsburgh": ("Pittsburgh", False),  # street-view cut-outs grouped by place
     "inriaholidays": ("INRIA Holidays", False),  # holiday photos
 }
 
@@ -62,9 +63,9 @@ class ImageSet:
     root: Path
     query_paths: list[Path]
     ref_paths: list[Path]
-    positives: np.ndarray          # (Q x R) bool
-    rows: int                      # ground-truth rows in the file
-    sequence: dict | None = None   # sequence.json: {"query": bool, "ref": bool}
+    positives: np.ndarray  # (Q x R) bool
+    rows: int  # ground-truth rows in the file
+    sequence: dict | None = None  # sequence.json: {"query": bool, "ref": bool}
 
     @property
     def name(self):
@@ -84,7 +85,7 @@ class ImageSet:
     def images(self, which, indices=None):
         """Iterator over the images of "query" or "ref" (all, or those at `indices`)."""
         paths = self.query_paths if which == "query" else self.ref_paths
-        for i in (range(len(paths)) if indices is None else indices):
+        for i in range(len(paths)) if indices is None else indices:
             yield read_image(paths[int(i)])
 
 
@@ -101,15 +102,22 @@ def read_image(path):
 def name_order(path):
     """Sort key: the file name with its numbers compared as numbers (image2.jpg before
     image10.jpg; zero-padded names keep their plain order)."""
-    return [(0, int(part), part) if part.isdigit() else (1, 0, part)
-            for part in re.split(r"(\d+)", Path(path).name) if part]
+    return [
+        (0, int(part), part) if part.isdigit() else (1, 0, part)
+        for part in re.split(r"(\d+)", Path(path).name)
+        if part
+    ]
 
 
 def _listing(folder):
     if not folder.is_dir():
-        raise DataError(folder, f"missing folder: a VPR-Bench dataset has {folder.name}/ with its images")
-    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in EXTENSIONS),
-                   key=name_order)
+        raise DataError(
+            folder, f"missing folder: a VPR-Bench dataset has {folder.name}/ with its images"
+        )
+    files = sorted(
+        (p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in EXTENSIONS),
+        key=name_order,
+    )
     if not files:
         raise DataError(folder, f"no {'/'.join(e[1:] for e in EXTENSIONS)} images")
     return files
@@ -136,11 +144,18 @@ def _no_bytes(*args):
 # numpy's own pickling functions (wherever this numpy keeps them), under the module names that
 # numpy 1 and Python 2's numpy (numpy.core) and numpy 2 (numpy._core) write
 _RECONSTRUCT, _SCALAR = np.empty(0).__reduce__()[0], np.int64(0).__reduce__()[0]
-_GROUND_TRUTH_GLOBALS = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype,
-                         ("_codecs", "encode"): _latin1, ("__builtin__", "bytes"): _no_bytes,
-                         ("builtins", "bytes"): _no_bytes,
-                         **{(m, f): fn for m in ("numpy.core.multiarray", "numpy._core.multiarray")
-                            for f, fn in (("_reconstruct", _RECONSTRUCT), ("scalar", _SCALAR))}}
+_GROUND_TRUTH_GLOBALS = {
+    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "dtype"): np.dtype,
+    ("_codecs", "encode"): _latin1,
+    ("__builtin__", "bytes"): _no_bytes,
+    ("builtins", "bytes"): _no_bytes,
+    **{
+        (m, f): fn
+        for m in ("numpy.core.multiarray", "numpy._core.multiarray")
+        for f, fn in (("_reconstruct", _RECONSTRUCT), ("scalar", _SCALAR))
+    },
+}
 
 
 class _GroundTruthUnpickler(pickle.Unpickler):
@@ -157,8 +172,10 @@ def _read_npy(path):
     """The array in a .npy file; an object array through _GroundTruthUnpickler."""
     fmt = np.lib.format
     with open(path, "rb") as f:
-        header = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}.get(fmt.read_magic(f))
-        if header is None or not header(f)[2].hasobject:    # version 3: only for unicode field names
+        header = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}.get(
+            fmt.read_magic(f)
+        )
+        if header is None or not header(f)[2].hasobject:  # version 3: only for unicode field names
             f.seek(0)
             return np.load(f, allow_pickle=False)
         # latin1: how a Python 2 pickle's array data must decode (no effect on Python 3 pickles)
@@ -171,9 +188,12 @@ def _ground_truth(path, n_query, n_ref):
     try:
         gt = _read_npy(path)
     except _Refused as e:
-        raise DataError(path, f"holds a pickled {e}, which no ground truth needs (rows of ints and lists "
-                              f"or arrays of ints): refused, as reading it could run code") from None
-    except Exception as e:      # numpy and pickle raise several kinds for a damaged file
+        raise DataError(
+            path,
+            f"holds a pickled {e}, which no ground truth needs (rows of ints and lists "
+            f"or arrays of ints): refused, as reading it could run code",
+        ) from None
+    except Exception as e:  # numpy and pickle raise several kinds for a damaged file
         raise DataError(path, f"unreadable ground truth: {e}") from None
     positives = np.zeros((n_query, n_ref), bool)
     seen = set()
@@ -183,19 +203,27 @@ def _ground_truth(path, n_query, n_ref):
             q = int(q)
             refs = np.atleast_1d(np.asarray(refs, dtype=np.int64)).ravel()
         except (TypeError, ValueError, IndexError):
-            raise DataError(path, f"row {k} is not [query_index, [reference indices]]: {row!r}") from None
+            raise DataError(
+                path, f"row {k} is not [query_index, [reference indices]]: {row!r}"
+            ) from None
         if not 0 <= q < n_query:
-            raise DataError(path, f"row {k} names query {q}, but query/ has {n_query} images "
-                                  f"(indices 0..{n_query - 1})")
+            raise DataError(
+                path,
+                f"row {k} names query {q}, but query/ has {n_query} images "
+                f"(indices 0..{n_query - 1})",
+            )
         if q in seen:
             raise DataError(path, f"row {k}: query {q} has a second row")
         seen.add(q)
         if refs.size == 1 and refs[0] == -1:
-            continue                              # VPR-Bench's "no true match"
+            continue  # VPR-Bench's "no true match"
         bad = refs[(refs < 0) | (refs >= n_ref)]
         if bad.size:
-            raise DataError(path, f"row {k} (query {q}) names reference {int(bad[0])}, but ref/ has "
-                                  f"{n_ref} images (indices 0..{n_ref - 1})")
+            raise DataError(
+                path,
+                f"row {k} (query {q}) names reference {int(bad[0])}, but ref/ has "
+                f"{n_ref} images (indices 0..{n_ref - 1})",
+            )
         positives[q, refs] = True
     return positives, len(gt)
 
@@ -208,10 +236,16 @@ def read_sequence_file(path):
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DataError(path, f"unreadable: {e}") from None
-    if not (isinstance(data, dict) and set(data) == {"query", "ref"}
-            and all(isinstance(v, bool) for v in data.values())):
-        raise DataError(path, 'expected {"query": true|false, "ref": true|false} (whether each set '
-                              f"is a sequence: images in drive order along one route), got {data!r:.80}")
+    if not (
+        isinstance(data, dict)
+        and set(data) == {"query", "ref"}
+        and all(isinstance(v, bool) for v in data.values())
+    ):
+        raise DataError(
+            path,
+            'expected {"query": true|false, "ref": true|false} (whether each set '
+            f"is a sequence: images in drive order along one route), got {data!r:.80}",
+        )
     return data
 
 

@@ -30,13 +30,22 @@ train | val | test | gap; evaluation should use the "test" frames), <stage>/{las
 Inputs: images are hood-cropped (data.crop_bottom rows) and resized to data.image_size, scaled
 to [-0.5, 0.5]; grids are recon.load_grids(...).dense(...) as they are.
 """
+
 import importlib
 
 # Lazy, so that `structvpr --help` (which imports learning.cli) does not load torch.
-_WHERE = {"build_model": "networks", "train_main": "train", "train_samples": "train",
-          "TrainingDiverged": "train", "describe": "descriptors", "load_model": "descriptors",
-          "read_descriptors": "descriptors", "descriptor_fn": "descriptors",
-          "TrainConfig": "config", "load_config": "config"}
+_WHERE = {
+    "build_model": "networks",
+    "train_main": "train",
+    "train_samples": "train",
+    "TrainingDiverged": "train",
+    "describe": "descriptors",
+    "load_model": "descriptors",
+    "read_descriptors": "descriptors",
+    "descriptor_fn": "descriptors",
+    "TrainConfig": "config",
+    "load_config": "config",
+}
 __all__ = list(_WHERE)
 
 

@@ -9,6 +9,7 @@ objects, are read only on an explicit opt-in (trust=True, `with trusting():`, th
 --trust-run, the functions' trust_run=True), which unpickles them whole and so runs whatever
 code they name: for runs whose source you trust.
 """
+
 import contextlib
 import contextvars
 import io
@@ -40,7 +41,8 @@ def trusted():
 
 
 def save(path, state):
-    import torch            # here, not on top: commands enter trusting() that may never need torch
+    import torch  # here, not on top: commands enter trusting() that may never need torch
+
     # through a buffer: torch.save names the archive inside after the file it writes, and the
     # atomic writer's temporary name is random, so the same state would give other bytes
     buf = io.BytesIO()
@@ -56,16 +58,20 @@ def load(path, map_location="cpu", trust=None, keys=()):
     if not path.is_file():
         raise DataError(path, "checkpoint not found")
     import torch
+
     trust = _trusted.get() if trust is None else trust
     try:
         state = torch.load(path, map_location=map_location, weights_only=not trust)
-    except pickle.UnpicklingError as e:     # what torch's weights-only reader raises
+    except pickle.UnpicklingError as e:  # what torch's weights-only reader raises
         found = re.search(r"GLOBAL (\S+)", str(e))
         if found:
-            raise DataError(path, f"holds pickled Python objects ({found.group(1)}), which reading "
-                                  f"it would run as code (a run written by an older structvpr, or a "
-                                  f"file made elsewhere); --trust-run (trust_run=True) reads it if "
-                                  f"you trust its source") from None
+            raise DataError(
+                path,
+                f"holds pickled Python objects ({found.group(1)}), which reading "
+                f"it would run as code (a run written by an older structvpr, or a "
+                f"file made elsewhere); --trust-run (trust_run=True) reads it if "
+                f"you trust its source",
+            ) from None
         raise DataError(path, f"unreadable checkpoint: {_reason(e)}") from None
     except Exception as e:  # torch raises many kinds for a damaged file
         raise DataError(path, f"unreadable checkpoint: {e}") from None

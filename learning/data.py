@@ -4,6 +4,7 @@ A sample set has `poses` (N, 4, 4), `groups` (N,) (which traversal),
 `load(indices) -> (images (n, 3, H, W) float32 | None, grids (n, X, Y, Z) float32 | None)` and
 `shapes() -> ((3, H, W) | None, (X, Y, Z) | None)` (without loading anything).
 """
+
 import glob
 from pathlib import Path
 
@@ -20,8 +21,10 @@ def prepare_image(rgb, crop_bottom, size):
 
 
 def crop_and_resize(rgb, crop_bottom, size):
-    if crop_bottom >= rgb.shape[0]:     # the config's range cannot know the images' height
-        raise ConfigError(f"data.crop_bottom {crop_bottom} cuts all {rgb.shape[0]} rows of the image")
+    if crop_bottom >= rgb.shape[0]:  # the config's range cannot know the images' height
+        raise ConfigError(
+            f"data.crop_bottom {crop_bottom} cuts all {rgb.shape[0]} rows of the image"
+        )
     if crop_bottom:
         rgb = rgb[:-crop_bottom]
     w, h = size
@@ -46,7 +49,7 @@ def _traversal_image(traversal, i, crop_bottom, size):
     global _resized_bytes
     try:
         key = (traversal.image_version(i), crop_bottom, tuple(size))
-    except OSError:     # a missing file: image() raises the error that names it
+    except OSError:  # a missing file: image() raises the error that names it
         key = None
     rgb = _resized.get(key)
     if rgb is None:
@@ -70,13 +73,17 @@ class MemorySamples:
         return len(self.poses)
 
     def shapes(self):
-        return (None if self.images is None else tuple(self.images.shape[1:]),
-                None if self.grids is None else tuple(self.grids.shape[1:]))
+        return (
+            None if self.images is None else tuple(self.images.shape[1:]),
+            None if self.grids is None else tuple(self.grids.shape[1:]),
+        )
 
     def load(self, indices):
         idx = torch.as_tensor(np.asarray(indices), dtype=torch.long)
-        return (None if self.images is None else self.images[idx],
-                None if self.grids is None else self.grids[idx])
+        return (
+            None if self.images is None else self.images[idx],
+            None if self.grids is None else self.grids[idx],
+        )
 
 
 def find_grid_spec(traversal_dir, grid):
@@ -86,10 +93,12 @@ def find_grid_spec(traversal_dir, grid):
         return grid
     hits = [n for n in names if n.startswith(grid)]
     if len(hits) != 1:
-        raise DataError(Path(traversal_dir) / "grids",
-                        f"grid {grid!r}: {'no' if not hits else 'several'} matching grid file(s) "
-                        f"(have: {', '.join(names) or 'none'}); run `structvpr voxelize` or name "
-                        f"the spec in data.grid")
+        raise DataError(
+            Path(traversal_dir) / "grids",
+            f"grid {grid!r}: {'no' if not hits else 'several'} matching grid file(s) "
+            f"(have: {', '.join(names) or 'none'}); run `structvpr voxelize` or name "
+            f"the spec in data.grid",
+        )
     return hits[0]
 
 
@@ -99,29 +108,42 @@ class TraversalSamples:
 
     def __init__(self, traversals, frames, config, images=True, grids=True, grid_shape=None):
         from recon.grids import load_grids
+
         self.config = config
         self.traversals = list(traversals)
         self.frames = [np.asarray(f, dtype=np.int64) for f in frames]
         self.poses = np.concatenate([t.poses[f] for t, f in zip(self.traversals, self.frames)])
         self.groups = np.concatenate([np.full(len(f), g) for g, f in enumerate(self.frames)])
         # (traversal, position in its frame list) of every sample
-        self._where = np.concatenate([np.stack([np.full(len(f), g), np.arange(len(f))], 1)
-                                      for g, f in enumerate(self.frames)]).astype(np.int64)
+        self._where = np.concatenate(
+            [
+                np.stack([np.full(len(f), g), np.arange(len(f))], 1)
+                for g, f in enumerate(self.frames)
+            ]
+        ).astype(np.int64)
         self.use_images, self.grid_sets, self._grid_rows = images, [], []
         if grids:
             for t, f in zip(self.traversals, self.frames):
                 gs = load_grids(t.path, find_grid_spec(t.path, config.grid))
                 if grid_shape is not None and tuple(gs.spec.shape) != tuple(grid_shape):
-                    raise DataError(gs.path, f"grids are {gs.spec.shape}, the model was trained on "
-                                             f"{tuple(grid_shape)}")
+                    raise DataError(
+                        gs.path,
+                        f"grids are {gs.spec.shape}, the model was trained on {tuple(grid_shape)}",
+                    )
                 if self.grid_sets and gs.spec.shape != self.grid_sets[0].spec.shape:
-                    raise DataError(gs.path, f"grids are {gs.spec.shape}, those of "
-                                             f"{self.grid_sets[0].path} {self.grid_sets[0].spec.shape}")
+                    raise DataError(
+                        gs.path,
+                        f"grids are {gs.spec.shape}, those of "
+                        f"{self.grid_sets[0].path} {self.grid_sets[0].spec.shape}",
+                    )
                 row = {int(ts): r for r, ts in enumerate(gs.timestamps)}
                 missing = [int(ts) for ts in t.timestamps[f] if int(ts) not in row]
                 if missing:
-                    raise DataError(gs.path, f"{len(missing)} frame(s) of {t.name} have no grid, "
-                                             f"e.g. timestamp {missing[0]}; voxelize it again")
+                    raise DataError(
+                        gs.path,
+                        f"{len(missing)} frame(s) of {t.name} have no grid, "
+                        f"e.g. timestamp {missing[0]}; voxelize it again",
+                    )
                 self.grid_sets.append(gs)
                 self._grid_rows.append(np.array([row[int(ts)] for ts in t.timestamps[f]]))
         self.grid_shape = tuple(self.grid_sets[0].spec.shape) if self.grid_sets else None
@@ -146,10 +168,23 @@ class TraversalSamples:
         images = grids = None
         where = self._where[indices]
         if self.use_images:
-            images = torch.from_numpy(np.stack([
-                _traversal_image(self.traversals[g], int(self.frames[g][f]),
-                                 self.config.crop_bottom, self.config.image_size)
-                for g, f in where])) if len(where) else None
+            images = (
+                torch.from_numpy(
+                    np.stack(
+                        [
+                            _traversal_image(
+                                self.traversals[g],
+                                int(self.frames[g][f]),
+                                self.config.crop_bottom,
+                                self.config.image_size,
+                            )
+                            for g, f in where
+                        ]
+                    )
+                )
+                if len(where)
+                else None
+            )
         if self.grid_sets:
             grids = np.zeros((len(where), *self.grid_shape), np.float32)
             for g in np.unique(where[:, 0]):

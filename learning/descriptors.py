@@ -1,4 +1,5 @@
 """Descriptors of every frame of a traversal from a trained run (what evaluation consumes)."""
+
 import contextlib
 from pathlib import Path
 
@@ -9,9 +10,8 @@ from structvpr.config import from_dict
 from structvpr.errors import DataError
 from structvpr.files import read_npz, write_npz
 
-from . import checkpoint
+from . import checkpoint, whitening
 from . import precision as P
-from . import whitening
 from .config import DataConfig
 from .networks import build_model
 from .sparse import SparseStructure
@@ -35,10 +35,12 @@ def load_model(run, stage=None, device="cpu", trust_run=False):
     try:
         model = build_model(**ck["model_kwargs"])
         model.load_state_dict(ck["model"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:    # another file's state, or damaged
-        detail = " ".join(str(e).split())[:200]    # load_state_dict's message runs over many lines
-        raise DataError(checkpoint_path(run, stage), f"not a model this version builds: "
-                                                     f"{type(e).__name__}: {detail}") from None
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:  # another file's state, or damaged
+        detail = " ".join(str(e).split())[:200]  # load_state_dict's message runs over many lines
+        raise DataError(
+            checkpoint_path(run, stage),
+            f"not a model this version builds: {type(e).__name__}: {detail}",
+        ) from None
     return model.to(device).eval(), {**final, **ck}
 
 
@@ -47,9 +49,22 @@ def checkpoint_path(run, stage=None):
     return Path(run) / "model.pt" if stage is None else Path(run) / stage / "best.pt"
 
 
-def describe(run, traversal, stage=None, out=None, batch=16, device=None, precision="auto",
-             sparse=False, compile=False, models=None, frames=None, whiten=True, log=print,
-             trust_run=False):
+def describe(
+    run,
+    traversal,
+    stage=None,
+    out=None,
+    batch=16,
+    device=None,
+    precision="auto",
+    sparse=False,
+    compile=False,
+    models=None,
+    frames=None,
+    whiten=True,
+    log=print,
+    trust_run=False,
+):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
     SDK's models/ folder for a real RobotCar path) with the model
     of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
@@ -68,6 +83,7 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     from simworld.traversal import Traversal
 
     from .data import TraversalSamples
+
     t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal, models)
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck = load_model(run, stage, device, trust_run)
@@ -75,8 +91,14 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     if model.uses_grids and ck.get("grid_spec"):
         data.grid = ck["grid_spec"]
     frames = np.arange(len(t)) if frames is None else np.unique(np.asarray(frames, np.int64))
-    samples = TraversalSamples([t], [frames], data, images=model.uses_images,
-                               grids=model.uses_grids, grid_shape=ck.get("grid_shape"))
+    samples = TraversalSamples(
+        [t],
+        [frames],
+        data,
+        images=model.uses_images,
+        grids=model.uses_grids,
+        grid_shape=ck.get("grid_shape"),
+    )
     n = len(frames)
     choice = inference_precision(model, ck, precision, device, max(1, min(batch, n)), sparse)
     log(f"describe {t.name}: precision {choice.precision} ({precision}: {choice.reason})")
@@ -84,14 +106,20 @@ def describe(run, traversal, stage=None, out=None, batch=16, device=None, precis
     out_list = []
     for s in range(0, n, batch):
         chunk = np.arange(s, min(s + batch, n))
-        out_list.append(fn(*samples.load(padded(chunk, min(batch, n))))[:len(chunk)].numpy())
+        out_list.append(fn(*samples.load(padded(chunk, min(batch, n))))[: len(chunk)].numpy())
     desc = np.concatenate(out_list) if out_list else np.zeros((0, model.dim), np.float32)
     if whiten:
         desc = whitening.apply((ck.get("whitening") or {}).get(stage or "model"), desc)
     if not np.isfinite(desc).all():
-        raise DataError(checkpoint_path(run, stage), f"the model gives non-finite descriptors on {t.path}")
+        raise DataError(
+            checkpoint_path(run, stage), f"the model gives non-finite descriptors on {t.path}"
+        )
     ts = np.asarray(t.timestamps, dtype=np.int64)[frames]
-    out = Path(out) if out else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
+    out = (
+        Path(out)
+        if out
+        else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
+    )
     write_npz(out, compressed=False, timestamps=ts, descriptors=desc.astype(np.float32))
     log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
     return ts, desc.astype(np.float32)
@@ -102,11 +130,16 @@ def inference_precision(model, ck, requested, device="cpu", batch=16, sparse=Fal
     shapes): auto times descriptor_fn in fp32 and bf16 on a batch of those shapes."""
     w, h = ck["data"]["image_size"]
     grid = ck.get("grid_shape")
-    return P.choose(requested, device, key=("describe", repr(ck["model_kwargs"]), (w, h),
-                                             grid and tuple(grid), batch, sparse),
-                    probe=P.inference_probe(lambda m, p: descriptor_fn(m, device, p, sparse), model,
-                                            P.random_inputs(model, (3, h, w), grid and tuple(grid),
-                                                            max(1, batch), device)))
+    return P.choose(
+        requested,
+        device,
+        key=("describe", repr(ck["model_kwargs"]), (w, h), grid and tuple(grid), batch, sparse),
+        probe=P.inference_probe(
+            lambda m, p: descriptor_fn(m, device, p, sparse),
+            model,
+            P.random_inputs(model, (3, h, w), grid and tuple(grid), max(1, batch), device),
+        ),
+    )
 
 
 def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=False):
@@ -122,8 +155,11 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=F
         model.appearance.to(memory_format=torch.channels_last)  # oneDNN's preferred layouts
     if fast and model.structure is not None:
         model.structure.to(memory_format=torch.channels_last_3d)
-    structure = (SparseStructure(model.structure) if sparse and model.structure is not None
-                 else model.structure)
+    structure = (
+        SparseStructure(model.structure)
+        if sparse and model.structure is not None
+        else model.structure
+    )
     appearance = model.appearance
     if compile:
         appearance = appearance and torch.compile(appearance)
@@ -131,19 +167,30 @@ def descriptor_fn(model, device="cpu", precision="fp32", sparse=False, compile=F
     layout = torch.channels_last if fast else torch.preserve_format
 
     def fn(images, grids):
-        amp = torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
+        amp = (
+            torch.autocast(device.type, dtype=torch.bfloat16) if fast else contextlib.nullcontext()
+        )
         with torch.inference_mode(), amp:
-            g_a = appearance(images.to(device, memory_format=layout)) if appearance is not None else None
+            g_a = (
+                appearance(images.to(device, memory_format=layout))
+                if appearance is not None
+                else None
+            )
             if grids is not None and fast and not sparse:
                 grids = grids.unsqueeze(1).contiguous(memory_format=torch.channels_last_3d)
             g_s = structure(grids.to(device)) if structure is not None else None
             return model.fuse(g_a, g_s).float().cpu()
+
     return fn
 
 
 def read_descriptors(path):
     """(timestamps, descriptors) of a file that describe() wrote."""
-    f = read_npz(path, "descriptor file", timestamps=("iu", (None,)), descriptors=("f", (None, None)))
+    f = read_npz(
+        path, "descriptor file", timestamps=("iu", (None,)), descriptors=("f", (None, None))
+    )
     if len(f["timestamps"]) != len(f["descriptors"]):
-        raise DataError(path, f"{len(f['timestamps'])} timestamps but {len(f['descriptors'])} descriptors")
+        raise DataError(
+            path, f"{len(f['timestamps'])} timestamps but {len(f['descriptors'])} descriptors"
+        )
     return f["timestamps"], f["descriptors"]

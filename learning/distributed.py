@@ -10,6 +10,7 @@ chunks shared out among the ranks and gathered, so that every rank mines the sam
 the same validation. Rank 0 writes checkpoints, logs, curves and TensorBoard. Without torchrun's
 environment (WORLD_SIZE unset or 1) it is one process and every collective is a no-op.
 """
+
 import dataclasses
 import os
 
@@ -22,7 +23,7 @@ class Ranks:
     rank: int = 0
     world: int = 1
     local_rank: int = 0
-    owns_group: bool = False       # this object started the process group (and ends it)
+    owns_group: bool = False  # this object started the process group (and ends it)
 
     @property
     def main(self):
@@ -37,7 +38,7 @@ class Ranks:
 
     def share(self, items):
         """This rank's part of the global batch."""
-        return items[self.rank::self.world]
+        return items[self.rank :: self.world]
 
     def average(self, x):
         """The mean over the ranks of a float."""
@@ -75,7 +76,8 @@ class Ranks:
         if self.world == 1:
             return model
         return torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device] if device.type == "cuda" else None)
+            model, device_ids=[device] if device.type == "cuda" else None
+        )
 
     def close(self):
         if self.owns_group:
@@ -97,4 +99,6 @@ def ranks(device):
     owns = not dist.is_initialized()
     if owns:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return Ranks(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), owns)
+    return Ranks(
+        dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), owns
+    )

@@ -5,6 +5,7 @@ Pair losses take distances d and labels y (+1 should match, -1 should not):
   contrastive  y=+1: d^2 / 2,  y=-1: l(m - d)^2 / 2          (Hadsell et al.)
 The triplet loss takes (anchor-positive, anchor-negative) distances: l(d_ap - d_an + m).
 """
+
 import torch
 
 LOSSES = ("margin", "contrastive", "triplet")
@@ -18,7 +19,7 @@ def pair_loss(kind, d, y, alpha, m):
     if kind == "margin":
         return torch.relu(alpha + y * (d - m))
     if kind == "contrastive":
-        return torch.where(y > 0, 0.5 * d ** 2, 0.5 * torch.relu(m - d) ** 2)
+        return torch.where(y > 0, 0.5 * d**2, 0.5 * torch.relu(m - d) ** 2)
     raise ValueError(f"{kind!r} is not a pair loss")
 
 

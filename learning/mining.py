@@ -12,6 +12,7 @@ Items are (i, j, y) sample-index pairs for pair losses and (anchor, positive, ne
 for the triplet loss (then the "random positive" and "random negative" thirds are both random
 triplets).
 """
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,11 +26,11 @@ from .losses import pair_loss, triplet_loss
 @dataclass
 class MiningConfig:
     enabled: bool = True
-    k_start: int = ranged(32, 1, 4096)      # a round's distances are k x k
+    k_start: int = ranged(32, 1, 4096)  # a round's distances are k x k
     k_max: int = ranged(256, 1, 4096)
     k_growth: float = ranged(1.2, 1.0, 100.0)
-    n_start: int = ranged(64, 1, 10 ** 6)
-    n_min: int = ranged(4, 1, 10 ** 6)
+    n_start: int = ranged(64, 1, 10**6)
+    n_min: int = ranged(4, 1, 10**6)
     n_decay: float = ranged(0.5, 0.0, 1.0, open_lo=True)
     zero_fraction_max: float = ranged(0.25, 0.0, 1.0)
 
@@ -52,24 +53,30 @@ class HardMiner:
     def mine(self, rng, pairs, describe, loss, alpha, m):
         """One round: `describe(indices) -> (len, D) tensor` (no gradients needed)."""
         c = self.config
-        anchors = pairs.anchors[rng.choice(len(pairs.anchors), self.k,
-                                           replace=self.k > len(pairs.anchors))]
+        anchors = pairs.anchors[
+            rng.choice(len(pairs.anchors), self.k, replace=self.k > len(pairs.anchors))
+        ]
         others = pairs.positive_partner(rng, anchors)
         unique, inv = np.unique(np.concatenate([anchors, others]), return_inverse=True)
         with torch.no_grad():
             desc = describe(unique).float()
-        da, db = desc[inv[:self.k]], desc[inv[self.k:]]
+        da, db = desc[inv[: self.k]], desc[inv[self.k :]]
         dist = torch.cdist(da, db, p=1)
         labels = pairs.labels(anchors[:, None], others[None, :])
         items, losses = self._candidates(anchors, others, dist, labels, loss, alpha, m)
-        keep = np.argsort(-losses, kind="stable")[:self.n]
+        keep = np.argsort(-losses, kind="stable")[: self.n]
         self.pool = items[keep]
         self._order, self._next = rng.permutation(len(self.pool)), 0
         zero_all = float(np.mean(losses <= 0)) if len(losses) else 1.0
         zero_kept = float(np.mean(losses[keep] <= 0)) if len(keep) else 1.0
-        self.last = {"k": self.k, "n": self.n, "zero_fraction": zero_all,
-                     "zero_fraction_kept": zero_kept, "candidates": len(losses),
-                     "hardest_loss": float(losses[keep[0]]) if len(keep) else 0.0}
+        self.last = {
+            "k": self.k,
+            "n": self.n,
+            "zero_fraction": zero_all,
+            "zero_fraction_kept": zero_kept,
+            "candidates": len(losses),
+            "hardest_loss": float(losses[keep[0]]) if len(keep) else 0.0,
+        }
         if zero_kept > c.zero_fraction_max:
             self.n = max(c.n_min, int(self.n * c.n_decay))
         self.k = min(c.k_max, max(self.k + 1, int(round(self.k * c.k_growth))))
@@ -105,8 +112,15 @@ class HardMiner:
 
     def state_dict(self):
         # arrays as tensors: a checkpoint of plain data and tensors loads with weights_only
-        return {"k": self.k, "n": self.n, "until_next": self.until_next, "pool": torch.from_numpy(self.pool),
-                "order": torch.from_numpy(self._order), "next": self._next, "last": self.last}
+        return {
+            "k": self.k,
+            "n": self.n,
+            "until_next": self.until_next,
+            "pool": torch.from_numpy(self.pool),
+            "order": torch.from_numpy(self._order),
+            "next": self._next,
+            "last": self.last,
+        }
 
     def load_state_dict(self, s):
         """From state_dict(), or an older run's (numpy arrays)."""
@@ -141,7 +155,9 @@ def compose_batch(rng, pairs, miner, batch_size, loss):
     third = batch_size // 3
     hard = miner.take(rng, third) if miner is not None else np.zeros((0, 3), np.int64)
     rest = third - len(hard)
-    parts = [hard,
-             random_items(rng, pairs, third + (rest + 1) // 2, "pos", loss),
-             random_items(rng, pairs, third + rest // 2, "neg", loss)]
+    parts = [
+        hard,
+        random_items(rng, pairs, third + (rest + 1) // 2, "pos", loss),
+        random_items(rng, pairs, third + rest // 2, "neg", loss),
+    ]
     return np.concatenate(parts).astype(np.int64)

@@ -1,5 +1,6 @@
 """The compound network of Oertel et al. (Section III-A): a 2D CNN on the image, a 3D CNN on the
 voxel grid, global average pooling to c_f each, and an optional fusion into one descriptor."""
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -106,15 +107,21 @@ class PlaceNet(nn.Module):
             elif fusion == "linear":
                 self.head = nn.Linear(2 * c_f, dim_f or 2 * c_f, bias=False)  # W_c
             elif fusion == "mlp":
-                self.head = nn.Sequential(nn.Linear(2 * c_f, 256), nn.ReLU(),
-                                          nn.Linear(256, dim_f or 256), nn.ReLU())
+                self.head = nn.Sequential(
+                    nn.Linear(2 * c_f, 256), nn.ReLU(), nn.Linear(256, dim_f or 256), nn.ReLU()
+                )
             elif dim_f not in (None, 2 * c_f):
-                raise ValueError(f"fusion {fusion!r} gives 2*c_f = {2 * c_f} dimensions; "
-                                 f"dim_f = {dim_f} needs fusion 'linear' or 'mlp'")
+                raise ValueError(
+                    f"fusion {fusion!r} gives 2*c_f = {2 * c_f} dimensions; "
+                    f"dim_f = {dim_f} needs fusion 'linear' or 'mlp'"
+                )
         elif dim_f not in (None, c_f):
-            raise ValueError(f"a single-modality descriptor has c_f = {c_f} dimensions, not {dim_f}")
-        self.dim = (c_f if modality != "composite" else
-                    (dim_f or (256 if fusion == "mlp" else 2 * c_f)))
+            raise ValueError(
+                f"a single-modality descriptor has c_f = {c_f} dimensions, not {dim_f}"
+            )
+        self.dim = (
+            c_f if modality != "composite" else (dim_f or (256 if fusion == "mlp" else 2 * c_f))
+        )
 
     @property
     def uses_images(self):
@@ -125,8 +132,10 @@ class PlaceNet(nn.Module):
         return self.structure is not None
 
     def forward(self, images=None, grids=None):
-        return self.fuse(self.appearance(images) if self.appearance is not None else None,
-                         self.structure(grids) if self.structure is not None else None)
+        return self.fuse(
+            self.appearance(images) if self.appearance is not None else None,
+            self.structure(grids) if self.structure is not None else None,
+        )
 
     def fuse(self, g_a, g_s):
         """The descriptor from the branch outputs g_A, g_S (the one a modality lacks is None)."""

@@ -1,6 +1,7 @@
 """Ground-truth place relations between samples (Section IV of the paper, DESIGN.md):
 should match if < 5 m apart and < 30 deg of heading apart, should not match if > 20 m apart;
 pairs in between are ignored. Distances and headings come from simworld.frames."""
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,7 +13,7 @@ from structvpr.config import ranged
 
 @dataclass
 class PairConfig:
-    positive_m: float = ranged(5.0, 0.0, 1000.0, open_lo=True)   # wider: quadratically many pairs
+    positive_m: float = ranged(5.0, 0.0, 1000.0, open_lo=True)  # wider: quadratically many pairs
     positive_deg: float = ranged(30.0, 0.0, 180.0, open_lo=True)
     negative_m: float = ranged(20.0, 0.0, 1e5)
     # Positives only between different traversals: the network has to learn invariance to
@@ -48,7 +49,10 @@ class PairIndex:
         return len(self.positions)
 
     def _heading_ok(self, i, j):
-        return frames.heading_difference_deg(self.headings[i], self.headings[j]) < self.config.positive_deg
+        return (
+            frames.heading_difference_deg(self.headings[i], self.headings[j])
+            < self.config.positive_deg
+        )
 
     def labels(self, i, j):
         """+1 should match, -1 should not, 0 ignored, for index arrays i, j (broadcast)."""
@@ -79,5 +83,7 @@ class PairIndex:
             out = np.concatenate([out, np.stack([i[ok], j[ok]], axis=1)])
             if len(out) >= count:
                 return out[:count]
-        raise ValueError("no pair of samples is farther apart than "
-                         f"{self.config.negative_m} m: the split is too small for negatives")
+        raise ValueError(
+            "no pair of samples is farther apart than "
+            f"{self.config.negative_m} m: the split is too small for negatives"
+        )

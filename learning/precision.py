@@ -13,6 +13,7 @@ and per probe key; an explicit "fp32" / "bf16" is always obeyed.
     choice.precision, choice.reason   # "bf16", "native bf16 (amx_bf16): measured 11 ms bf16 against 29 ms fp32"
     with autocast(choice, device): ...
 """
+
 import copy
 import os
 import time
@@ -25,14 +26,23 @@ import torch
 PRECISIONS = ("auto", "fp32", "bf16")
 _NATIVE_FLAGS = ("amx_bf16", "avx512_bf16")
 # ONEDNN_MAX_CPU_ISA values that still allow oneDNN's native bf16 instructions
-_NATIVE_ISAS = ("AVX512_CORE_BF16", "AVX512_CORE_AMX", "AVX512_CORE_AMX_FP16", "AVX10_1_512_AMX",
-                "AVX10_1_512_AMX_FP16", "AVX10_2_512_AMX_2", "ALL", "DEFAULT")
-FASTER = 0.85          # auto keeps bf16 only when it takes under this share of fp32's time
+_NATIVE_ISAS = (
+    "AVX512_CORE_BF16",
+    "AVX512_CORE_AMX",
+    "AVX512_CORE_AMX_FP16",
+    "AVX10_1_512_AMX",
+    "AVX10_1_512_AMX_FP16",
+    "AVX10_2_512_AMX_2",
+    "ALL",
+    "DEFAULT",
+)
+FASTER = 0.85  # auto keeps bf16 only when it takes under this share of fp32's time
 
 
 @dataclass(frozen=True)
 class Capability:
     """Whether `device` computes bfloat16 natively, and the evidence."""
+
     device: str
     native_bf16: bool
     why: str
@@ -40,7 +50,7 @@ class Capability:
 
 @dataclass(frozen=True)
 class Choice:
-    precision: str     # fp32 | bf16
+    precision: str  # fp32 | bf16
     reason: str
 
     def as_dict(self):
@@ -65,17 +75,24 @@ def detect(device="cpu"):
     device = torch.device(device)
     if device.type == "cuda":
         ok = torch.cuda.is_bf16_supported()
-        return Capability("cuda", ok, f"{torch.cuda.get_device_name(device)} "
-                                      f"{'supports' if ok else 'does not support'} bf16")
+        return Capability(
+            "cuda",
+            ok,
+            f"{torch.cuda.get_device_name(device)} {'supports' if ok else 'does not support'} bf16",
+        )
     if device.type != "cpu":
         return Capability(device.type, False, f"no bf16 probe for {device.type}")
     have = sorted(cpu_flags() & set(_NATIVE_FLAGS))
     isa = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
     if have and isa and isa not in _NATIVE_ISAS:
-        return Capability("cpu", False, f"ONEDNN_MAX_CPU_ISA={isa} keeps oneDNN off {', '.join(have)}")
+        return Capability(
+            "cpu", False, f"ONEDNN_MAX_CPU_ISA={isa} keeps oneDNN off {', '.join(have)}"
+        )
     if have:
         return Capability("cpu", True, f"native bf16 ({', '.join(have)})")
-    return Capability("cpu", False, "no AMX-BF16 or AVX512_BF16 on this CPU: bf16 would be emulated")
+    return Capability(
+        "cpu", False, "no AMX-BF16 or AVX512_BF16 on this CPU: bf16 would be emulated"
+    )
 
 
 _decided = {}
@@ -101,8 +118,9 @@ def choose(requested, device="cpu", probe=None, key=None, capability=None):
     if key is None or cache_key not in _decided:
         t32, t16 = probe()
         pick = "bf16" if t16 < FASTER * t32 else "fp32"
-        _decided[cache_key] = Choice(pick, f"{cap.why}: measured {1e3 * t16:.0f} ms bf16 against "
-                                           f"{1e3 * t32:.0f} ms fp32")
+        _decided[cache_key] = Choice(
+            pick, f"{cap.why}: measured {1e3 * t16:.0f} ms bf16 against {1e3 * t32:.0f} ms fp32"
+        )
     return _decided[cache_key]
 
 
@@ -118,7 +136,9 @@ def _capability(device):
 def autocast(choice, device):
     """The autocast context of a Choice (or a precision string)."""
     precision = choice.precision if isinstance(choice, Choice) else choice
-    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=precision == "bf16")
+    return torch.autocast(
+        torch.device(device).type, dtype=torch.bfloat16, enabled=precision == "bf16"
+    )
 
 
 def time_both(fn_of_precision, repeats=2):
@@ -141,6 +161,7 @@ def training_probe(model, image_shape, grid_shape, device, batch=8):
     """probe() for training: forward + backward of a copy of `model` on random inputs of the
     branch's own shapes (image_shape (3, H, W), grid_shape (X, Y, Z); None where unused). Leaves
     the model and torch's global random state untouched."""
+
     def probe():
         net = copy.deepcopy(model).to(device).train()
         images, grids = random_inputs(net, image_shape, grid_shape, batch, device)
@@ -151,19 +172,25 @@ def training_probe(model, image_shape, grid_shape, device, batch=8):
                     out = net(images, grids)
                 out.float().sum().backward()
                 net.zero_grad(set_to_none=True)
+
             return run
+
         return time_both(step)
+
     return probe
 
 
 def inference_probe(make_fn, model, inputs):
     """probe() for inference: make_fn(model copy, precision) -> fn(*inputs) (as
     descriptors.descriptor_fn builds it), timed on `inputs` (see random_inputs)."""
+
     def probe():
         def call(p):
             fn = make_fn(copy.deepcopy(model), p)
             return lambda: fn(*inputs)
+
         return time_both(call)
+
     return probe
 
 
@@ -171,8 +198,14 @@ def random_inputs(model, image_shape, grid_shape, batch, device):
     """(images | None, grids | None) of the given shapes for a descriptor model, drawn from a
     generator of their own (torch's global random state is left alone)."""
     g = torch.Generator().manual_seed(0)
-    images = (torch.rand(batch, *image_shape, generator=g) - 0.5).to(device) \
-        if model.uses_images and image_shape else None
-    grids = (torch.rand(batch, *grid_shape, generator=g) < 0.05).float().to(device) \
-        if model.uses_grids and grid_shape else None
+    images = (
+        (torch.rand(batch, *image_shape, generator=g) - 0.5).to(device)
+        if model.uses_images and image_shape
+        else None
+    )
+    grids = (
+        (torch.rand(batch, *grid_shape, generator=g) < 0.05).float().to(device)
+        if model.uses_grids and grid_shape
+        else None
+    )
     return images, grids

@@ -10,6 +10,7 @@ as usual. The result equals StructureNet.forward up to float rounding.
 The first two layers run at full resolution and hold half the branch's FLOPs (layer 2 is
 32 -> 32 channels on every voxel); they are where sparsity pays.
 """
+
 import itertools
 
 import numpy as np
@@ -39,7 +40,13 @@ class SparseStructure:
                 z = self.net.convs[i](x)
                 a = F.relu(z)
                 x = _pool(a, self.net.pool) if i % 2 == 1 else a
-                out.append((z[0].permute(1, 2, 3, 0).contiguous(), a[0].permute(1, 2, 3, 0).contiguous(), x[0]))
+                out.append(
+                    (
+                        z[0].permute(1, 2, 3, 0).contiguous(),
+                        a[0].permute(1, 2, 3, 0).contiguous(),
+                        x[0],
+                    )
+                )
             self._background[shape] = out
         return self._background[shape]
 
@@ -61,7 +68,7 @@ class SparseStructure:
     def _one(self, grid):
         shape = tuple(grid.shape)
         background = self._empty(shape)
-        coords = torch.nonzero(grid)                       # active voxels and their difference
+        coords = torch.nonzero(grid)  # active voxels and their difference
         delta = grid[tuple(coords.T)].unsqueeze(1)
         for i in range(self.layers):
             conv = self.net.convs[i]
@@ -76,11 +83,11 @@ class SparseStructure:
     def _conv(self, conv, coords, delta, shape, bg_z, bg_a):
         mask = torch.zeros(1, 1, *shape)
         mask[0, 0][tuple(coords.T)] = 1
-        out = torch.nonzero(F.max_pool3d(mask, 3, 1, 1)[0, 0] > 0)   # voxels the change reaches
+        out = torch.nonzero(F.max_pool3d(mask, 3, 1, 1)[0, 0] > 0)  # voxels the change reaches
         index = torch.full(tuple(s + 2 for s in shape), len(coords), dtype=torch.long)
         index[tuple((coords + 1).T)] = torch.arange(len(coords))
         offs = torch.from_numpy(_OFFSETS)
-        nbr = index[tuple((out[:, None, :] + offs[None]).permute(2, 0, 1))]   # (m, 27)
+        nbr = index[tuple((out[:, None, :] + offs[None]).permute(2, 0, 1))]  # (m, 27)
         rows = torch.cat([delta, delta.new_zeros(1, delta.shape[1])])
         w = conv.weight.permute(2, 3, 4, 1, 0).reshape(27 * conv.in_channels, conv.out_channels)
         if self._lowp:
@@ -89,7 +96,7 @@ class SparseStructure:
         at = tuple(out.T)
         a = F.relu(bg_z[at] + z_delta)
         d = a - bg_a[at]
-        keep = d.abs().amax(1) > 0            # equal to the empty grid's again: drop (exact)
+        keep = d.abs().amax(1) > 0  # equal to the empty grid's again: drop (exact)
         return out[keep], d[keep]
 
     @staticmethod
@@ -103,6 +110,12 @@ class SparseStructure:
         lin = (q[:, 0] * new_shape[1] + q[:, 1]) * new_shape[2] + q[:, 2]
         uq, inv = torch.unique(lin, return_inverse=True)
         pooled = delta.new_zeros(len(uq), delta.shape[1]).index_add_(0, inv, delta / div[:, None])
-        qc = torch.stack([uq // (new_shape[1] * new_shape[2]), uq // new_shape[2] % new_shape[1],
-                          uq % new_shape[2]], 1)
+        qc = torch.stack(
+            [
+                uq // (new_shape[1] * new_shape[2]),
+                uq // new_shape[2] % new_shape[1],
+                uq % new_shape[2],
+            ],
+            1,
+        )
         return qc, pooled, new_shape

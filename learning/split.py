@@ -2,6 +2,7 @@
 traversal into non-overlapping segments). Works when all traversals drive the same route, as the
 synthetic ones do: a sample's place on the route is the arc length of the nearest point of the
 reference (first) traversal."""
+
 import dataclasses
 import tomllib
 from pathlib import Path
@@ -62,8 +63,9 @@ def assign(positions, config: SplitConfig):
     for weak, strong in (("train", ("val", "test")), ("val", ("test",))):
         others = np.isin(label, strong)
         if others.any() and (label == weak).any():
-            near = cKDTree(allpos[others]).query(allpos[label == weak],
-                                                 distance_upper_bound=config.gap_m + 1e-6)[0]
+            near = cKDTree(allpos[others]).query(
+                allpos[label == weak], distance_upper_bound=config.gap_m + 1e-6
+            )[0]
             idx = np.flatnonzero(label == weak)
             label[idx[np.isfinite(near)]] = "gap"
     return np.split(label, np.cumsum([len(p) for p in positions])[:-1])
@@ -71,6 +73,11 @@ def assign(positions, config: SplitConfig):
 
 def split_table(names, timestamps, labels, source, config):
     """What RUN/split.json records, so that evaluation uses the same parts."""
-    return {"source": source, "config": dataclasses.asdict(config),
-            "traversals": {n: {"timestamps": np.asarray(t).tolist(), "part": list(map(str, l))}
-                           for n, t, l in zip(names, timestamps, labels)}}
+    return {
+        "source": source,
+        "config": dataclasses.asdict(config),
+        "traversals": {
+            n: {"timestamps": np.asarray(t).tolist(), "part": list(map(str, l))}
+            for n, t, l in zip(names, timestamps, labels)
+        },
+    }

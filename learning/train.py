@@ -12,6 +12,7 @@ Run folder:
 Stages: appearance, structure, composite for a staged composite model; otherwise the one modality.
 Under torchrun the ranks train one model together (learning.distributed); rank 0 writes the run.
 """
+
 import dataclasses
 import json
 import math
@@ -27,8 +28,8 @@ from structvpr.errors import ConfigError, DataError, StructVPRError
 from structvpr.files import write_json, write_text
 
 from . import checkpoint, curves, precision
-from .distributed import Ranks, is_main_process, ranks
 from .config import TrainConfig, load_config, requested_precision
+from .distributed import Ranks, is_main_process, ranks
 from .losses import item_losses, pair_loss
 from .mining import HardMiner, compose_batch
 from .networks import build_model
@@ -52,21 +53,32 @@ def stages_of(config):
 
 
 def model_kwargs(config, stage):
-    return {"modality": stage, "fusion": config.fusion,
-            "dim_f": (config.dim_f or None) if stage == "composite" else None,
-            "c_f": config.c_f, "depth_s": config.depth_s}
+    return {
+        "modality": stage,
+        "fusion": config.fusion,
+        "dim_f": (config.dim_f or None) if stage == "composite" else None,
+        "c_f": config.c_f,
+        "depth_s": config.depth_s,
+    }
 
 
 def describe_samples(model, samples, indices, device, batch=32, amp=None, ranks=Ranks()):
     """Descriptors (len(indices), D) float32 on the CPU, without gradients; the chunks of
     `batch` shared out among `ranks` and gathered (each chunk the same shape as in one process,
     so the same numbers)."""
+
     def chunk(s):
-        part = indices[s:s + batch]
+        part = indices[s : s + batch]
         images, grids = samples.load(padded(part, batch if len(indices) > batch else len(part)))
-        with torch.no_grad(), (amp or torch.autocast(device.type, enabled=False)):
-            return model(_to(images, device, model.uses_images),
-                         _to(grids, device, model.uses_grids))[:len(part)].float().cpu()
+        with torch.no_grad(), amp or torch.autocast(device.type, enabled=False):
+            return (
+                model(_to(images, device, model.uses_images), _to(grids, device, model.uses_grids))[
+                    : len(part)
+                ]
+                .float()
+                .cpu()
+            )
+
     out = ranks.map_gathered(chunk, list(range(0, len(indices), batch)))
     return torch.cat(out) if out else torch.zeros(0, model.dim)
 
@@ -75,7 +87,11 @@ def padded(indices, size):
     """`indices` repeated at the end up to `size`: every forward pass then has the same shape,
     and oneDNN builds its kernels once instead of for every new batch size (seconds each)."""
     indices = np.asarray(indices)
-    return np.concatenate([indices, np.full(size - len(indices), indices[0])]) if len(indices) < size else indices
+    return (
+        np.concatenate([indices, np.full(size - len(indices), indices[0])])
+        if len(indices) < size
+        else indices
+    )
 
 
 def _to(x, device, used):
@@ -83,7 +99,7 @@ def _to(x, device, used):
 
 
 def _check_config(config):
-    validate(config, "train")       # a config built in code, as loading checks one
+    validate(config, "train")  # a config built in code, as loading checks one
     for stage in stages_of(config):
         b = getattr(config, stage).batch_size
         if b % 3:
@@ -116,8 +132,14 @@ class Validator:
         self.has_match = (self.other & (self.geo < config.pairs.positive_m)).any(1)
 
     def __call__(self, model, device, ranks=Ranks()):
-        desc = describe_samples(model, self.samples, self.idx, device,
-                                amp=precision.autocast(self.choice, device), ranks=ranks)
+        desc = describe_samples(
+            model,
+            self.samples,
+            self.idx,
+            device,
+            amp=precision.autocast(self.choice, device),
+            ranks=ranks,
+        )
         out = {"val_recall1": None, "val_loss": None}
         if self.has_match.any():
             d = torch.cdist(desc, desc, p=1).numpy()
@@ -127,16 +149,24 @@ class Validator:
             out["val_recall1"] = float(hit[self.has_match].mean())
         if self.items is not None and self.config.loss != "triplet":
             dd = (desc[self.items[:, 0]] - desc[self.items[:, 1]]).abs().sum(1)
-            out["val_loss"] = float(pair_loss(self.config.loss, dd,
-                                              torch.from_numpy(self.items[:, 2]).float(),
-                                              self.config.alpha, self.config.m).mean())
+            out["val_loss"] = float(
+                pair_loss(
+                    self.config.loss,
+                    dd,
+                    torch.from_numpy(self.items[:, 2]).float(),
+                    self.config.alpha,
+                    self.config.m,
+                ).mean()
+            )
         return out
 
     @staticmethod
     def score(v):
         """Larger is better: recall first, then low loss."""
-        return (v["val_recall1"] if v["val_recall1"] is not None else -1.0,
-                -v["val_loss"] if v["val_loss"] is not None else 0.0)
+        return (
+            v["val_recall1"] if v["val_recall1"] is not None else -1.0,
+            -v["val_loss"] if v["val_loss"] is not None else 0.0,
+        )
 
 
 def _optimizer(config, stage_cfg, params):
@@ -145,7 +175,9 @@ def _optimizer(config, stage_cfg, params):
     return torch.optim.SGD(params, lr=stage_cfg.lr, momentum=0.9, weight_decay=config.weight_decay)
 
 
-def train_stage(stage, config, train, val, run_dir, device, resume=False, init=None, log=print, ranks=Ranks()):
+def train_stage(
+    stage, config, train, val, run_dir, device, resume=False, init=None, log=print, ranks=Ranks()
+):
     """Trains one stage to its iteration count (resuming from <stage>/last.pt when asked) and
     returns the path of its best checkpoint. `init` (stage -> state dict) seeds the branches.
     The stage runs in config.resolved_precision[stage] (fp32 when not resolved); with several
@@ -156,9 +188,12 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     last_path, best_path = sdir / "last.pt", sdir / "best.pt"
     pairs = PairIndex(train.poses, train.groups, config.pairs)
     if pairs.num_positive_pairs == 0:
-        raise DataError(run_dir, f"the training split has no positive pairs (< {config.pairs.positive_m} m "
-                                 f"and < {config.pairs.positive_deg} deg apart, from different "
-                                 f"traversals): need two or more traversals of the same route")
+        raise DataError(
+            run_dir,
+            f"the training split has no positive pairs (< {config.pairs.positive_m} m "
+            f"and < {config.pairs.positive_deg} deg apart, from different "
+            f"traversals): need two or more traversals of the same route",
+        )
     try:
         pairs.random_negatives(np.random.default_rng(0), 1)
     except ValueError as e:
@@ -171,12 +206,22 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     if config.init_run:
         _load_pretrained(model, stage, config)
     model.to(device)
-    trained = ranks.wrap(model, device)          # averages the gradients over the ranks
+    trained = ranks.wrap(model, device)  # averages the gradients over the ranks
     opt = _optimizer(config, scfg, model.parameters())
-    rng = np.random.default_rng([config.seed, ["appearance", "structure", "composite"].index(stage)])
+    rng = np.random.default_rng(
+        [config.seed, ["appearance", "structure", "composite"].index(stage)]
+    )
     miner = HardMiner(config.mining) if config.mining.enabled else None
-    st = {"it": 0, "best": None, "best_it": None, "history": [], "mining_s": 0.0, "train_s": 0.0,
-          "window": [], "saved_it": None}
+    st = {
+        "it": 0,
+        "best": None,
+        "best_it": None,
+        "history": [],
+        "mining_s": 0.0,
+        "train_s": 0.0,
+        "window": [],
+        "saved_it": None,
+    }
     if resume and last_path.is_file():
         ck = checkpoint.load(last_path, keys=("model", "state"))
         model.load_state_dict(ck["model"])
@@ -191,21 +236,35 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
             ranks.barrier()
             return best_path if best_path.is_file() else last_path
     from torch.utils.tensorboard import SummaryWriter
-    tb = SummaryWriter(str(Path(run_dir) / "tb" / stage), purge_step=st["it"]) if ranks.main else _NoWriter()
+
+    tb = (
+        SummaryWriter(str(Path(run_dir) / "tb" / stage), purge_step=st["it"])
+        if ranks.main
+        else _NoWriter()
+    )
 
     def save_last():
         st["saved_it"] = st["it"]
         if not ranks.main:
             return
-        checkpoint.save(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
-                                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                                    "miner": miner.state_dict() if miner else None, "state": st,
-                                    "model_kwargs": model_kwargs(config, stage)})
+        checkpoint.save(
+            last_path,
+            {
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "miner": miner.state_dict() if miner else None,
+                "state": st,
+                "model_kwargs": model_kwargs(config, stage),
+            },
+        )
         curves.plot(sdir / "curves.png", st["history"], f"{stage} ({run_dir})")
 
     def embed(indices):
-        return describe_samples(model, train, indices, device, amp=precision.autocast(choice, device),
-                                ranks=ranks)
+        return describe_samples(
+            model, train, indices, device, amp=precision.autocast(choice, device), ranks=ranks
+        )
 
     ncols = 3 if config.loss == "triplet" else 2
     window = st["window"]  # losses since the last log line (kept across a resume)
@@ -219,24 +278,37 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
                 st["mining_s"] += time.perf_counter() - t0
             if miner is not None:
                 miner.tick()
-            batch = compose_batch(rng, pairs, miner, scfg.batch_size, config.loss)  # the same on every rank
+            batch = compose_batch(
+                rng, pairs, miner, scfg.batch_size, config.loss
+            )  # the same on every rank
             items = ranks.share(batch)
             unique, inv = np.unique(items[:, :ncols], return_inverse=True)
             local = items.copy()
             local[:, :ncols] = inv.reshape(len(items), ncols)
             images, grids = train.load(padded(unique, ncols * len(items)))
             with precision.autocast(choice, device):
-                desc = trained(_to(images, device, model.uses_images),
-                               _to(grids, device, model.uses_grids))
+                desc = trained(
+                    _to(images, device, model.uses_images), _to(grids, device, model.uses_grids)
+                )
             # this share's mean, weighted so that the ranks' average is the whole batch's mean
-            loss = item_losses(config.loss, desc[:len(unique)].float(), torch.from_numpy(local).to(device),
-                               config.alpha, config.m).mean() * (len(items) * ranks.world / len(batch))
+            loss = item_losses(
+                config.loss,
+                desc[: len(unique)].float(),
+                torch.from_numpy(local).to(device),
+                config.alpha,
+                config.m,
+            ).mean() * (len(items) * ranks.world / len(batch))
             batch_loss = ranks.average(loss.item())
-            if not math.isfinite(batch_loss):      # on every rank alike: they stop together
-                good = (f"{last_path} (iteration {st['saved_it']})" if st["saved_it"] is not None
-                        else "none written yet")
-                raise TrainingDiverged(f"[{stage}] the loss became {batch_loss} at iteration "
-                                       f"{st['it'] + 1}; training stopped, last good checkpoint: {good}")
+            if not math.isfinite(batch_loss):  # on every rank alike: they stop together
+                good = (
+                    f"{last_path} (iteration {st['saved_it']})"
+                    if st["saved_it"] is not None
+                    else "none written yet"
+                )
+                raise TrainingDiverged(
+                    f"[{stage}] the loss became {batch_loss} at iteration "
+                    f"{st['it'] + 1}; training stopped, last good checkpoint: {good}"
+                )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -248,26 +320,42 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
             entry = None
             if it % config.log_every == 0 or it == scfg.iterations:
                 m = miner.last if miner else {}
-                entry = {"it": it, "loss": float(np.mean(window)), "k": m.get("k"), "n": m.get("n"),
-                         "zero_fraction": m.get("zero_fraction"),
-                         "mining_share": st["mining_s"] / max(st["train_s"], 1e-9)}
+                entry = {
+                    "it": it,
+                    "loss": float(np.mean(window)),
+                    "k": m.get("k"),
+                    "n": m.get("n"),
+                    "zero_fraction": m.get("zero_fraction"),
+                    "mining_share": st["mining_s"] / max(st["train_s"], 1e-9),
+                }
                 window.clear()
-                log(f"[{stage}] it {it}/{scfg.iterations} loss {entry['loss']:.4f} k {entry['k']} "
+                log(
+                    f"[{stage}] it {it}/{scfg.iterations} loss {entry['loss']:.4f} k {entry['k']} "
                     f"n {entry['n']} zero-loss {_fmt(entry['zero_fraction'])} "
                     f"mining {100 * entry['mining_share']:.0f}% "
-                    f"{st['train_s'] / it:.2f} s/it")
+                    f"{st['train_s'] / it:.2f} s/it"
+                )
             if validator is not None and (it % config.val_every == 0 or it == scfg.iterations):
                 v = validator(model, device, ranks)
                 entry = {**(entry or {"it": it}), **v}
                 for key, x in v.items():
                     if x is not None:
                         tb.add_scalar(f"val/{key.removeprefix('val_')}", x, it)
-                log(f"[{stage}] it {it} validation recall@1 {v['val_recall1']} loss {v['val_loss']}")
+                log(
+                    f"[{stage}] it {it} validation recall@1 {v['val_recall1']} loss {v['val_loss']}"
+                )
                 if st["best"] is None or Validator.score(v) > tuple(st["best"]):
                     st["best"], st["best_it"] = list(Validator.score(v)), it
                     if ranks.main:
-                        checkpoint.save(best_path, {"model": model.state_dict(), "val": v, "it": it,
-                                                    "model_kwargs": model_kwargs(config, stage)})
+                        checkpoint.save(
+                            best_path,
+                            {
+                                "model": model.state_dict(),
+                                "val": v,
+                                "it": it,
+                                "model_kwargs": model_kwargs(config, stage),
+                            },
+                        )
             if entry is not None:
                 st["history"].append(entry)
             if it % config.checkpoint_every == 0 or it == scfg.iterations:
@@ -275,16 +363,27 @@ def train_stage(stage, config, train, val, run_dir, device, resume=False, init=N
     finally:
         tb.close()
     if ranks.main and not best_path.is_file():  # no validation split: the last model is the one
-        checkpoint.save(best_path, {"model": model.state_dict(), "val": None, "it": st["it"],
-                                    "model_kwargs": model_kwargs(config, stage)})
+        checkpoint.save(
+            best_path,
+            {
+                "model": model.state_dict(),
+                "val": None,
+                "it": st["it"],
+                "model_kwargs": model_kwargs(config, stage),
+            },
+        )
     ranks.barrier()  # the others read best.pt next (the composite stage, model.pt)
-    log(f"[{stage}] done: {st['it']} iterations in {st['train_s']:.0f} s "
+    log(
+        f"[{stage}] done: {st['it']} iterations in {st['train_s']:.0f} s "
         f"(mining {100 * st['mining_s'] / max(st['train_s'], 1e-9):.0f}%), best at iteration "
-        f"{st['best_it']}: {best_path}")
+        f"{st['best_it']}: {best_path}"
+    )
     return best_path
 
 
-def train_samples(config, train, val, run_dir, resume=False, log=print, extra=None, trust_run=False):
+def train_samples(
+    config, train, val, run_dir, resume=False, log=print, extra=None, trust_run=False
+):
     """All stages on sample sets already built (in memory or from disk); writes RUN/model.pt and
     returns its path. `extra` goes into model.pt (how describe prepares inputs). trust_run=True
     also reads checkpoints holding pickled objects (an older structvpr's: resume, init_run,
@@ -304,34 +403,51 @@ def _train_samples(config, train, val, run_dir, resume, log, extra):
         device = rk.device(device_of(config))
         for stage in stages_of(config):
             if getattr(config, stage).batch_size < rk.world:
-                raise ConfigError(f"{stage}.batch_size {getattr(config, stage).batch_size} is smaller than "
-                                  f"the {rk.world} processes it is shared out among")
+                raise ConfigError(
+                    f"{stage}.batch_size {getattr(config, stage).batch_size} is smaller than "
+                    f"the {rk.world} processes it is shared out among"
+                )
         log = log if rk.main else (lambda *a: None)
         if config.threads > 0:
             torch.set_num_threads(config.threads)
         reused = reused_branches(config, run_dir, log)
-        if rk.main:     # timed on one rank: every rank must train in the same precision
+        if rk.main:  # timed on one rank: every rank must train in the same precision
             resolve_precision(config, train, run_dir, device, resume, log, reused)
             write_text(run_dir / "config.toml", dumps_toml(dataclasses.asdict(config)))
         config.resolved_precision = rk.broadcast(config.resolved_precision)
-        log(f"training on {device} ({torch.get_num_threads()} CPU threads"
-            + (f", {rk.world} processes" if rk.world > 1 else "") + f"): {len(train)} train "
-            f"samples, {0 if val is None else len(val)} val")
+        log(
+            f"training on {device} ({torch.get_num_threads()} CPU threads"
+            + (f", {rk.world} processes" if rk.world > 1 else "")
+            + f"): {len(train)} train "
+            f"samples, {0 if val is None else len(val)} val"
+        )
         best = {}
         for stage in stages_of(config):
             init = None
             if stage == "composite" and best:
-                init = {b: _branch_state(checkpoint.load(best[b], keys=("model",))["model"], b) for b in best}
+                init = {
+                    b: _branch_state(checkpoint.load(best[b], keys=("model",))["model"], b)
+                    for b in best
+                }
             if stage in reused:
                 best[stage] = reused[stage]
                 continue
-            best[stage] = train_stage(stage, config, train, val, run_dir, device, resume, init, log, rk)
+            best[stage] = train_stage(
+                stage, config, train, val, run_dir, device, resume, init, log, rk
+            )
         out = run_dir / "model.pt"
         whitening = fit_whitening(config, best, train, device, log, rk, reused)
         if rk.main:
             final = checkpoint.load(best[stages_of(config)[-1]], keys=("model",))
-            checkpoint.save(out, {**final, "data": dataclasses.asdict(config.data), **(extra or {}),
-                                  "whitening": whitening})
+            checkpoint.save(
+                out,
+                {
+                    **final,
+                    "data": dataclasses.asdict(config.data),
+                    **(extra or {}),
+                    "whitening": whitening,
+                },
+            )
             log(f"wrote {out}")
         rk.barrier()
         return out
@@ -343,11 +459,12 @@ def fit_whitening(config, best, train, device, log=print, ranks=Ranks(), reused=
     """stage -> learning.whitening of each trained stage's best model ("model": the final one,
     which describe uses without a stage), or {} when config.whiten is off."""
     from . import whitening
+
     if not config.whiten:
         return {}
     out = {}
     for stage, path in best.items():
-        if stage in reused:             # its descriptors are read from that run
+        if stage in reused:  # its descriptors are read from that run
             continue
         ck = checkpoint.load(path, keys=("model", "model_kwargs"))
         model = build_model(**ck["model_kwargs"])
@@ -356,8 +473,12 @@ def fit_whitening(config, best, train, device, log=print, ranks=Ranks(), reused=
         choice = config.resolved_precision.get(stage, {}).get("precision", "fp32")
         w = whitening.fit(model, train, device, config, choice, log, ranks)
         out["model" if stage == stages_of(config)[-1] else stage] = w
-    log("whitening: fitted on " + ", ".join(f"{k} ({w['samples']} samples)" for k, w in out.items() if w)
-        if any(out.values()) else "whitening: none")
+    log(
+        "whitening: fitted on "
+        + ", ".join(f"{k} ({w['samples']} samples)" for k, w in out.items() if w)
+        if any(out.values())
+        else "whitening: none"
+    )
     return out
 
 
@@ -380,8 +501,12 @@ def resolve_precision(config, train, run_dir, device, resume=False, log=print, r
             continue
         model = build_model(**model_kwargs(config, stage))
         batch = min(8, 3 * getattr(config, stage).batch_size)
-        choice = precision.choose(requested, device, key=("train", stage, shapes, batch),
-                                  probe=precision.training_probe(model, *shapes, device, batch))
+        choice = precision.choose(
+            requested,
+            device,
+            key=("train", stage, shapes, batch),
+            probe=precision.training_probe(model, *shapes, device, batch),
+        )
         config.resolved_precision[stage] = {"requested": requested, **choice.as_dict()}
     for stage, c in config.resolved_precision.items():
         log(f"[{stage}] precision {c['precision']} ({c['requested']}: {c['reason']})")
@@ -390,11 +515,27 @@ def resolve_precision(config, train, run_dir, device, resume=False, log=print, r
 def _branch_signature(config, stage):
     """What training branch `stage` alone depends on (its network, data, split and schedule)."""
     c = dataclasses.asdict(config)
-    keys = ["seed", "c_f", "loss", "alpha", "m", "optimizer", "weight_decay", "val_every",
-            "val_max_samples", "pairs", "mining", "split", stage] + (["depth_s"] if stage == "structure" else [])
+    keys = [
+        "seed",
+        "c_f",
+        "loss",
+        "alpha",
+        "m",
+        "optimizer",
+        "weight_decay",
+        "val_every",
+        "val_max_samples",
+        "pairs",
+        "mining",
+        "split",
+        stage,
+    ] + (["depth_s"] if stage == "structure" else [])
     inputs = ("image_size", "crop_bottom") if stage == "appearance" else ("grid",)
-    return {**{k: c[k] for k in keys}, "precision": requested_precision(config),
-            "data": {k: c["data"][k] for k in inputs + ("traversals", "models")}}
+    return {
+        **{k: c[k] for k in keys},
+        "precision": requested_precision(config),
+        "data": {k: c["data"][k] for k in inputs + ("traversals", "models")},
+    }
 
 
 def _partition(path):
@@ -414,7 +555,9 @@ def reused_branches(config, run_dir, log=print):
         return {}
     src = Path(config.branches_from)
     if not (config.modality == "composite" and config.staged):
-        raise ConfigError("branches_from needs a staged composite run (modality composite, staged true)")
+        raise ConfigError(
+            "branches_from needs a staged composite run (modality composite, staged true)"
+        )
     if Path(src).resolve() == Path(run_dir).resolve():
         raise ConfigError(f"branches_from {src} is this run's own folder")
     if not (src / "config.toml").is_file():
@@ -424,15 +567,22 @@ def reused_branches(config, run_dir, log=print):
     same_split = mine is not None and mine == _partition(src / "split.json")
     out = {}
     for stage in ("appearance", "structure"):
-        if stage not in stages_of(other) or _branch_signature(other, stage) != _branch_signature(config, stage):
+        if stage not in stages_of(other) or _branch_signature(other, stage) != _branch_signature(
+            config, stage
+        ):
             log(f"[{stage}] trained here: {src} trained it otherwise")
             continue
         last, best = src / stage / "last.pt", src / stage / "best.pt"
         if not same_split:
             log(f"[{stage}] trained here: {src} has another split")
-        elif not (last.is_file() and best.is_file()) or \
-                checkpoint.load(last, keys=("state",))["state"]["it"] < getattr(config, stage).iterations:
-            raise DataError(src / stage, f"branches_from: the {stage} stage is not finished; train {src} first")
+        elif (
+            not (last.is_file() and best.is_file())
+            or checkpoint.load(last, keys=("state",))["state"]["it"]
+            < getattr(config, stage).iterations
+        ):
+            raise DataError(
+                src / stage, f"branches_from: the {stage} stage is not finished; train {src} first"
+            )
         else:
             log(f"[{stage}] taken from {best}")
             out[stage] = best
@@ -441,8 +591,10 @@ def reused_branches(config, run_dir, log=print):
 
 def _refuse_existing(config, run_dir, resume):
     if not resume and any((run_dir / s / "last.pt").exists() for s in stages_of(config)):
-        raise StructVPRError(f"{run_dir} already holds a training run; pass --resume (resume=True) "
-                             f"to continue it or choose another --out")
+        raise StructVPRError(
+            f"{run_dir} already holds a training run; pass --resume (resume=True) "
+            f"to continue it or choose another --out"
+        )
 
 
 def _load_pretrained(model, stage, config):
@@ -453,7 +605,9 @@ def _load_pretrained(model, stage, config):
         raise DataError(path, f"no {stage} checkpoint to start from (init_run {config.init_run})")
     ck = checkpoint.load(path, keys=("model", "model_kwargs"))
     if ck["model_kwargs"] != model_kwargs(config, stage):
-        raise DataError(path, f"a {ck['model_kwargs']} network; this run builds {model_kwargs(config, stage)}")
+        raise DataError(
+            path, f"a {ck['model_kwargs']} network; this run builds {model_kwargs(config, stage)}"
+        )
     model.load_state_dict(ck["model"])
 
 
@@ -467,6 +621,7 @@ def train_main(config, data_dir, run_dir, resume=False, log=print, trust_run=Fal
 
     from .data import TraversalSamples
     from .split import assign, dataset_split_config, split_table
+
     config = config if isinstance(config, TrainConfig) else load_config(config)
     _check_config(config)
     log = log if is_main_process() else (lambda *a: None)
@@ -484,13 +639,17 @@ def train_main(config, data_dir, run_dir, resume=False, log=print, trust_run=Fal
     run_dir = Path(run_dir)
     _refuse_existing(config, run_dir, resume)  # before split.json is touched
     run_dir.mkdir(parents=True, exist_ok=True)
-    table = split_table([t.name for t in travs], [t.timestamps for t in travs], labels, source,
-                        split_cfg)
+    table = split_table(
+        [t.name for t in travs], [t.timestamps for t in travs], labels, source, split_cfg
+    )
     old = run_dir / "split.json"
     if resume and old.is_file() and json.loads(old.read_text()) != json.loads(json.dumps(table)):
-        raise DataError(old, "the dataset now splits differently from this run; resuming would mix "
-                             "two splits (train into a new --out)")
-    if is_main_process():      # one writer under torchrun
+        raise DataError(
+            old,
+            "the dataset now splits differently from this run; resuming would mix "
+            "two splits (train into a new --out)",
+        )
+    if is_main_process():  # one writer under torchrun
         write_json(old, table)
     uses = stages_of(config)
     need_images = any(s in ("appearance", "composite") for s in uses)
@@ -499,15 +658,33 @@ def train_main(config, data_dir, run_dir, resume=False, log=print, trust_run=Fal
     for part in ("train", "val"):
         frames_ = [np.flatnonzero(l == part) for l in labels]
         keep = [i for i, f in enumerate(frames_) if len(f)]
-        sets[part] = TraversalSamples([travs[i] for i in keep], [frames_[i] for i in keep],
-                                      config.data, need_images, need_grids) if keep else None
+        sets[part] = (
+            TraversalSamples(
+                [travs[i] for i in keep],
+                [frames_[i] for i in keep],
+                config.data,
+                need_images,
+                need_grids,
+            )
+            if keep
+            else None
+        )
         log(f"{part}: {sum(len(f) for f in frames_)} samples from {len(keep)} traversal(s)")
     if sets["train"] is None:
         raise DataError(data_dir, f"the split ({source}) leaves no training samples")
-    return train_samples(config, sets["train"], sets["val"], run_dir, resume, log,
-                         extra={"grid_shape": sets["train"].grid_shape,
-                                "grid_spec": sets["train"].grid_sets[0].spec.name
-                                if sets["train"].grid_sets else None}, trust_run=trust_run)
+    return train_samples(
+        config,
+        sets["train"],
+        sets["val"],
+        run_dir,
+        resume,
+        log,
+        extra={
+            "grid_shape": sets["train"].grid_shape,
+            "grid_spec": sets["train"].grid_sets[0].spec.name if sets["train"].grid_sets else None,
+        },
+        trust_run=trust_run,
+    )
 
 
 class _NoWriter:

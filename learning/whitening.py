@@ -7,6 +7,7 @@ variance, L2-normalised; eval.pca, the same as NetVLAD's PCA-whitening) the same
 76.4 -> 92.2 % Recall@1 and mAP 0.47 -> 0.68 on the demo's test pairs (BENCHMARKS.md). It keeps
 every dimension; it is stored in model.pt ("whitening", per stage) and applied by describe.
 """
+
 import numpy as np
 import torch
 
@@ -25,6 +26,7 @@ def fit(model, samples, device, config, choice="fp32", log=print, ranks=None):
 
     from .distributed import Ranks
     from .train import describe_samples
+
     n = min(len(samples), config.whiten_samples)
     if n <= model.dim:
         log(f"whitening: skipped ({n} training samples for {model.dim} dimensions)")
@@ -32,12 +34,16 @@ def fit(model, samples, device, config, choice="fp32", log=print, ranks=None):
     idx = np.unique(np.linspace(0, len(samples) - 1, n).astype(np.int64))
     was = model.training
     model.eval()
-    desc = describe_samples(model, samples, idx, device, amp=precision.autocast(choice, device),
-                            ranks=ranks or Ranks()).numpy()
+    desc = describe_samples(
+        model, samples, idx, device, amp=precision.autocast(choice, device), ranks=ranks or Ranks()
+    ).numpy()
     model.train(was)
     pca = PCA(model.dim, whiten=True, shrink=SHRINK).fit(desc)
-    return {"mean": torch.from_numpy(pca.mean.astype(np.float32)), "W": torch.from_numpy(pca.W.astype(np.float32)),
-            "samples": int(len(idx))}
+    return {
+        "mean": torch.from_numpy(pca.mean.astype(np.float32)),
+        "W": torch.from_numpy(pca.W.astype(np.float32)),
+        "samples": int(len(idx)),
+    }
 
 
 def apply(whitening, desc):
@@ -45,6 +51,7 @@ def apply(whitening, desc):
     fit()'s, or an older run's (numpy arrays)."""
     if whitening is None:
         return desc
-    y = (np.asarray(desc, np.float64) - np.asarray(whitening["mean"], np.float64)) @ \
-        np.asarray(whitening["W"], np.float64)
+    y = (np.asarray(desc, np.float64) - np.asarray(whitening["mean"], np.float64)) @ np.asarray(
+        whitening["W"], np.float64
+    )
     return (y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)).astype(np.float32)

@@ -8,6 +8,7 @@ estimated poses per frame, and a quality report.
                  (False where tracking was lost); keyframes (K,) int32 frame indices, ascending
     report.json  quality report (recon.quality)
 """
+
 import dataclasses
 import json
 from pathlib import Path
@@ -50,28 +51,58 @@ class Reconstruction:
         """Writes points, poses and report atomically; report.json last, as the completion mark."""
         folder = Path(folder)
         write_npz(folder / "points.npz", xyz=self.xyz, keyframe=self.keyframe)
-        write_npz(folder / "poses.npz", timestamps=self.timestamps, poses=self.poses, valid=self.valid,
-                  keyframes=self.keyframes)
+        write_npz(
+            folder / "poses.npz",
+            timestamps=self.timestamps,
+            poses=self.poses,
+            valid=self.valid,
+            keyframes=self.keyframes,
+        )
         write_json(folder / "report.json", report)
 
     @classmethod
     def load(cls, folder):
         folder = Path(folder)
         if not (folder / "report.json").exists():
-            raise DataError(folder, "no finished reconstruction here (report.json missing); "
-                                    "run `structvpr reconstruct` first")
+            raise DataError(
+                folder,
+                "no finished reconstruction here (report.json missing); "
+                "run `structvpr reconstruct` first",
+            )
         points, poses = folder / "points.npz", folder / "poses.npz"
         p = read_npz(points, "points file", xyz=("fi", (None, 3)), keyframe=("iu", (None,)))
-        q = read_npz(poses, "poses file", timestamps=("iu", (None,)), poses=("f", (None, 4, 4)),
-                     valid=("b", (None,)), keyframes=("iu", (None,)))
+        q = read_npz(
+            poses,
+            "poses file",
+            timestamps=("iu", (None,)),
+            poses=("f", (None, 4, 4)),
+            valid=("b", (None,)),
+            keyframes=("iu", (None,)),
+        )
         n = len(q["timestamps"])
         _check(points, len(p["keyframe"]) == len(p["xyz"]), "xyz and keyframe differ in length")
         _check(points, np.isfinite(p["xyz"]).all(), "NaN or infinite points")
-        _check(points, ((p["keyframe"] >= 0) & (p["keyframe"] < n)).all(), f"a keyframe outside 0..{n - 1}")
-        _check(poses, len(q["poses"]) == n and len(q["valid"]) == n, "poses, valid and timestamps differ in length")
+        _check(
+            points,
+            ((p["keyframe"] >= 0) & (p["keyframe"] < n)).all(),
+            f"a keyframe outside 0..{n - 1}",
+        )
+        _check(
+            poses,
+            len(q["poses"]) == n and len(q["valid"]) == n,
+            "poses, valid and timestamps differ in length",
+        )
         _check(poses, (np.diff(q["timestamps"]) > 0).all(), "timestamps not increasing")
-        _check(poses, np.isfinite(q["poses"][q["valid"]]).all(), "NaN or infinite poses of tracked frames")
-        _check(poses, ((q["keyframes"] >= 0) & (q["keyframes"] < n)).all(), f"a keyframe outside 0..{n - 1}")
+        _check(
+            poses,
+            np.isfinite(q["poses"][q["valid"]]).all(),
+            "NaN or infinite poses of tracked frames",
+        )
+        _check(
+            poses,
+            ((q["keyframes"] >= 0) & (q["keyframes"] < n)).all(),
+            f"a keyframe outside 0..{n - 1}",
+        )
         return cls(p["xyz"], p["keyframe"], q["timestamps"], q["poses"], q["valid"], q["keyframes"])
 
 
@@ -84,7 +115,7 @@ def load_report(folder):
     path = Path(folder) / "report.json"
     try:
         report = json.loads(path.read_text())
-    except (OSError, ValueError) as e:      # ValueError: bad JSON, or bytes that are not text
+    except (OSError, ValueError) as e:  # ValueError: bad JSON, or bytes that are not text
         raise DataError(path, f"unreadable report: {e}") from None
     if not isinstance(report, dict):
         raise DataError(path, f"not a report: a JSON {type(report).__name__}, not an object")

@@ -9,6 +9,7 @@ Work files live in `recon/<backend>/work/`; each finished step leaves a marker t
 interrupted run resumes at the first unfinished step. A point's keyframe is the first frame
 that observes it; every frame with points is a keyframe.
 """
+
 import dataclasses
 import functools
 import json
@@ -29,15 +30,19 @@ from .cloud import Reconstruction
 
 @dataclasses.dataclass
 class ColmapConfig:
-    max_features: int = ranged(4096, 1, 10 ** 6)
+    max_features: int = ranged(4096, 1, 10**6)
     overlap: int = ranged(5, 1, 1000)  # sequential matching: each image with the next N
-    max_reprojection_error: float = ranged(2.0, 0.0, 100.0, open_lo=True)  # px; looser points are dropped
+    max_reprojection_error: float = ranged(
+        2.0, 0.0, 100.0, open_lo=True
+    )  # px; looser points are dropped
     min_track_length: int = ranged(2, 1, 1000)
     # colmap-sfm: tried in turn (degrees)
     init_tri_angles: tuple[float, ...] = ranged((4.0, 8.0, 2.0), 0.0, 90.0, open_lo=True)
     # colmap-sfm: metres RMS from the traversal's poses
     max_alignment_residual: float = ranged(0.3, 0.0, 1e4, open_lo=True)
-    threads: int = ranged(1, 1, WORKERS_MAX)  # more is faster, but COLMAP then differs from run to run
+    threads: int = ranged(
+        1, 1, WORKERS_MAX
+    )  # more is faster, but COLMAP then differs from run to run
 
 
 def _name(i):
@@ -53,11 +58,14 @@ def _step(work, name, fn):
 
 def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
     import pycolmap  # imported here: the other backends must not need it
+
     pycolmap.logging.minloglevel = 2
     work = Path(folder) / "work"
     images, db = work / "images", work / "database.db"
     # the finished steps of an earlier run are reused only for the same frames and options
-    settings = json.dumps(dict(frames=n, traversal=str(t.path), **dataclasses.asdict(cfg)), sort_keys=True)
+    settings = json.dumps(
+        dict(frames=n, traversal=str(t.path), **dataclasses.asdict(cfg)), sort_keys=True
+    )
     marker = work / "settings.json"
     if fresh or (work.exists() and (not marker.exists() or marker.read_text() != settings)):
         shutil.rmtree(work, ignore_errors=True)
@@ -67,9 +75,13 @@ def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
     def write_images():
         images.mkdir(exist_ok=True)
         for i in range(n):
-            if not cv2.imwrite(str(images / _name(i)), cv2.cvtColor(t.image(i, "left"), cv2.COLOR_RGB2BGR)):
-                raise WriteError(images / _name(i),  # imwrite raises nothing
-                                 "the PNG encoder could not write it (disk full or a file-size limit?)")
+            if not cv2.imwrite(
+                str(images / _name(i)), cv2.cvtColor(t.image(i, "left"), cv2.COLOR_RGB2BGR)
+            ):
+                raise WriteError(
+                    images / _name(i),  # imwrite raises nothing
+                    "the PNG encoder could not write it (disk full or a file-size limit?)",
+                )
 
     def extract():
         db.unlink(missing_ok=True)
@@ -78,17 +90,26 @@ def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
         opts.sift.max_num_features = cfg.max_features
         opts.num_threads = cfg.threads
         pycolmap.extract_features(
-            db, images, image_names=[_name(i) for i in range(n)], camera_mode=pycolmap.CameraMode.SINGLE,
+            db,
+            images,
+            image_names=[_name(i) for i in range(n)],
+            camera_mode=pycolmap.CameraMode.SINGLE,
             reader_options=pycolmap.ImageReaderOptions(
-                camera_model="PINHOLE", camera_params=f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"),
-            extraction_options=opts, device=pycolmap.Device.cpu)
+                camera_model="PINHOLE", camera_params=f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+            ),
+            extraction_options=opts,
+            device=pycolmap.Device.cpu,
+        )
 
     def match():
         m = pycolmap.FeatureMatchingOptions()
         m.num_threads = cfg.threads
-        pycolmap.match_sequential(db, matching_options=m,
-                                  pairing_options=pycolmap.SequentialPairingOptions(overlap=cfg.overlap),
-                                  device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(
+            db,
+            matching_options=m,
+            pairing_options=pycolmap.SequentialPairingOptions(overlap=cfg.overlap),
+            device=pycolmap.Device.cpu,
+        )
 
     log(f"{backend}: {n} images -> {work}")
     _step(work, "images", write_images)
@@ -123,14 +144,25 @@ def _triangulate(pycolmap, t, n, db, images, work, cfg):
     for im in db_images:
         i = _frame_of(im.name, db)
         cam_from_world = pycolmap.Rigid3d(invert_se3(t.poses[i])[:3, :4])
-        rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, camera_id=im.camera_id,
-                                                        image_id=im.image_id), cam_from_world)
+        rec.add_image_with_trivial_frame(
+            pycolmap.Image(name=im.name, camera_id=im.camera_id, image_id=im.image_id),
+            cam_from_world,
+        )
     out = work / "triangulated"
     out.mkdir(exist_ok=True)
     rec = pycolmap.triangulate_points(rec, db, images, out)
     poses = t.poses[:n].copy()
-    return collect(rec, t, n, poses, np.ones(n, bool), functools.partial(_frame_of, path=db), None,
-                   cfg.max_reprojection_error, cfg.min_track_length), []
+    return collect(
+        rec,
+        t,
+        n,
+        poses,
+        np.ones(n, bool),
+        functools.partial(_frame_of, path=db),
+        None,
+        cfg.max_reprojection_error,
+        cfg.min_track_length,
+    ), []
 
 
 def _map(pycolmap, t, n, db, images, work, cfg, log):
@@ -158,30 +190,54 @@ def _map(pycolmap, t, n, db, images, work, cfg, log):
         if attempt is None:
             continue
         residual, valid = attempt[0], attempt[2]
-        log(f"colmap-sfm: init angle {angle:g} deg: {len(models)} model(s), largest {int(valid.sum())}/{n} "
-            f"images, {residual:.3f} m from the traversal's poses after Sim(3)")
-        score = (valid.sum() >= 0.8 * n and residual <= cfg.max_alignment_residual, valid.sum(), -residual)
+        log(
+            f"colmap-sfm: init angle {angle:g} deg: {len(models)} model(s), largest {int(valid.sum())}/{n} "
+            f"images, {residual:.3f} m from the traversal's poses after Sim(3)"
+        )
+        score = (
+            valid.sum() >= 0.8 * n and residual <= cfg.max_alignment_residual,
+            valid.sum(),
+            -residual,
+        )
         if best is None or score > best[0]:
             best = (score, rec, attempt, len(models))
         if score[0]:
             break
     if best is None:
-        raise DataError(t.path, "colmap-sfm: incremental mapping registered no images "
-                                "(no good initial pair: too little texture or motion?)")
+        raise DataError(
+            t.path,
+            "colmap-sfm: incremental mapping registered no images "
+            "(no good initial pair: too little texture or motion?)",
+        )
     (good, _, _), rec, (residual, aligned, valid, S), count = best
     if count > 1:
-        events.append(dict(frame=-1, timestamp=-1, event="split",
-                           detail=f"{count} models; kept the largest ({int(valid.sum())} images)"))
+        events.append(
+            dict(
+                frame=-1,
+                timestamp=-1,
+                event="split",
+                detail=f"{count} models; kept the largest ({int(valid.sum())} images)",
+            )
+        )
     if not good:
-        detail = (f"best model registers {int(valid.sum())}/{n} images and lies {residual:.2f} m "
-                  f"(RMS) from the traversal's poses: unreliable")
+        detail = (
+            f"best model registers {int(valid.sum())}/{n} images and lies {residual:.2f} m "
+            f"(RMS) from the traversal's poses: unreliable"
+        )
         events.append(dict(frame=-1, timestamp=-1, event="poor model", detail=detail))
         warnings.warn(f"{t.path}: colmap-sfm: {detail}", stacklevel=2)
     for i in np.flatnonzero(~valid):
-        events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
-                           detail="COLMAP did not register this image"))
-    return collect(rec, t, n, aligned, valid, frame_of, S, cfg.max_reprojection_error,
-                   cfg.min_track_length), events
+        events.append(
+            dict(
+                frame=int(i),
+                timestamp=int(t.timestamps[i]),
+                event="unregistered",
+                detail="COLMAP did not register this image",
+            )
+        )
+    return collect(
+        rec, t, n, aligned, valid, frame_of, S, cfg.max_reprojection_error, cfg.min_track_length
+    ), events
 
 
 def align(rec, t, n, frame_of):
@@ -201,7 +257,9 @@ def align(rec, t, n, frame_of):
     aligned = est.copy()
     aligned[valid, :3, :3] = R @ est[valid, :3, :3]
     aligned[valid, :3, 3] = est[valid, :3, 3] @ (s * R).T + tr
-    residual = float(np.sqrt(np.mean(np.sum((aligned[valid, :3, 3] - t.poses[:n][valid, :3, 3]) ** 2, 1))))
+    residual = float(
+        np.sqrt(np.mean(np.sum((aligned[valid, :3, 3] - t.poses[:n][valid, :3, 3]) ** 2, 1)))
+    )
     return residual, aligned, valid, S
 
 
@@ -226,8 +284,9 @@ def collect(rec, t, n, poses, valid, frame_of, S=None, max_error=np.inf, min_tra
     for p in rec.points3D.values():
         if p.error > max_error or p.track.length() < min_track_length:
             continue
-        frames = [i for e in p.track.elements
-                  if (i := frame_of(rec.images[e.image_id].name)) is not None]
+        frames = [
+            i for e in p.track.elements if (i := frame_of(rec.images[e.image_id].name)) is not None
+        ]
         if not frames:
             continue
         xyz.append(p.xyz)

@@ -9,6 +9,7 @@ from the camera rotations, scale and translation from the camera centres), repor
 report.json with its residual. Every point that a matched image observes is kept: the model's
 own tool has filtered them already.
 """
+
 import re
 import struct
 import warnings
@@ -20,7 +21,7 @@ from structvpr.errors import DataError
 
 from .colmap import align, collect
 
-MIN_MATCHED = 3                 # registered images matched to frames, for a well-posed Sim(3)
+MIN_MATCHED = 3  # registered images matched to frames, for a well-posed Sim(3)
 _FRAME_NAME = re.compile(r"\d{6}")
 
 
@@ -44,62 +45,99 @@ def import_colmap(t, n, model, max_residual, log):
     """(Reconstruction, events, alignment report) of the COLMAP model at `model` for the first n
     frames of traversal `t`; a model that matches too few frames is a DataError."""
     import pycolmap  # imported here: the other backends must not need it
+
     check_binary_model(model)
     try:
         rec = pycolmap.Reconstruction(str(model))
-    except (ValueError, IndexError, RuntimeError, MemoryError) as e:  # COLMAP's checks, in its words
+    except (
+        ValueError,
+        IndexError,
+        RuntimeError,
+        MemoryError,
+    ) as e:  # COLMAP's checks, in its words
         # which file is at fault COLMAP does not say: they disagree with each other
         files = sorted(p.name for p in Path(model).glob("*") if p.suffix in (".bin", ".txt"))
-        raise DataError(model, f"not a readable COLMAP model (cameras, images, points3D as .bin or "
-                               f".txt; here {', '.join(files) or 'none'}): {e}") from None
+        raise DataError(
+            model,
+            f"not a readable COLMAP model (cameras, images, points3D as .bin or "
+            f".txt; here {', '.join(files) or 'none'}): {e}",
+        ) from None
     names = sorted(im.name for im in rec.images.values())
     frames, unmatched = match_frames(names, t.timestamps)
     seen = {}
     for name, i in frames.items():
         if i in seen:
-            raise DataError(model, f"images {seen[i]!r} and {name!r} both name frame {i} of {t.path}")
+            raise DataError(
+                model, f"images {seen[i]!r} and {name!r} both name frame {i} of {t.path}"
+            )
         seen[i] = name
     used = {name: i for name, i in frames.items() if i < n}
     registered = sum(1 for im in rec.images.values() if im.has_pose and im.name in used)
     if registered < MIN_MATCHED:
-        raise DataError(model, f"{registered} of its {len(names)} images are registered and match one of "
-                               f"the {n} frames of {t.path} (by file name: <timestamp>.png as in "
-                               f"stereo/left, or <frame>.png); {len(unmatched)} match no frame, e.g. "
-                               f"{', '.join(unmatched[:5]) or '-'}; at least {MIN_MATCHED} are needed")
+        raise DataError(
+            model,
+            f"{registered} of its {len(names)} images are registered and match one of "
+            f"the {n} frames of {t.path} (by file name: <timestamp>.png as in "
+            f"stereo/left, or <frame>.png); {len(unmatched)} match no frame, e.g. "
+            f"{', '.join(unmatched[:5]) or '-'}; at least {MIN_MATCHED} are needed",
+        )
     residual, poses, valid, S = align(rec, t, n, used.get)
     scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
-    alignment = dict(model=str(model), images=len(names), matched_images=len(used),
-                     unmatched_images=len(unmatched), unmatched_examples=unmatched[:10],
-                     registered_frames=int(valid.sum()), scale=scale,
-                     rotation=(S[:3, :3] / scale).tolist(), translation=S[:3, 3].tolist(),
-                     residual_rms_m=residual)
-    log(f"colmap-import: {model}: {len(used)} of {len(names)} images matched to frames, "
+    alignment = dict(
+        model=str(model),
+        images=len(names),
+        matched_images=len(used),
+        unmatched_images=len(unmatched),
+        unmatched_examples=unmatched[:10],
+        registered_frames=int(valid.sum()),
+        scale=scale,
+        rotation=(S[:3, :3] / scale).tolist(),
+        translation=S[:3, 3].tolist(),
+        residual_rms_m=residual,
+    )
+    log(
+        f"colmap-import: {model}: {len(used)} of {len(names)} images matched to frames, "
         f"{int(valid.sum())}/{n} frames registered; Sim(3) scale {scale:.4g}, {residual:.3f} m RMS "
-        f"from the traversal's poses")
+        f"from the traversal's poses"
+    )
     events = []
     if unmatched:
         detail = f"{len(unmatched)} image(s) match no frame, left out: {', '.join(unmatched[:5])}"
         events.append(dict(frame=-1, timestamp=-1, event="unmatched images", detail=detail))
         warnings.warn(f"{model}: {detail}", stacklevel=2)
     if residual > max_residual:
-        detail = f"the model lies {residual:.2f} m (RMS) from the traversal's poses after the Sim(3) fit"
+        detail = (
+            f"the model lies {residual:.2f} m (RMS) from the traversal's poses after the Sim(3) fit"
+        )
         events.append(dict(frame=-1, timestamp=-1, event="poor model", detail=detail))
         warnings.warn(f"{model}: {detail}", stacklevel=2)
     for i in np.flatnonzero(~valid):
-        events.append(dict(frame=int(i), timestamp=int(t.timestamps[i]), event="unregistered",
-                           detail="no registered image of this frame in the model"))
+        events.append(
+            dict(
+                frame=int(i),
+                timestamp=int(t.timestamps[i]),
+                event="unregistered",
+                detail="no registered image of this frame in the model",
+            )
+        )
     return collect(rec, t, n, poses, valid, used.get, S), events, alignment
 
 
 # -- the layout of a binary model ------------------------------------------------------------------
+
 
 def check_binary_model(model):
     """Reads the .bin files of a COLMAP model through for their layout: the counts they hold must
     account for every byte. pycolmap's reader trusts them, and a truncated or damaged file sends it
     past its end, where it reads zeros: it then accepts the file, fails anywhere, or allocates
     without bound. A DataError names the file."""
-    for name, walk in (("rigs.bin", _walk_rigs), ("cameras.bin", _walk_cameras), ("frames.bin", _walk_frames),
-                       ("images.bin", _walk_images), ("points3D.bin", _walk_points3d)):
+    for name, walk in (
+        ("rigs.bin", _walk_rigs),
+        ("cameras.bin", _walk_cameras),
+        ("frames.bin", _walk_frames),
+        ("images.bin", _walk_images),
+        ("points3D.bin", _walk_points3d),
+    ):
         path = Path(model) / name
         if not path.is_file():
             continue
@@ -110,7 +148,9 @@ def check_binary_model(model):
         except ValueError as e:
             raise DataError(path, f"not a COLMAP {name}: {e}") from None
         if data.at != len(data.data):
-            raise DataError(path, f"not a COLMAP {name}: {len(data.data) - data.at} bytes after its last record")
+            raise DataError(
+                path, f"not a COLMAP {name}: {len(data.data) - data.at} bytes after its last record"
+            )
 
 
 class _Bytes:
@@ -139,17 +179,22 @@ class _Bytes:
 
 def _walk_rigs(b):
     _, sensors = b.take("II")
-    b.skip(8 * min(sensors, 1))                 # the reference sensor: type, id
+    b.skip(8 * min(sensors, 1))  # the reference sensor: type, id
     for _ in range(max(sensors - 1, 0)):
         has_pose = b.take("iIB")[2]
-        b.skip(56 * bool(has_pose))             # sensor_from_rig: quaternion, translation
+        b.skip(56 * bool(has_pose))  # sensor_from_rig: quaternion, translation
 
 
 def _walk_cameras(b):
     import pycolmap
+
     _, model_id, _, _ = b.take("IiQQ")
     try:
-        params = len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params)
+        params = len(
+            pycolmap.Camera.create_from_model_id(
+                1, pycolmap.CameraModelId(model_id), 1.0, 1, 1
+            ).params
+        )
     except (ValueError, TypeError):
         raise ValueError(f"unknown camera model {model_id} (byte {b.at - 24})") from None
     b.skip(8 * params)
@@ -157,15 +202,15 @@ def _walk_cameras(b):
 
 def _walk_frames(b):
     data_ids = b.take("II7dI")[-1]
-    b.skip(16 * data_ids)                       # sensor type, sensor id, data id
+    b.skip(16 * data_ids)  # sensor type, sensor id, data id
 
 
 def _walk_images(b):
-    b.take("I7dI")                              # id, quaternion, translation, camera
+    b.take("I7dI")  # id, quaternion, translation, camera
     b.name()
-    b.skip(24 * b.take("Q")[0])                 # x, y, point3D id of each keypoint
+    b.skip(24 * b.take("Q")[0])  # x, y, point3D id of each keypoint
 
 
 def _walk_points3d(b):
-    b.skip(8 + 24 + 3 + 8)                      # id, xyz, colour, error
-    b.skip(8 * b.take("Q")[0])                  # image id, keypoint index of each observation
+    b.skip(8 + 24 + 3 + 8)  # id, xyz, colour, error
+    b.skip(8 * b.take("Q")[0])  # image id, keypoint index of each observation

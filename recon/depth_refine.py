@@ -4,6 +4,7 @@ between the keyframe and every frame tracked while it was the newest keyframe, p
 holds it to its static-stereo estimate (within that disparity's accuracy), so that points whose
 gradient runs along the motion keep their stereo depth; afterwards each point's accuracy is the
 posterior's. Points whose error stays large (occlusions, mismatches) are dropped."""
+
 import cv2
 import numpy as np
 
@@ -26,12 +27,18 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     n = len(kf.xy)
     if n == 0 or not views:
         return
-    pix = kf.xy[:, None, :] + PATTERN[None]                          # (N, 9, 2)
+    pix = kf.xy[:, None, :] + PATTERN[None]  # (N, 9, 2)
     ref = sample(kf.image, np.clip(pix.reshape(-1, 2), 0, np.array(kf.image.shape[::-1]) - 2.001))
     ref = ref.reshape(n, -1)
     ref -= ref.mean(1, keepdims=True)
-    rays = np.stack([(pix[..., 0] - K[0, 2]) / K[0, 0], (pix[..., 1] - K[1, 2]) / K[1, 1],
-                     np.ones(pix.shape[:2])], axis=-1)              # (N, 9, 3)
+    rays = np.stack(
+        [
+            (pix[..., 0] - K[0, 2]) / K[0, 0],
+            (pix[..., 1] - K[1, 2]) / K[1, 1],
+            np.ones(pix.shape[:2]),
+        ],
+        axis=-1,
+    )  # (N, 9, 3)
     rho = rho0 = 1.0 / kf.depth
     fb = K[0, 0] * baseline
     prior = inverse_depth_prior(kf.sigma, fb, config.photometric_sigma)
@@ -44,7 +51,9 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
         cost = np.zeros(n)
         count = np.zeros(n)
         for v, (_, T) in enumerate(views):
-            r, J, ok = _residuals(smooth[v] if it < iterations // 2 else sharp[v], T, K, rays, rho, ref)
+            r, J, ok = _residuals(
+                smooth[v] if it < iterations // 2 else sharp[v], T, K, rays, rho, ref
+            )
             H += np.where(ok, (J * J).mean(1), 0)
             g += np.where(ok, (J * r).mean(1), 0)
             cost += np.where(ok, (r * r).mean(1), 0)
@@ -54,13 +63,19 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     rms = np.sqrt(cost / np.maximum(count, 1))
     keep = (count >= 1) & (rms < config.max_point_rmse) & np.isfinite(rho)
     kf.xy, kf.depth = kf.xy[keep], 1.0 / rho[keep]
-    kf.sigma = config.photometric_sigma * fb / np.sqrt(H[keep])  # the posterior's, in disparity pixels
+    kf.sigma = (
+        config.photometric_sigma * fb / np.sqrt(H[keep])
+    )  # the posterior's, in disparity pixels
     kf.refs = [r[keep] for r in kf.refs]
     kf.gain = kf.gain[keep]
 
 
 def _with_gradients(img):
-    return (img, cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5, cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5)
+    return (
+        img,
+        cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5,
+        cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5,
+    )
 
 
 def _residuals(view, T, K, rays, rho, ref):
@@ -68,7 +83,7 @@ def _residuals(view, T, K, rays, rho, ref):
     land inside the image in this view (image, x and y gradient images)."""
     image, grad_x, grad_y = view
     R, t = T[:3, :3], T[:3, 3]
-    X = (rays @ R.T) / rho[:, None, None] + t                       # (N, 9, 3)
+    X = (rays @ R.T) / rho[:, None, None] + t  # (N, 9, 3)
     z = X[..., 2]
     h, w = image.shape
     zs = np.where(z > 0.1, z, 1.0)
@@ -84,8 +99,8 @@ def _residuals(view, T, K, rays, rho, ref):
     r = (I - I.mean(1, keepdims=True)) - ref
     # d X / d rho = -R ray / rho^2; chain through the projection
     dX = -(rays @ R.T) / (rho[:, None, None] ** 2)
-    du = K[0, 0] * (dX[..., 0] * zs - X[..., 0] * dX[..., 2]) / zs ** 2
-    dv = K[1, 1] * (dX[..., 1] * zs - X[..., 1] * dX[..., 2]) / zs ** 2
+    du = K[0, 0] * (dX[..., 0] * zs - X[..., 0] * dX[..., 2]) / zs**2
+    dv = K[1, 1] * (dX[..., 1] * zs - X[..., 1] * dX[..., 2]) / zs**2
     J = gx * du + gy * dv
     J = J - J.mean(1, keepdims=True)
     return r, J, ok

@@ -17,6 +17,7 @@ line in seconds). It must write, in the first camera's frame (metres; OpenCV axe
 Stock DSO prints rather than saves its points; a small output wrapper writing these two files is
 all the patch it needs. The result is placed at the traversal's first pose.
 """
+
 import os
 import shutil
 import subprocess
@@ -49,14 +50,21 @@ def _write_inputs(t, n, work):
         d = work / folder
         d.mkdir(parents=True, exist_ok=True)
         for i in range(n):
-            if not cv2.imwrite(str(d / f"{i:06d}.png"), cv2.cvtColor(t.image(i, cam), cv2.COLOR_RGB2GRAY)):
-                raise WriteError(d / f"{i:06d}.png",  # imwrite raises nothing
-                                 "the PNG encoder could not write it (disk full or a file-size limit?)")
+            if not cv2.imwrite(
+                str(d / f"{i:06d}.png"), cv2.cvtColor(t.image(i, cam), cv2.COLOR_RGB2GRAY)
+            ):
+                raise WriteError(
+                    d / f"{i:06d}.png",  # imwrite raises nothing
+                    "the PNG encoder could not write it (disk full or a file-size limit?)",
+                )
     K = t.intrinsics("left")
     w, h = t.image_size
     (work / "camera.txt").write_text(
-        f"Pinhole {K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]} 0\n{w} {h}\nnone\n{w} {h}\n")
-    (work / "times.txt").write_text("".join(f"{i:06d} {ts / 1e6:.6f}\n" for i, ts in enumerate(t.timestamps[:n])))
+        f"Pinhole {K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]} 0\n{w} {h}\nnone\n{w} {h}\n"
+    )
+    (work / "times.txt").write_text(
+        "".join(f"{i:06d} {ts / 1e6:.6f}\n" for i, ts in enumerate(t.timestamps[:n]))
+    )
 
 
 def _read_rows(path, width):
@@ -85,9 +93,19 @@ def run_dso_external(t, n, binary, folder, log, timeout=None):
     shutil.rmtree(out, ignore_errors=True)  # never read a previous run's files
     out.mkdir(parents=True)
     _write_inputs(t, n, work)
-    cmd = [exe, f"files={work / 'image_0'}", f"files_right={work / 'image_1'}",
-           f"calib={work / 'camera.txt'}", f"baseline={t.baseline}", f"times={work / 'times.txt'}",
-           "preset=0", "mode=1", "nogui=1", "quiet=1", f"output={out}"]
+    cmd = [
+        exe,
+        f"files={work / 'image_0'}",
+        f"files_right={work / 'image_1'}",
+        f"calib={work / 'camera.txt'}",
+        f"baseline={t.baseline}",
+        f"times={work / 'times.txt'}",
+        "preset=0",
+        "mode=1",
+        "nogui=1",
+        "quiet=1",
+        f"output={out}",
+    ]
     log(f"dso-external: {' '.join(cmd)}")
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
@@ -113,8 +131,15 @@ def run_dso_external(t, n, binary, folder, log, timeout=None):
     if len(owner) and (owner.min() < 0 or owner.max() >= n):
         raise DataError(out / "points.txt", f"a keyframe index outside 0..{n - 1}")
     xyz = xyz @ anchor[:3, :3].T + anchor[:3, 3]
-    events = [dict(frame=int(i), timestamp=int(t.timestamps[i]), event="untracked",
-                   detail="DSO gave no pose for this frame") for i in np.flatnonzero(~valid)]
+    events = [
+        dict(
+            frame=int(i),
+            timestamp=int(t.timestamps[i]),
+            event="untracked",
+            detail="DSO gave no pose for this frame",
+        )
+        for i in np.flatnonzero(~valid)
+    ]
     for e in events[:5]:
         log(f"dso-external: frame {e['frame']} ({e['timestamp']}): no pose from DSO")
     shutil.rmtree(work / "image_0", ignore_errors=True)

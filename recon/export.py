@@ -14,6 +14,7 @@ world frame (local north-east-down metres about `Traversal.origin`).
   in stereo/left (<timestamp>.png), each point observed once, by its keyframe.
 - grids: the centres of the non-zero voxels of one frame's grid as PLY (x, y, z, value).
 """
+
 import dataclasses
 import os
 import shutil
@@ -35,7 +36,12 @@ from .reconstruct import output_dir
 from .submaps import load_source
 from .voxelize import BOX_RANGE, DEFAULT_BOX, KEYFRAMES_RANGE, to_box_frame, voxel_centres
 
-FORMATS = {"points": ("ply",), "trajectory": ("tum", "kitti"), "model": ("bin", "txt"), "grids": ("ply",)}
+FORMATS = {
+    "points": ("ply",),
+    "trajectory": ("tum", "kitti"),
+    "model": ("bin", "txt"),
+    "grids": ("ply",),
+}
 GREY = 128
 _PLY_TYPES = {"float64": "double", "float32": "float", "uint8": "uchar", "int32": "int"}
 
@@ -43,24 +49,30 @@ _PLY_TYPES = {"float64": "double", "float32": "float", "uint8": "uchar", "int32"
 @dataclasses.dataclass
 class ExportConfig:
     traversal: str = ""
-    models: str = ""                # real RobotCar: the SDK's models/ folder
+    models: str = ""  # real RobotCar: the SDK's models/ folder
     what: str = choice("points", *FORMATS)
-    format: str = ""                # one of FORMATS[what]; "" the first
-    source: str = "stereo-dso"      # the reconstruction (a backend) to export, or "gt"
-    frame: int = ranged(-1, -1, COUNT_MAX)  # points: only this frame's submap (-1: all); grids: the frame
+    format: str = ""  # one of FORMATS[what]; "" the first
+    source: str = "stereo-dso"  # the reconstruction (a backend) to export, or "gt"
+    frame: int = ranged(
+        -1, -1, COUNT_MAX
+    )  # points: only this frame's submap (-1: all); grids: the frame
     keyframes: int = within(10, KEYFRAMES_RANGE)  # points of a submap: its last N keyframes
-    box: tuple[float, float, float] = within(DEFAULT_BOX, BOX_RANGE)  # points of a submap: the box at the camera
-    grid: str = ""                  # grids: spec name (default: the one grid file of `source`)
-    out: str = ""                   # the file (ply) or folder; default TRAVERSAL/export/...
+    box: tuple[float, float, float] = within(
+        DEFAULT_BOX, BOX_RANGE
+    )  # points of a submap: the box at the camera
+    grid: str = ""  # grids: spec name (default: the one grid file of `source`)
+    out: str = ""  # the file (ply) or folder; default TRAVERSAL/export/...
     quiet: bool = False
 
 
 def main(config):
     """Writes one export of a traversal; returns the paths written."""
-    validate(config, "export")      # a config built in code, as loading checks one
+    validate(config, "export")  # a config built in code, as loading checks one
     fmt = config.format or FORMATS[config.what][0]
     if fmt not in FORMATS[config.what]:
-        raise ConfigError(f"{config.what} are written as {' | '.join(FORMATS[config.what])}, not {fmt!r}")
+        raise ConfigError(
+            f"{config.what} are written as {' | '.join(FORMATS[config.what])}, not {fmt!r}"
+        )
     if not config.traversal:
         raise ConfigError("no traversal given")
     t = Traversal.open(config.traversal, models=config.models or None)
@@ -78,7 +90,9 @@ def main(config):
         else:
             out = Path(config.out or t.path / "export" / f"{config.source}-colmap-{fmt}")
             paths = [write_colmap_model(t, rec, out, binary=fmt == "bin", log=log)]
-    log(f"export {config.what}: wrote {', '.join(map(str, paths))} in {time.perf_counter() - start:.2f} s")
+    log(
+        f"export {config.what}: wrote {', '.join(map(str, paths))} in {time.perf_counter() - start:.2f} s"
+    )
     return paths
 
 
@@ -116,9 +130,14 @@ def write_ply(path, columns, comments=()):
     data = np.empty(n, dtype)
     for name, a in columns.items():
         data[name] = a
-    header = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
-              f"element vertex {n}", *(f"property {_PLY_TYPES[a.dtype.name]} {name}" for name, a in columns.items()),
-              "end_header"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        *(f"comment {c}" for c in comments),
+        f"element vertex {n}",
+        *(f"property {_PLY_TYPES[a.dtype.name]} {name}" for name, a in columns.items()),
+        "end_header",
+    ]
     write_bytes(path, ("\n".join(header) + "\n").encode() + data.tobytes())
     return Path(path)
 
@@ -133,8 +152,10 @@ def export_points(t, rec, config, log):
     name = config.source
     if config.frame >= 0:
         if config.frame >= len(rec.timestamps):
-            raise ConfigError(f"frame {config.frame} out of range: {t.path} has {len(rec.timestamps)} "
-                              f"reconstructed frames")
+            raise ConfigError(
+                f"frame {config.frame} out of range: {t.path} has {len(rec.timestamps)} "
+                f"reconstructed frames"
+            )
         window = submap_windows(rec.keyframes, len(rec.timestamps), config.keyframes)[config.frame]
         keep = np.zeros(len(xyz), bool)
         if window is not None and rec.valid[config.frame]:
@@ -143,14 +164,26 @@ def export_points(t, rec, config, log):
             local = to_box_frame(xyz[keep], rec.poses[config.frame])
             keep[keep] = np.all((local >= -half) & (local < half), axis=1)
         else:
-            log(f"export: frame {config.frame} has no submap (before the first keyframe or not tracked)")
+            log(
+                f"export: frame {config.frame} has no submap (before the first keyframe or not tracked)"
+            )
         xyz, keyframe = xyz[keep], keyframe[keep]
         name += f"_frame{config.frame}"
     out = Path(config.out or t.path / "export" / f"{name}.ply")
     rgb = point_colours(t, rec, xyz, keyframe)
-    return write_ply(out, dict(x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], red=rgb[:, 0], green=rgb[:, 1],
-                               blue=rgb[:, 2], keyframe=keyframe.astype(np.int32)),
-                     [f"structvpr {config.source} points of {t.path.name}", _frame_comment(t)])
+    return write_ply(
+        out,
+        dict(
+            x=xyz[:, 0],
+            y=xyz[:, 1],
+            z=xyz[:, 2],
+            red=rgb[:, 0],
+            green=rgb[:, 1],
+            blue=rgb[:, 2],
+            keyframe=keyframe.astype(np.int32),
+        ),
+        [f"structvpr {config.source} points of {t.path.name}", _frame_comment(t)],
+    )
 
 
 def tum_lines(timestamps, poses):
@@ -188,23 +221,34 @@ def colmap_model(K, size):
     """An empty pycolmap.Reconstruction with one PINHOLE camera (id 1): intrinsics K (pixel centres
     at +0.5, COLMAP's convention) for images of size (w, h)."""
     import pycolmap  # imported here: the other exports must not need it
+
     model = pycolmap.Reconstruction()
-    model.add_camera_with_trivial_rig(pycolmap.Camera(
-        model="PINHOLE", width=size[0], height=size[1], params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+    model.add_camera_with_trivial_rig(
+        pycolmap.Camera(
+            model="PINHOLE",
+            width=size[0],
+            height=size[1],
+            params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
+            camera_id=1,
+        )
+    )
     return model
 
 
 def add_colmap_image(model, image_id, name, pose, keypoints=np.zeros((0, 2))):
     """Image `image_id` of camera 1 at `pose` (camera-to-world, OpenCV axes) with its keypoints."""
     import pycolmap
+
     model.add_image_with_trivial_frame(
         pycolmap.Image(name=name, keypoints=keypoints, camera_id=1, image_id=image_id),
-        pycolmap.Rigid3d(invert_se3(pose)[:3, :4]))
+        pycolmap.Rigid3d(invert_se3(pose)[:3, :4]),
+    )
 
 
 def write_colmap_model(t, rec, out, binary=True, log=print):
     """The tracked keyframes and their points as a COLMAP model in folder `out`."""
     import pycolmap
+
     K = t.intrinsics("left")
     model = colmap_model(K, t.image_size)
     colours = point_colours(t, rec, rec.xyz, rec.keyframe)
@@ -220,7 +264,9 @@ def write_colmap_model(t, rec, out, binary=True, log=print):
             track.add_element(image_id, j)
             model.add_point3D(rec.xyz[lo + p], track, colours[lo + p])
     if dropped:
-        log(f"export model: {dropped} point(s) behind their keyframe's camera or of an untracked one left out")
+        log(
+            f"export model: {dropped} point(s) behind their keyframe's camera or of an untracked one left out"
+        )
     replace_dir(out, model.write_binary if binary else model.write_text)
     return out
 
@@ -255,17 +301,25 @@ def export_grid(t, config, log):
         log(f"export: frame {config.frame} has an empty grid")
     xyz = voxel_centres(index, poses[config.frame], grids.spec.box, grids.spec.shape)
     out = Path(config.out or t.path / "export" / f"{grids.spec.name}_frame{config.frame}.ply")
-    return write_ply(out, dict(x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], value=value.astype(np.float32)),
-                     [f"structvpr grid {grids.spec.name} of {t.path.name}, frame {config.frame}: "
-                      f"non-zero voxel centres", _frame_comment(t)])
+    return write_ply(
+        out,
+        dict(x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], value=value.astype(np.float32)),
+        [
+            f"structvpr grid {grids.spec.name} of {t.path.name}, frame {config.frame}: "
+            f"non-zero voxel centres",
+            _frame_comment(t),
+        ],
+    )
 
 
 def _only_grid(t, source):
     names = sorted(p.stem for p in (t.path / "grids").glob("*.npz"))
     ours = [n for n in names if _spec_source(n) == source]
     if len(ours) != 1:
-        raise ConfigError(f"{t.path / 'grids'}: {len(ours)} grid files of source {source!r}; name one "
-                          f"with --grid ({', '.join(names) or 'none there: run `structvpr voxelize` first'})")
+        raise ConfigError(
+            f"{t.path / 'grids'}: {len(ours)} grid files of source {source!r}; name one "
+            f"with --grid ({', '.join(names) or 'none there: run `structvpr voxelize` first'})"
+        )
     return ours[0]
 
 

@@ -9,6 +9,7 @@ tracking was lost gets an empty grid, flagged in `empty`; that is valid, not an 
 File contents: timestamps (F,) int64, empty (F,) bool, offsets (F+1,) int64 into index/value,
 index (M,) int32 flat C-order voxel indices, value (M,) float32, spec (JSON of the GridSpec).
 """
+
 import dataclasses
 import json
 import re
@@ -27,6 +28,7 @@ _NAME = re.compile(r"^(bo|so|ptc)_b([\d.]+)x([\d.]+)x([\d.]+)_s(\d+)x(\d+)x(\d+)
 @dataclasses.dataclass(frozen=True)
 class GridSpec:
     """What a grid file holds; `name` is its stable file stem, e.g. bo_b40x40x20_s96x96x48_n10_stereo-dso."""
+
     kind: str = "bo"
     box: tuple[float, float, float] = DEFAULT_BOX
     shape: tuple[int, int, int] = DEFAULT_SHAPE
@@ -55,9 +57,13 @@ class GridSpec:
     def from_name(cls, name):
         m = _NAME.match(name)
         if not m:
-            raise ValueError(f"{name!r} is not a grid spec name like bo_b40x40x20_s96x96x48_n10_stereo-dso")
+            raise ValueError(
+                f"{name!r} is not a grid spec name like bo_b40x40x20_s96x96x48_n10_stereo-dso"
+            )
         g = m.groups()
-        return cls(g[0], tuple(float(v) for v in g[1:4]), tuple(int(v) for v in g[4:7]), int(g[7]), g[8])
+        return cls(
+            g[0], tuple(float(v) for v in g[1:4]), tuple(int(v) for v in g[4:7]), int(g[7]), g[8]
+        )
 
     def to_json(self):
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -79,8 +85,9 @@ def build_grids(rec, spec):
     for i, window in enumerate(submap_windows(rec.keyframes, len(rec.timestamps), spec.keyframes)):
         idx, val = np.zeros(0, np.int32), np.zeros(0, np.float32)
         if window is not None and rec.valid[i]:
-            idx, val = voxelize_sparse(rec.points_between(*window), rec.poses[i], spec.kind,
-                                       spec.box, spec.shape)
+            idx, val = voxelize_sparse(
+                rec.points_between(*window), rec.poses[i], spec.kind, spec.box, spec.shape
+            )
         empty[i] = len(idx) == 0
         index.append(idx)
         value.append(val)
@@ -93,8 +100,15 @@ def grid_path(traversal_dir, spec):
 
 
 def save_grids(path, spec, timestamps, offsets, index, value, empty):
-    write_npz(path, timestamps=np.asarray(timestamps, np.int64), empty=empty, offsets=offsets,
-              index=index, value=value, spec=np.array(spec.to_json()))
+    write_npz(
+        path,
+        timestamps=np.asarray(timestamps, np.int64),
+        empty=empty,
+        offsets=offsets,
+        index=index,
+        value=value,
+        spec=np.array(spec.to_json()),
+    )
 
 
 class GridSet:
@@ -105,19 +119,34 @@ class GridSet:
         self.path = Path(path)
         if not self.path.is_file():
             raise DataError(self.path, "no grids of this spec; run `structvpr voxelize` first")
-        f = read_npz(self.path, "grid file", timestamps=("iu", (None,)), empty=("b", (None,)),
-                     offsets=("iu", (None,)), index=("iu", (None,)), value=("f", (None,)), spec=("U", ()))
+        f = read_npz(
+            self.path,
+            "grid file",
+            timestamps=("iu", (None,)),
+            empty=("b", (None,)),
+            offsets=("iu", (None,)),
+            index=("iu", (None,)),
+            value=("f", (None,)),
+            spec=("U", ()),
+        )
         self.timestamps, self.empty = f["timestamps"], f["empty"]
         self._offsets, self._index, self._value = f["offsets"], f["index"], f["value"]
         try:
             spec = json.loads(str(f["spec"]))
-            self.spec = GridSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
-        except (AttributeError, ValueError, TypeError) as e:     # not JSON, not an object, bad keys
+            self.spec = GridSpec(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
+            )
+        except (AttributeError, ValueError, TypeError) as e:  # not JSON, not an object, bad keys
             raise DataError(self.path, f"unreadable grid spec: {e}") from None
         n, voxels = len(self.timestamps), int(np.prod(self.spec.shape))
-        if len(self._offsets) != n + 1 or len(self.empty) != n or self._offsets[0] != 0 or \
-                (np.diff(self._offsets.astype(np.int64)) < 0).any() or self._offsets[-1] != len(self._index) or \
-                len(self._value) != len(self._index):
+        if (
+            len(self._offsets) != n + 1
+            or len(self.empty) != n
+            or self._offsets[0] != 0
+            or (np.diff(self._offsets.astype(np.int64)) < 0).any()
+            or self._offsets[-1] != len(self._index)
+            or len(self._value) != len(self._index)
+        ):
             raise DataError(self.path, "grid file is inconsistent (offsets do not match the data)")
         if len(self._index) and not (0 <= self._index.min() and self._index.max() < voxels):
             raise DataError(self.path, f"a voxel index outside the {self.spec.shape} grid")
@@ -149,5 +178,12 @@ def load_grids(traversal_dir, spec):
     return GridSet(grid_path(traversal_dir, spec))
 
 
-__all__ = ["GridSpec", "GridSet", "load_grids", "build_grids", "save_grids", "grid_path",
-           "submap_windows"]
+__all__ = [
+    "GridSpec",
+    "GridSet",
+    "load_grids",
+    "build_grids",
+    "save_grids",
+    "grid_path",
+    "submap_windows",
+]

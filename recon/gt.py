@@ -2,6 +2,7 @@
 simulator's depth back-projected with the ground-truth poses at keyframes chosen by distance and
 turn, on a regular pixel lattice (so that it does not depend on the light or the weather), with
 transient objects (masks/transient) left out. The upper bound for sim-to-real studies."""
+
 import numpy as np
 
 from simworld.frames import rotation_angle_deg
@@ -25,10 +26,13 @@ def select_keyframes(poses, distance, angle_deg):
     return np.array(keep)
 
 
-def gt_reconstruction(t, frames=None, stride=8, keyframe_distance=1.0, keyframe_angle=5.0,
-                      max_depth=40.0):
+def gt_reconstruction(
+    t, frames=None, stride=8, keyframe_distance=1.0, keyframe_angle=5.0, max_depth=40.0
+):
     if not t.has_sim:
-        raise DataError(t.path, "no sim/ folder: ground-truth structure exists only for simulated traversals")
+        raise DataError(
+            t.path, "no sim/ folder: ground-truth structure exists only for simulated traversals"
+        )
     n = len(t) if frames is None else frames
     K = index_intrinsics(t.intrinsics("left"))
     w, h = t.image_size
@@ -48,5 +52,11 @@ def gt_reconstruction(t, frames=None, stride=8, keyframe_distance=1.0, keyframe_
         pts = backproject(K, xy[ok], z[ok]) @ P[:3, :3].T + P[:3, 3]
         xyz.append(pts)
         owner.append(np.full(len(pts), k))
-    return Reconstruction(np.concatenate(xyz), np.concatenate(owner), t.timestamps[:n], t.poses[:n],
-                          np.ones(n, bool), keyframes)
+    return Reconstruction(
+        np.concatenate(xyz),
+        np.concatenate(owner),
+        t.timestamps[:n],
+        t.poses[:n],
+        np.ones(n, bool),
+        keyframes,
+    )

@@ -1,5 +1,6 @@
 """Image helpers shared by the backends: grey levels, pyramids, gradient-based pixel selection
 (edges included, not only corners, as DSO selects them) and bilinear sampling."""
+
 import cv2
 import numpy as np
 
@@ -19,7 +20,7 @@ def index_intrinsics(K, level=0):
     """Intrinsics for array-index pixel coordinates at a pyramid level. The traversal's K puts
     pixel centres at +0.5 (COLMAP's convention); pyrDown's pixel j sits on pixel 2j of the level
     below (its kernel is centred there), so index coordinates halve."""
-    s = 2.0 ** level
+    s = 2.0**level
     Kl = np.array(K, dtype=np.float64)
     Kl[0, 0] /= s
     Kl[1, 1] /= s
@@ -43,12 +44,22 @@ def select_pixels(image, cell=6, block=32, threshold=7.0, border=8):
     h, w = g.shape
     bh, bw = -(-h // block), -(-w // block)
     pad = np.pad(g, ((0, bh * block - h), (0, bw * block - w)), mode="edge")
-    med = np.median(pad.reshape(bh, block, bw, block).transpose(0, 2, 1, 3).reshape(bh, bw, -1), axis=2)
-    thr = cv2.resize(med, (bw * block, bh * block), interpolation=cv2.INTER_NEAREST)[:h, :w] + threshold
+    med = np.median(
+        pad.reshape(bh, block, bw, block).transpose(0, 2, 1, 3).reshape(bh, bw, -1), axis=2
+    )
+    thr = (
+        cv2.resize(med, (bw * block, bh * block), interpolation=cv2.INTER_NEAREST)[:h, :w]
+        + threshold
+    )
     score = np.where(g > thr, g, 0.0)
     score[:border], score[-border:], score[:, :border], score[:, -border:] = 0, 0, 0, 0
     ch, cw = h // cell, w // cell
-    cells = score[:ch * cell, :cw * cell].reshape(ch, cell, cw, cell).transpose(0, 2, 1, 3).reshape(ch, cw, -1)
+    cells = (
+        score[: ch * cell, : cw * cell]
+        .reshape(ch, cell, cw, cell)
+        .transpose(0, 2, 1, 3)
+        .reshape(ch, cw, -1)
+    )
     best = cells.argmax(axis=2)
     keep = np.take_along_axis(cells, best[..., None], axis=2)[..., 0] > 0
     cy, cx = np.nonzero(keep)

@@ -8,6 +8,7 @@
   as evo's (translation RMSE of relative poses between consecutive frames), and drift: the
   translation error of relative poses over `drift_distance` metres of path, as a fraction of it.
 """
+
 import numpy as np
 
 from simworld.frames import invert_se3
@@ -51,14 +52,22 @@ def point_accuracy(traversal, rec, near=20.0):
     e, d = np.concatenate(errors), np.concatenate(depths)
     rel = e / d
     close = d <= near
-    out = dict(points=int(len(e) + no_gt), points_without_gt=no_gt,
-               median_error_m=float(np.median(e)), p90_error_m=float(np.percentile(e, 90)),
-               median_relative_error=float(np.median(rel)),
-               p90_relative_error=float(np.percentile(rel, 90)))
+    out = dict(
+        points=int(len(e) + no_gt),
+        points_without_gt=no_gt,
+        median_error_m=float(np.median(e)),
+        p90_error_m=float(np.percentile(e, 90)),
+        median_relative_error=float(np.median(rel)),
+        p90_relative_error=float(np.percentile(rel, 90)),
+    )
     if close.any():
-        out.update({f"median_error_m_within_{near:g}m": float(np.median(e[close])),
-                    f"median_relative_error_within_{near:g}m": float(np.median(rel[close])),
-                    f"p90_relative_error_within_{near:g}m": float(np.percentile(rel[close], 90))})
+        out.update(
+            {
+                f"median_error_m_within_{near:g}m": float(np.median(e[close])),
+                f"median_relative_error_within_{near:g}m": float(np.median(rel[close])),
+                f"p90_relative_error_within_{near:g}m": float(np.percentile(rel[close], 90)),
+            }
+        )
     return out
 
 
@@ -96,37 +105,57 @@ def trajectory_errors(est, ref, valid, drift_distance=10.0):
             de = invert_se3(est[i]) @ est[j]
             dr = invert_se3(ref[i]) @ ref[j]
             drifts.append(np.linalg.norm(de[:3, 3] - dr[:3, 3]) / (path[j] - path[i]))
-    return dict(frames=int(len(est)), path_length_m=length, ate_m=ate, ate_aligned_m=ate_aligned,
-                rpe_m=rpe, drift_distance_m=dist,
-                relative_drift=float(np.mean(drifts)) if drifts else None)
+    return dict(
+        frames=int(len(est)),
+        path_length_m=length,
+        ate_m=ate,
+        ate_aligned_m=ate_aligned,
+        rpe_m=rpe,
+        drift_distance_m=dist,
+        relative_drift=float(np.mean(drifts)) if drifts else None,
+    )
 
 
 def summary_lines(report):
     """Human-readable lines of a report.json."""
-    lines = [f"{report['backend']} on {report['traversal']}: {report['frames']} frames, "
-             f"{report['keyframes']} keyframes, {report['points']} points "
-             f"({report['points_per_frame']:.0f} per frame), {report['seconds']:.1f} s "
-             f"({report['frames_per_second']:.2f} frames/s)"]
+    lines = [
+        f"{report['backend']} on {report['traversal']}: {report['frames']} frames, "
+        f"{report['keyframes']} keyframes, {report['points']} points "
+        f"({report['points_per_frame']:.0f} per frame), {report['seconds']:.1f} s "
+        f"({report['frames_per_second']:.2f} frames/s)"
+    ]
     tracked = report.get("tracked_frames")
     if tracked is not None:
         counts = report.get("event_counts") or {}
-        lines.append(f"  tracked {tracked}/{report['frames']} frames; events: "
-                     + (", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none"))
+        lines.append(
+            f"  tracked {tracked}/{report['frames']} frames; events: "
+            + (", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "none")
+        )
         lost = counts.get("tracking lost", 0) + counts.get("unusable", 0)
         if lost > 0.1 * report["frames"]:
-            lines.append(f"  warning: tracking was lost or impossible at {lost} of {report['frames']} frames; "
-                         f"treat these points and poses with care (report.json lists the frames)")
+            lines.append(
+                f"  warning: tracking was lost or impossible at {lost} of {report['frames']} frames; "
+                f"treat these points and poses with care (report.json lists the frames)"
+            )
     acc = report.get("accuracy")
     if acc and acc.get("median_error_m") is not None:
-        line = (f"  points vs GT depth: median {acc['median_error_m']:.3f} m, p90 {acc['p90_error_m']:.3f} m, "
-                f"median {100 * acc['median_relative_error']:.2f} % of depth")
+        line = (
+            f"  points vs GT depth: median {acc['median_error_m']:.3f} m, p90 {acc['p90_error_m']:.3f} m, "
+            f"median {100 * acc['median_relative_error']:.2f} % of depth"
+        )
         if "median_relative_error_within_20m" in acc:
             line += f" ({100 * acc['median_relative_error_within_20m']:.2f} % within 20 m)"
         lines.append(line)
     traj = report.get("trajectory")
     if traj and traj.get("ate_m") is not None:
         drift = traj.get("relative_drift")
-        lines.append(f"  poses: ATE {traj['ate_m']:.3f} m (aligned {traj['ate_aligned_m']:.3f} m), "
-                     f"RPE {traj['rpe_m']:.3f} m/frame, drift "
-                     + (f"{100 * drift:.2f} % over {traj['drift_distance_m']:.1f} m" if drift is not None else "n/a"))
+        lines.append(
+            f"  poses: ATE {traj['ate_m']:.3f} m (aligned {traj['ate_aligned_m']:.3f} m), "
+            f"RPE {traj['rpe_m']:.3f} m/frame, drift "
+            + (
+                f"{100 * drift:.2f} % over {traj['drift_distance_m']:.1f} m"
+                if drift is not None
+                else "n/a"
+            )
+        )
     return lines

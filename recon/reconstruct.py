@@ -2,6 +2,7 @@
 to `<traversal>/recon/<backend>/` (recon.cloud), with a quality report against the simulator's
 ground truth when the traversal has one. A finished run is not repeated (unless `overwrite`);
 stereo-dso checkpoints as it goes and resumes where it stopped."""
+
 import collections
 import dataclasses
 import json
@@ -30,13 +31,13 @@ MIN_FRAMES = 2
 @dataclasses.dataclass
 class ReconstructConfig:
     traversal: str = ""
-    models: str = ""                # real RobotCar: the SDK's models/ folder
+    models: str = ""  # real RobotCar: the SDK's models/ folder
     backend: str = choice("stereo-dso", *BACKENDS)
     frames: int = ranged(0, 0, COUNT_MAX)  # use only the first N frames (0: all)
-    overwrite: bool = False         # redo a finished reconstruction
+    overwrite: bool = False  # redo a finished reconstruction
     checkpoint_every: int = ranged(25, 1, COUNT_MAX)  # stereo-dso: frames between checkpoints
-    dso_binary: str = ""            # dso-external: executable (else $DSO_BINARY)
-    model: str = ""                 # colmap-import: folder of the COLMAP model to import
+    dso_binary: str = ""  # dso-external: executable (else $DSO_BINARY)
+    model: str = ""  # colmap-import: folder of the COLMAP model to import
     quiet: bool = False
     stereo_dso: StereoDSOConfig = dataclasses.field(default_factory=StereoDSOConfig)
     colmap: ColmapConfig = dataclasses.field(default_factory=ColmapConfig)
@@ -65,33 +66,39 @@ def _settings(config):
 
 def main(config):
     """Reconstructs one traversal; returns the report (also in report.json)."""
-    validate(config, "reconstruct")     # a config built in code, as loading checks one
+    validate(config, "reconstruct")  # a config built in code, as loading checks one
     if not config.traversal:
         raise ConfigError("no traversal given")
     if config.backend == "colmap-import" and not config.model:
-        raise ConfigError("backend colmap-import needs a COLMAP model: --model PATH (a folder with "
-                          "cameras, images and points3D as .bin or .txt)")
+        raise ConfigError(
+            "backend colmap-import needs a COLMAP model: --model PATH (a folder with "
+            "cameras, images and points3D as .bin or .txt)"
+        )
     if config.model and config.backend != "colmap-import":
-        raise ConfigError(f"a model (--model) is imported only by backend colmap-import, not {config.backend}")
+        raise ConfigError(
+            f"a model (--model) is imported only by backend colmap-import, not {config.backend}"
+        )
     t = Traversal.open(config.traversal, models=config.models or None)
     n = len(t) if config.frames <= 0 else min(config.frames, len(t))
     if n < MIN_FRAMES:
-        raise DataError(t.path / "stereo.timestamps",
-                        f"{n} frame(s); a reconstruction needs at least {MIN_FRAMES}")
+        raise DataError(
+            t.path / "stereo.timestamps",
+            f"{n} frame(s); a reconstruction needs at least {MIN_FRAMES}",
+        )
     folder = output_dir(t.path, config.backend)
     settings = _settings(config)
     if (folder / "report.json").exists() and not config.overwrite:
         report = load_report(folder)
         if report.get("settings") == json.loads(json.dumps(settings)):
             _log(config, f"{folder}: already reconstructed (overwrite=True to redo)")
-            if not (folder / "trajectory.png").exists():     # finished before the picture existed
+            if not (folder / "trajectory.png").exists():  # finished before the picture existed
                 _trajectory_png(t, Reconstruction.load(folder), report, folder)
             return report
         _log(config, f"{folder}: settings changed; reconstructing again")
     folder.mkdir(parents=True, exist_ok=True)
     # report.json marks a finished run: gone until this one finishes
     (folder / "report.json").unlink(missing_ok=True)
-    remove_temporaries(folder)   # files a killed run had not finished
+    remove_temporaries(folder)  # files a killed run had not finished
     start = time.perf_counter()
     alignment = None
     if config.backend == "stereo-dso":
@@ -100,18 +107,26 @@ def main(config):
         rec, events = run_dso_external(t, n, config.dso_binary, folder, lambda m: _log(config, m))
         seconds = time.perf_counter() - start
     elif config.backend == "colmap-import":
-        rec, events, alignment = import_colmap(t, n, config.model, config.colmap.max_alignment_residual,
-                                               lambda m: _log(config, m))
+        rec, events, alignment = import_colmap(
+            t, n, config.model, config.colmap.max_alignment_residual, lambda m: _log(config, m)
+        )
         seconds = time.perf_counter() - start
     else:
-        rec, events = run_colmap(t, n, config.backend, config.colmap, folder, lambda m: _log(config, m),
-                                 fresh=config.overwrite)
+        rec, events = run_colmap(
+            t,
+            n,
+            config.backend,
+            config.colmap,
+            folder,
+            lambda m: _log(config, m),
+            fresh=config.overwrite,
+        )
         seconds = time.perf_counter() - start
     report = make_report(t, rec, config.backend, events, seconds)
     report["settings"] = settings
     if alignment is not None:
         report["alignment"] = alignment
-    _trajectory_png(t, rec, report, folder)    # before report.json, the completion mark
+    _trajectory_png(t, rec, report, folder)  # before report.json, the completion mark
     rec.save(folder, report)
     (folder / "progress.npz").unlink(missing_ok=True)
     for line in summary_lines(report):
@@ -122,17 +137,27 @@ def main(config):
 
 def _trajectory_png(t, rec, report, folder):
     from .figure import save_trajectory_png  # matplotlib only when a picture is drawn
+
     return save_trajectory_png(t, rec, report, folder / "trajectory.png")
 
 
 def make_report(t, rec, backend, events, seconds):
     n = len(rec.timestamps)
-    report = dict(backend=backend, traversal=str(t.path), frames=n, keyframes=int(len(rec.keyframes)),
-                  points=int(len(rec.xyz)), points_per_frame=len(rec.xyz) / n,
-                  points_per_keyframe=len(rec.xyz) / max(len(rec.keyframes), 1),
-                  tracked_frames=int(rec.valid.sum()), events=events, seconds=seconds,
-                  frames_per_second=n / max(seconds, 1e-9), has_sim=t.has_sim,
-                  reference_poses="traversal poses (ground truth in simulation)")
+    report = dict(
+        backend=backend,
+        traversal=str(t.path),
+        frames=n,
+        keyframes=int(len(rec.keyframes)),
+        points=int(len(rec.xyz)),
+        points_per_frame=len(rec.xyz) / n,
+        points_per_keyframe=len(rec.xyz) / max(len(rec.keyframes), 1),
+        tracked_frames=int(rec.valid.sum()),
+        events=events,
+        seconds=seconds,
+        frames_per_second=n / max(seconds, 1e-9),
+        has_sim=t.has_sim,
+        reference_poses="traversal poses (ground truth in simulation)",
+    )
     report["event_counts"] = dict(collections.Counter(e["event"] for e in events))
     report["trajectory"] = trajectory_errors(rec.poses, t.poses[:n], rec.valid)
     if t.has_sim:
@@ -151,7 +176,13 @@ def _run_stereo_dso(t, n, config, folder, settings):
                 first = vo.restore(st)
                 spent = float(st["seconds"])
                 _log(config, f"{folder}: resuming at frame {first} of {n}")
-        except (DataError, KeyError, IndexError, TypeError, ValueError) as e:     # damaged: not ours to trust
+        except (
+            DataError,
+            KeyError,
+            IndexError,
+            TypeError,
+            ValueError,
+        ) as e:  # damaged: not ours to trust
             _log(config, f"{progress}: unreadable checkpoint ({e}); starting over")
             vo, first, spent = StereoDSO(t, config.stereo_dso), 0, 0.0
     start = time.perf_counter()
@@ -160,9 +191,16 @@ def _run_stereo_dso(t, n, config, folder, settings):
         done = i + 1
         if done % config.checkpoint_every == 0 and done < n:
             with atomic_path(progress) as tmp:
-                np.savez(tmp, settings=np.array(json.dumps(settings, sort_keys=True)),
-                         seconds=spent + time.perf_counter() - start, **vo.state(done))
-            _log(config, f"stereo-dso: frame {done}/{n}, {len(vo.kf_indices)} keyframes, "
-                         f"{done / (spent + time.perf_counter() - start):.1f} frames/s")
+                np.savez(
+                    tmp,
+                    settings=np.array(json.dumps(settings, sort_keys=True)),
+                    seconds=spent + time.perf_counter() - start,
+                    **vo.state(done),
+                )
+            _log(
+                config,
+                f"stereo-dso: frame {done}/{n}, {len(vo.kf_indices)} keyframes, "
+                f"{done / (spent + time.perf_counter() - start):.1f} frames/s",
+            )
     vo.finish()
     return vo.reconstruction(n), vo.events, spent + time.perf_counter() - start

@@ -1,20 +1,33 @@
 """Depth at selected pixels of a rectified stereo pair: semi-global matching for the integer
 disparity, then a sub-pixel Gauss-Newton refinement of each pixel's disparity on a small patch,
 whose curvature gives each disparity's accuracy (image noise over the patch's x gradients)."""
+
 import cv2
 import numpy as np
 
 from .pixels import sample
 
-PATCH = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), axis=-1).reshape(-1, 2).astype(np.float64)
+PATCH = (
+    np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), axis=-1)
+    .reshape(-1, 2)
+    .astype(np.float64)
+)
 
 
 def disparity_map(left, right, max_disparity=128):
     """SGBM disparity (float32 pixels, <= 0 where none) of two grey uint8/float images."""
     num = int(np.ceil(max_disparity / 16) * 16)
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=5, P1=8 * 25,
-                                 P2=32 * 25, disp12MaxDiff=1, uniquenessRatio=10,
-                                 speckleWindowSize=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num,
+        blockSize=5,
+        P1=8 * 25,
+        P2=32 * 25,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=0,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
     # SGBM leaves the `num` leftmost columns without disparity: pad them on, then cut them off
     pad = lambda img: cv2.copyMakeBorder(img.astype(np.uint8), 0, 0, num, 0, cv2.BORDER_REPLICATE)
     d = sgbm.compute(pad(left), pad(right)).astype(np.float32) / 16
@@ -27,7 +40,7 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
     the sum of squared x gradients of the right patch there (the fit's curvature)."""
     w = left.shape[1]
     gx_right = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3) / 8
-    pts = xy[:, None, :] + PATCH[None]                                # (N, 25, 2)
+    pts = xy[:, None, :] + PATCH[None]  # (N, 25, 2)
     ref = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)
     d = disparity.astype(np.float64).copy()
     ok = np.ones(len(xy), bool)
@@ -47,8 +60,18 @@ def refine_disparity(left, right, xy, disparity, iterations=6):
     return d, (g * g).sum(1)
 
 
-def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_jump=1.0, noise=4.0,
-             sigma_floor=0.3):
+def depth_at(
+    left,
+    right,
+    xy,
+    K,
+    baseline,
+    max_depth=40.0,
+    min_depth=1.0,
+    max_jump=1.0,
+    noise=4.0,
+    sigma_floor=0.3,
+):
     """Depth (N,) at integer pixels xy of the left image from a rectified pair, NaN where the
     pair gives none or it falls outside [min_depth, max_depth]; and the accuracy of each
     disparity in pixels: `noise` grey levels over the root of the patch's squared x gradients,
@@ -69,5 +92,5 @@ def depth_at(left, right, xy, K, baseline, max_depth=40.0, min_depth=1.0, max_ju
     with np.errstate(divide="ignore", invalid="ignore"):
         z = K[0, 0] * baseline / d
     z[~((z >= min_depth) & (z <= max_depth))] = np.nan
-    sigma = np.sqrt(sigma_floor ** 2 + noise ** 2 / np.maximum(energy, 1e-6))
+    sigma = np.sqrt(sigma_floor**2 + noise**2 / np.maximum(energy, 1e-6))
     return z, sigma

@@ -31,6 +31,7 @@ et al.), in numpy/OpenCV.
 
 The trajectory starts at the traversal's first pose, so points are in (drifting) world metres.
 """
+
 import dataclasses
 import json
 import warnings
@@ -44,7 +45,15 @@ from structvpr.config import choice, ranged, validate
 
 from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe
-from .pixels import backproject, gradient_magnitude, grey, index_intrinsics, pyramid, sample, select_pixels
+from .pixels import (
+    backproject,
+    gradient_magnitude,
+    grey,
+    index_intrinsics,
+    pyramid,
+    sample,
+    select_pixels,
+)
 from .stereo import PATCH, depth_at
 from .window_ba import adjust_window
 
@@ -61,21 +70,31 @@ class StereoDSOConfig:
     window: int = ranged(5, 1, 100)  # keyframes whose points the tracker aligns against
     keyframe_distance: float = ranged(1.0, 0.0, 1000.0)  # metres moved since the last keyframe
     keyframe_angle: float = ranged(5.0, 0.0, 180.0)  # degrees turned since the last keyframe
-    keyframe_visible: float = ranged(0.5, 0.0, 1.0)  # or fewer than this fraction of window points in view
-    min_points: int = ranged(100, 1, 10 ** 6)  # below this a keyframe cannot be made / tracking is lost
-    max_points: int = ranged(3000, 1, 10 ** 6)  # tracking points drawn from the window
+    keyframe_visible: float = ranged(
+        0.5, 0.0, 1.0
+    )  # or fewer than this fraction of window points in view
+    min_points: int = ranged(
+        100, 1, 10**6
+    )  # below this a keyframe cannot be made / tracking is lost
+    max_points: int = ranged(3000, 1, 10**6)  # tracking points drawn from the window
     # metres; farther stereo points are dropped. Points 40-80 m away fix the heading (the drift
     # over 100 m at night); the grids' box ends nearer than that
     max_depth: float = ranged(80.0, 0.0, 1e4, open_lo=True)
-    min_depth: float = ranged(2.0, 0.5, 1000.0)  # metres; sets the stereo disparity range (and its cost)
+    min_depth: float = ranged(
+        2.0, 0.5, 1000.0
+    )  # metres; sets the stereo disparity range (and its cost)
     # grey levels (of the contrast-normalised images when contrast_sigma > 0)
     huber: float = ranged(8.0, 0.0, 1000.0, open_lo=True)
     # pull of (a, b) to the previous frame's, relative to the data
     affine_prior: float = ranged(100.0, 0.0, 1e6)
     # grey levels of inlier residual at full resolution
     max_rmse: float = ranged(20.0, 0.0, 1000.0, open_lo=True)
-    min_inliers: float = ranged(0.4, 0.0, 1.0)  # fraction of visible points with residual under 2 huber
-    max_jump: float = ranged(3.0, 0.0, 1e4, open_lo=True)  # metres of disagreement with the motion prediction
+    min_inliers: float = ranged(
+        0.4, 0.0, 1.0
+    )  # fraction of visible points with residual under 2 huber
+    max_jump: float = ranged(
+        3.0, 0.0, 1e4, open_lo=True
+    )  # metres of disagreement with the motion prediction
     # a later motion hypothesis wins only below this times the cost of the first
     hypothesis_margin: float = ranged(0.9, 0.0, 10.0, open_lo=True)
     # tracking is also lost when its motion since the last keyframe disagrees with the traversal's
@@ -85,7 +104,9 @@ class StereoDSOConfig:
     check_fraction: float = ranged(0.2, 0.0, 10.0)
     # ... or its rotation by more than this many degrees (a gyro's check)
     check_angle: float = ranged(1.5, 0.0, 180.0)
-    cell: int = ranged(0, 0, 256)  # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
+    cell: int = ranged(
+        0, 0, 256
+    )  # pixel selection: one per cell x cell square (0: 6 px at 640 wide)
     # grey levels above the block median gradient (DSO: 7); 5 takes more points in dark images,
     # where few pass 7, for about a tenth of the frame rate
     gradient_threshold: float = ranged(5.0, 0.0, 255.0)
@@ -93,15 +114,19 @@ class StereoDSOConfig:
     # depths after each new keyframe (recon.window_ba; 0: none): on 400 m drives it cuts the ATE
     # by a third to a half by day and at night, and costs 10-30 % of the frame rate
     window_iterations: int = ranged(4, 0, 1000)
-    window_levels: int = ranged(1, 1, 6)  # ... on this many of the finest pyramid levels, coarse to fine
-    window_points: int = ranged(1500, 1, 10 ** 6)  # ... with at most this many of the window's points
-    refine_depth: bool = True       # temporal-stereo depth refinement of keyframe points
-    refine_frames: int = ranged(8, 1, 1000)  # ... once this many later frames are tracked (or on retiring)
+    window_levels: int = ranged(
+        1, 1, 6
+    )  # ... on this many of the finest pyramid levels, coarse to fine
+    window_points: int = ranged(1500, 1, 10**6)  # ... with at most this many of the window's points
+    refine_depth: bool = True  # temporal-stereo depth refinement of keyframe points
+    refine_frames: int = ranged(
+        8, 1, 1000
+    )  # ... once this many later frames are tracked (or on retiring)
     # each stereo point's disparity accuracy (the depth prior of tracking and refinement):
     # photometric_sigma over the root of its patch's squared x gradients, and this many pixels
     # added in quadrature for what image noise does not explain
     stereo_sigma_px: float = ranged(0.3, 0.0, 100.0)
-    joint_depth: bool = True        # False: tracking holds the depths fixed (as exact)
+    joint_depth: bool = True  # False: tracking holds the depths fixed (as exact)
     # grey levels of photometric noise per pattern pixel
     photometric_sigma: float = ranged(4.0, 0.0, 255.0, open_lo=True)
     # refined points with a larger photometric error are dropped
@@ -136,16 +161,18 @@ class StereoDSOConfig:
 @dataclasses.dataclass
 class Keyframe:
     index: int
-    pose: np.ndarray        # camera-to-world
-    xy: np.ndarray          # (N, 2) pixel index coordinates in the keyframe
-    depth: np.ndarray       # (N,) metres along the optical axis
-    sigma: np.ndarray       # (N,) accuracy of each depth as a stereo disparity, pixels
-    image: np.ndarray       # grey float32, full resolution
-    refs: list              # per pyramid level: reference intensities (N,)
-    K: np.ndarray           # index-coordinate intrinsics (index_intrinsics)
-    followers: list = dataclasses.field(default_factory=list)  # (index, image, T_cw) tracked after it
+    pose: np.ndarray  # camera-to-world
+    xy: np.ndarray  # (N, 2) pixel index coordinates in the keyframe
+    depth: np.ndarray  # (N,) metres along the optical axis
+    sigma: np.ndarray  # (N,) accuracy of each depth as a stereo disparity, pixels
+    image: np.ndarray  # grey float32, full resolution
+    refs: list  # per pyramid level: reference intensities (N,)
+    K: np.ndarray  # index-coordinate intrinsics (index_intrinsics)
+    followers: list = dataclasses.field(
+        default_factory=list
+    )  # (index, image, T_cw) tracked after it
     refined: bool = False
-    levels: list = None     # per finest tracking-pyramid level the window adjustment reads (H, W, 3):
+    levels: list = None  # per finest tracking-pyramid level the window adjustment reads (H, W, 3):
     #                         the level, its x and y gradients
     affine: tuple = (1.0, 0.0)  # its brightness (a, b) as tracking estimated it
     # per point: the contrast normalisation's gain there (tracking_gain), which the depth priors
@@ -155,22 +182,23 @@ class Keyframe:
     def depth_prior(self, fb, photometric_sigma):
         """Each point's inverse-depth prior weight in the tracking images' grey levels (tracking and
         the window adjustment: recon.depth_refine.inverse_depth_prior times the gain squared)."""
-        return inverse_depth_prior(self.sigma, fb, photometric_sigma) * self.gain ** 2
+        return inverse_depth_prior(self.sigma, fb, photometric_sigma) * self.gain**2
 
     @property
     def world(self):
-        return self.pose[:3, :3] @ backproject(self.K, self.xy, self.depth).T \
-            + self.pose[:3, 3:4]
+        return self.pose[:3, :3] @ backproject(self.K, self.xy, self.depth).T + self.pose[:3, 3:4]
 
 
 def _to_level(xy, level):
-    return xy / 2.0 ** level  # index coordinates, as index_intrinsics
+    return xy / 2.0**level  # index coordinates, as index_intrinsics
 
 
 def _references(pyr, xy):
     """Intensities of full-resolution pixels xy at every pyramid level."""
-    return [sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
-            for lv, p in enumerate(pyr)]
+    return [
+        sample(p, np.clip(_to_level(xy, lv), 0, np.array(p.shape[::-1]) - 2.001))
+        for lv, p in enumerate(pyr)
+    ]
 
 
 def horizontal_median(img, width):
@@ -180,7 +208,7 @@ def horizontal_median(img, width):
         return img
     r = width // 2
     pad = np.pad(img, ((0, 0), (r, r)), mode="edge")
-    shifted = [pad[:, k:k + img.shape[1]] for k in range(width)]
+    shifted = [pad[:, k : k + img.shape[1]] for k in range(width)]
     if width == 3:
         a, b, c = shifted
         return np.maximum(np.minimum(a, b), np.minimum(np.maximum(a, b), c))
@@ -232,8 +260,10 @@ def tracking_pyramid(image, config):
     pyr = pyramid(image, config.levels)
     if config.contrast_sigma <= 0:
         return pyr
-    return [normalise_contrast(p, config.contrast_sigma, config.contrast_floor, config.contrast_scale)
-            for p in pyr]
+    return [
+        normalise_contrast(p, config.contrast_sigma, config.contrast_floor, config.contrast_scale)
+        for p in pyr
+    ]
 
 
 def _stereo_dissimilarity(left, right, xy, disparity):
@@ -281,13 +311,16 @@ class Tracker:
         split = max(top - 1, 0)  # levels top..split are coarse
         best = None
         for T0 in guesses:
-            T, a, b, rho, cost = self._levels(pyr, grads, points, refs, T0, affine, range(top, split - 1, -1))
+            T, a, b, rho, cost = self._levels(
+                pyr, grads, points, refs, T0, affine, range(top, split - 1, -1)
+            )
             # a later hypothesis must do clearly better: the no-motion one otherwise wins where
             # light moving with the car (headlights) or rain favours standing still
             if best is None or cost < best[4] * self.cfg.hypothesis_margin:
                 best = (T, a, b, rho, cost)
-        T, a, b, rho, _ = self._levels(pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1),
-                                       start=best[1:4])
+        T, a, b, rho, _ = self._levels(
+            pyr, grads, points, refs, best[0], affine, range(split - 1, -1, -1), start=best[1:4]
+        )
         T = make_rigid(T)  # rounding off SO(3) would otherwise grow ~2.4x a frame
         centres, rays = points[:2]
         return T, (a, b), self._quality(pyr[0], centres + rays / rho[:, None], refs[0], T, a, b)
@@ -345,8 +378,11 @@ class Tracker:
                 T = exp_se3(delta[:6]) @ T
                 a, b = a + delta[6], b + delta[7]
                 rho = rho.copy()
-                rho[seen] = np.clip(rho[seen] - (g_d + H_pd @ delta) / H_dd,
-                                    1.0 / (4 * cfg.max_depth), 1.0 / (0.25 * cfg.min_depth))
+                rho[seen] = np.clip(
+                    rho[seen] - (g_d + H_pd @ delta) / H_dd,
+                    1.0 / (4 * cfg.max_depth),
+                    1.0 / (0.25 * cfg.min_depth),
+                )
                 if np.abs(delta[:6]).max() < 1e-5:
                     break
         return T, a, b, rho, cost
@@ -380,7 +416,7 @@ class Tracker:
         c = -(u * x + v * y) / z
         J = np.empty((len(r), 8))
         J[:, 0], J[:, 1], J[:, 2] = u, v, c
-        J[:, 3] = y * c - z * v        # (X x (u, v, c)) components
+        J[:, 3] = y * c - z * v  # (X x (u, v, c)) components
         J[:, 4] = z * u - x * c
         J[:, 5] = x * v - y * u
         J[:, 6] = -ref
@@ -396,9 +432,12 @@ class Tracker:
             return dict(visible=0, visible_fraction=0.0, inliers=0.0, rmse=float("inf"))
         r = sample(img, uv[inside]) - (a * ref[inside] + b)
         good = np.abs(r) < 2 * self.cfg.huber
-        return dict(visible=n_in, visible_fraction=n_in / len(points),
-                    inliers=float(good.mean()),
-                    rmse=float(np.sqrt(np.mean(r[good] ** 2))) if good.any() else float("inf"))
+        return dict(
+            visible=n_in,
+            visible_fraction=n_in / len(points),
+            inliers=float(good.mean()),
+            rmse=float(np.sqrt(np.mean(r[good] ** 2))) if good.any() else float("inf"),
+        )
 
 
 class StereoDSO:
@@ -408,17 +447,17 @@ class StereoDSO:
     def __init__(self, traversal, config=None):
         self.t = traversal
         self.cfg = config or StereoDSOConfig()
-        validate(self.cfg, "stereo-dso")      # a config built in code, as loading checks one
+        validate(self.cfg, "stereo-dso")  # a config built in code, as loading checks one
         self.K = traversal.intrinsics("left")
         self.baseline = traversal.baseline
         self.tracker = Tracker(self.K, self.cfg)
         n = len(traversal)
         self.poses = np.tile(np.eye(4), (n, 1, 1))
         self.valid = np.zeros(n, bool)
-        self.keyframes = []        # Keyframe objects in the window
-        self.kf_indices = []       # all keyframe frame indices
-        self.points = {}           # keyframe index -> (N, 3) world points, final
-        self.events = []           # tracking losses, re-initialisations, unusable frames
+        self.keyframes = []  # Keyframe objects in the window
+        self.kf_indices = []  # all keyframe frame indices
+        self.points = {}  # keyframe index -> (N, 3) world points, final
+        self.events = []  # tracking losses, re-initialisations, unusable frames
         self.affine = (1.0, 0.0)
         self.last_valid = None
         self._streaks = (None, False)  # (frame, whether its images get the streak opening)
@@ -430,8 +469,13 @@ class StereoDSO:
         if self.cfg.streak_width <= 1:
             return img
         if self._streaks[0] != i:
-            left = img if (camera, demosaic) == ("left", "bilinear") else grey(self.t.image(i, "left"))
-            self._streaks = (i, streak_fraction(left, self.cfg.streak_width) > self.cfg.streak_fraction)
+            left = (
+                img if (camera, demosaic) == ("left", "bilinear") else grey(self.t.image(i, "left"))
+            )
+            self._streaks = (
+                i,
+                streak_fraction(left, self.cfg.streak_width) > self.cfg.streak_fraction,
+            )
         return horizontal_opening(img, self.cfg.streak_width) if self._streaks[1] else img
 
     def process(self, i):
@@ -451,16 +495,21 @@ class StereoDSO:
         n = len(self.t) if frames is None else frames
         kfs = sorted(self.points)
         xyz = np.concatenate([self.points[k] for k in kfs]) if kfs else np.zeros((0, 3))
-        owner = np.concatenate([np.full(len(self.points[k]), k) for k in kfs]) if kfs else np.zeros(0)
-        return Reconstruction(xyz, owner, self.t.timestamps[:n], self.poses[:n], self.valid[:n],
-                              self.kf_indices)
+        owner = (
+            np.concatenate([np.full(len(self.points[k]), k) for k in kfs]) if kfs else np.zeros(0)
+        )
+        return Reconstruction(
+            xyz, owner, self.t.timestamps[:n], self.poses[:n], self.valid[:n], self.kf_indices
+        )
 
     def state(self, done):
         """Arrays that let `restore` continue after frame `done - 1` (images are re-read)."""
         kfs = sorted(self.points)
         win = self.keyframes
         return dict(
-            done=done, poses=self.poses[:done], valid=self.valid[:done],
+            done=done,
+            poses=self.poses[:done],
+            valid=self.valid[:done],
             kf_indices=np.array(self.kf_indices, np.int64),
             retired_index=np.array(kfs, np.int64),
             retired_count=np.array([len(self.points[k]) for k in kfs], np.int64),
@@ -473,29 +522,45 @@ class StereoDSO:
             window_followers=np.array(json.dumps([[f[0] for f in k.followers] for k in win])),
             window_refined=np.array([k.refined for k in win], bool),
             window_affine=np.array([k.affine for k in win], np.float64).reshape(-1, 2),
-            affine=np.array(self.affine), last_valid=-1 if self.last_valid is None else self.last_valid,
-            events=np.array(json.dumps(self.events)))
+            affine=np.array(self.affine),
+            last_valid=-1 if self.last_valid is None else self.last_valid,
+            events=np.array(json.dumps(self.events)),
+        )
 
     def restore(self, st):
         done = int(st["done"])
         self.poses[:done], self.valid[:done] = st["poses"], st["valid"]
         self.kf_indices = [int(k) for k in st["kf_indices"]]
         off = np.concatenate([[0], np.cumsum(st["retired_count"])])
-        self.points = {int(k): st["retired_xyz"][off[j]:off[j + 1]] for j, k in enumerate(st["retired_index"])}
+        self.points = {
+            int(k): st["retired_xyz"][off[j] : off[j + 1]]
+            for j, k in enumerate(st["retired_index"])
+        }
         off = np.concatenate([[0], np.cumsum(st["window_count"])])
         self.keyframes = []
         for j, k in enumerate(st["window_index"]):
             k = int(k)
             left = self._grey(k)
             pyr = tracking_pyramid(left, self.cfg)
-            xy = st["window_xy"][off[j]:off[j + 1]]
-            self.keyframes.append(Keyframe(k, self.poses[k].copy(), xy, st["window_depth"][off[j]:off[j + 1]],
-                                           st["window_sigma"][off[j]:off[j + 1]], left, _references(pyr, xy),
-                                           index_intrinsics(self.K), levels=self._window_levels(pyr),
-                                           affine=tuple(float(v) for v in st["window_affine"][j]),
-                                           gain=tracking_gain(left, xy, self.cfg)))
-        for kf, followers, refined in zip(self.keyframes, json.loads(str(st["window_followers"])),
-                                          st["window_refined"]):
+            xy = st["window_xy"][off[j] : off[j + 1]]
+            self.keyframes.append(
+                Keyframe(
+                    k,
+                    self.poses[k].copy(),
+                    xy,
+                    st["window_depth"][off[j] : off[j + 1]],
+                    st["window_sigma"][off[j] : off[j + 1]],
+                    left,
+                    _references(pyr, xy),
+                    index_intrinsics(self.K),
+                    levels=self._window_levels(pyr),
+                    affine=tuple(float(v) for v in st["window_affine"][j]),
+                    gain=tracking_gain(left, xy, self.cfg),
+                )
+            )
+        for kf, followers, refined in zip(
+            self.keyframes, json.loads(str(st["window_followers"])), st["window_refined"]
+        ):
             kf.followers = [(j, self._grey(j), invert_se3(self.poses[j])) for j in followers]
             kf.refined = bool(refined)
         self.affine = tuple(float(v) for v in st["affine"])
@@ -530,7 +595,9 @@ class StereoDSO:
         cell = self.cfg.cell or max(2, round(6 * left.shape[1] / 640))
         xy = select_pixels(left, cell, threshold=self.cfg.gradient_threshold)
         if len(xy) < self.cfg.min_points:
-            self._event(i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)")
+            self._event(
+                i, "unusable", f"only {len(xy)} textured pixels (black or textureless image)"
+            )
             return None
         how = self.cfg.stereo_demosaic
         stereo_left = left if how == "bilinear" else self._grey(i, "left", how)
@@ -538,42 +605,81 @@ class StereoDSO:
         z, sigma = self._stereo_depth(i, stereo_left, right, xy)
         ok = np.isfinite(z)
         if self.cfg.max_stereo_dissimilarity < 2:
-            ok[ok] = _stereo_dissimilarity(stereo_left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]) \
+            ok[ok] = (
+                _stereo_dissimilarity(
+                    stereo_left, right, xy[ok], self.K[0, 0] * self.baseline / z[ok]
+                )
                 <= self.cfg.max_stereo_dissimilarity
+            )
         if ok.sum() < self.cfg.min_points:
             self._event(i, "unusable", f"only {int(ok.sum())} pixels with stereo depth")
             return None
         xy, z = xy[ok], z[ok]
-        return Keyframe(i, pose.copy(), xy, z, sigma[ok], left, _references(pyr, xy), index_intrinsics(self.K),
-                        levels=self._window_levels(pyr), gain=tracking_gain(left, xy, self.cfg))
+        return Keyframe(
+            i,
+            pose.copy(),
+            xy,
+            z,
+            sigma[ok],
+            left,
+            _references(pyr, xy),
+            index_intrinsics(self.K),
+            levels=self._window_levels(pyr),
+            gain=tracking_gain(left, xy, self.cfg),
+        )
 
     def _window_levels(self, pyr):
         """The pyramid levels the window adjustment reads, with their gradients (none when off)."""
         if self.cfg.window_iterations <= 0:
             return None
-        return [_with_gradients(p) for p in pyr[:self.cfg.window_levels]]
+        return [_with_gradients(p) for p in pyr[: self.cfg.window_levels]]
 
     def _stereo_depth(self, i, left, right, xy):
         """Depth and disparity accuracy of frame i's pixels xy (bench/bench_stereo_dso.py puts the
         simulator's in, to tell the alignment's errors from the stereo's)."""
-        return depth_at(left, right, xy, self.K, self.baseline, self.cfg.max_depth, self.cfg.min_depth,
-                        noise=self.cfg.photometric_sigma, sigma_floor=self.cfg.stereo_sigma_px)
+        return depth_at(
+            left,
+            right,
+            xy,
+            self.K,
+            self.baseline,
+            self.cfg.max_depth,
+            self.cfg.min_depth,
+            noise=self.cfg.photometric_sigma,
+            sigma_floor=self.cfg.stereo_sigma_px,
+        )
 
     def _window_points(self):
         """(centres, rays, inverse depths, depth priors) of the window's points, and their references."""
-        centres = np.concatenate([np.broadcast_to(kf.pose[:3, 3], (len(kf.xy), 3)) for kf in self.keyframes])
-        rays = np.concatenate([backproject(kf.K, kf.xy, np.ones(len(kf.xy))) @ kf.pose[:3, :3].T
-                               for kf in self.keyframes])
+        centres = np.concatenate(
+            [np.broadcast_to(kf.pose[:3, 3], (len(kf.xy), 3)) for kf in self.keyframes]
+        )
+        rays = np.concatenate(
+            [
+                backproject(kf.K, kf.xy, np.ones(len(kf.xy))) @ kf.pose[:3, :3].T
+                for kf in self.keyframes
+            ]
+        )
         rho = np.concatenate([1.0 / kf.depth for kf in self.keyframes])
         fb = self.K[0, 0] * self.baseline
-        prior = np.concatenate([kf.depth_prior(fb, self.cfg.photometric_sigma) for kf in self.keyframes])
+        prior = np.concatenate(
+            [kf.depth_prior(fb, self.cfg.photometric_sigma) for kf in self.keyframes]
+        )
         if not self.cfg.joint_depth:
             prior = np.full(len(prior), 1e30)  # too stiff for any step to move them
-        refs = [np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)]
+        refs = [
+            np.concatenate([kf.refs[lv] for kf in self.keyframes]) for lv in range(self.cfg.levels)
+        ]
         if len(rho) > self.cfg.max_points:
             # the newest keyframe's points first, the rest evenly thinned: deterministic
             keep = np.linspace(0, len(rho) - 1, self.cfg.max_points).astype(int)
-            centres, rays, rho, prior, refs = centres[keep], rays[keep], rho[keep], prior[keep], [r[keep] for r in refs]
+            centres, rays, rho, prior, refs = (
+                centres[keep],
+                rays[keep],
+                rho[keep],
+                prior[keep],
+                [r[keep] for r in refs],
+            )
         return (centres, rays, rho, prior), refs
 
     def _track(self, i, left, pyr):
@@ -582,7 +688,7 @@ class StereoDSO:
         T_prev = invert_se3(self.poses[j])
         T_guess, turn = T_prev, 0.0
         if j is not None and j - 1 >= 0 and self.valid[j - 1]:
-            motion = T_prev @ self.poses[j - 1]   # camera j-1 -> camera j, per frame
+            motion = T_prev @ self.poses[j - 1]  # camera j-1 -> camera j, per frame
             turn = rotation_angle_deg(motion[:3, :3])
             if i - j == 1:
                 T_guess = motion @ T_prev
@@ -596,7 +702,9 @@ class StereoDSO:
         # and for a second try (see StereoDSOConfig.levels)
         straight = cfg.levels > 2 and turn < cfg.coarsest_turn
         for top in (cfg.levels - 1, cfg.levels) if straight else (cfg.levels,):
-            T, affine, st = self.tracker.align(pyr[:top], pts, refs[:top], [T_guess, T_prev], self.affine)
+            T, affine, st = self.tracker.align(
+                pyr[:top], pts, refs[:top], [T_guess, T_prev], self.affine
+            )
             pose = invert_se3(T)
             reason = self._failure(i, pose, T_guess, affine, st)
             if reason is None:
@@ -609,8 +717,11 @@ class StereoDSO:
         moved = np.linalg.norm(pose[:3, 3] - last.pose[:3, 3])
         R_rel = last.pose[:3, :3].T @ pose[:3, :3]
         turned = rotation_angle_deg(R_rel)
-        if moved >= cfg.keyframe_distance or turned >= cfg.keyframe_angle \
-                or st["visible_fraction"] < cfg.keyframe_visible:
+        if (
+            moved >= cfg.keyframe_distance
+            or turned >= cfg.keyframe_angle
+            or st["visible_fraction"] < cfg.keyframe_visible
+        ):
             kf = self._make_keyframe(i, left, pyr, pose)
             if kf is not None:
                 self._accept(i, pose, left, keyframe=kf)
@@ -675,14 +786,22 @@ class StereoDSO:
             self._adjust_window()
 
     def _adjust_window(self):
-        poses = adjust_window(self.keyframes, self.baseline, self.cfg, self.cfg.window_iterations,
-                              self.cfg.window_levels)
+        poses = adjust_window(
+            self.keyframes,
+            self.baseline,
+            self.cfg,
+            self.cfg.window_iterations,
+            self.cfg.window_levels,
+        )
         for kf, pose in zip(self.keyframes, poses):
             kf.pose = pose
             self.poses[kf.index] = pose
         moved = {kf.index for kf in self.keyframes}
         for kf in self.keyframes:
-            kf.followers = [(j, img, invert_se3(self.poses[j]) if j in moved else T) for j, img, T in kf.followers]
+            kf.followers = [
+                (j, img, invert_se3(self.poses[j]) if j in moved else T)
+                for j, img, T in kf.followers
+            ]
 
     def _refine(self, kf):
         if kf.followers and not kf.refined:
@@ -693,7 +812,9 @@ class StereoDSO:
         """Moves a keyframe's points to the map. When tracking was lost, a keyframe that no later
         frame was tracked against is unverified and its points are dropped."""
         if lost and not kf.refined and not kf.followers:
-            self._event(kf.index, "points dropped", f"{len(kf.xy)} points of an unverified keyframe")
+            self._event(
+                kf.index, "points dropped", f"{len(kf.xy)} points of an unverified keyframe"
+            )
             return
         if self.cfg.refine_depth:
             self._refine(kf)

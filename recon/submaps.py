@@ -1,6 +1,7 @@
 """`structvpr voxelize TRAVERSAL --grid bo|so|ptc`: one voxel grid per frame from a finished
 reconstruction (or the simulator's ground truth, source "gt"), stored sparse in
 `<traversal>/grids/<spec>.npz` (recon.grids), with a PNG of a few submaps beside it."""
+
 import contextlib
 import dataclasses
 import inspect
@@ -19,23 +20,34 @@ from .cloud import Reconstruction
 from .grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
 from .gt import gt_reconstruction, select_keyframes
 from .reconstruct import output_dir
-from .voxelize import (BOX_RANGE, DEFAULT_BOX, DEFAULT_SHAPE, KEYFRAMES_RANGE, KINDS, SHAPE_RANGE,
-                       voxelize_sparse)
+from .voxelize import (
+    BOX_RANGE,
+    DEFAULT_BOX,
+    DEFAULT_SHAPE,
+    KEYFRAMES_RANGE,
+    KINDS,
+    SHAPE_RANGE,
+    voxelize_sparse,
+)
 
 
 @dataclasses.dataclass
 class VoxelizeConfig:
     traversal: str = ""
-    models: str = ""                # real RobotCar: the SDK's models/ folder
+    models: str = ""  # real RobotCar: the SDK's models/ folder
     kind: str = choice("bo", *KINDS)
     box: tuple[float, float, float] = within(DEFAULT_BOX, BOX_RANGE)
     shape: tuple[int, int, int] = within(DEFAULT_SHAPE, SHAPE_RANGE)
-    keyframes: int = within(10, KEYFRAMES_RANGE)  # N: the submap holds the points of the last N keyframes
-    source: str = "stereo-dso"      # a backend's reconstruction, or "gt"
+    keyframes: int = within(
+        10, KEYFRAMES_RANGE
+    )  # N: the submap holds the points of the last N keyframes
+    source: str = "stereo-dso"  # a backend's reconstruction, or "gt"
     overwrite: bool = False
-    preview: bool = True            # write <spec>.png beside the grids
+    preview: bool = True  # write <spec>.png beside the grids
     gt_stride: int = ranged(8, 1, 1024)  # source gt: pixel lattice step (not in the spec name:
-    gt_keyframe_distance: float = ranged(1.0, 0.0, 1000.0)  # overwrite=True after changing these two)
+    gt_keyframe_distance: float = ranged(
+        1.0, 0.0, 1000.0
+    )  # overwrite=True after changing these two)
     # voxelize_all: a longer traversal in segments of this many frames, a job each (0: whole)
     segment_frames: int = ranged(2000, 0, COUNT_MAX)
     quiet: bool = False
@@ -60,9 +72,11 @@ def _open(config):
     else:
         source_file = output_dir(t.path, config.source) / "report.json"
         if not source_file.exists():
-            raise DataError(output_dir(t.path, config.source),
-                            f"no finished {config.source} reconstruction; run "
-                            f"`structvpr reconstruct {t.path} --backend {config.source}` first")
+            raise DataError(
+                output_dir(t.path, config.source),
+                f"no finished {config.source} reconstruction; run "
+                f"`structvpr reconstruct {t.path} --backend {config.source}` first",
+            )
     return t, spec, grid_path(t.path, spec), source_file
 
 
@@ -80,13 +94,15 @@ def main(config):
     log = _logger(config)
     if not config.overwrite and _newer(path, source_file):
         log(f"{path}: up to date (overwrite=True to redo)")
-        if not path.with_suffix(".png").exists():      # a run stopped between the grids and it
+        if not path.with_suffix(".png").exists():  # a run stopped between the grids and it
             _preview(config, t, spec, path, log)
         return path
-    rec = load_source(t, config.source, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance)
+    rec = load_source(
+        t, config.source, stride=config.gt_stride, keyframe_distance=config.gt_keyframe_distance
+    )
     offsets, index, value, empty = build_grids(rec, spec)
     save_grids(path, spec, rec.timestamps, offsets, index, value, empty)
-    _remove_parts(t.path, spec)      # of an earlier run in segments, voxelized whole now
+    _remove_parts(t.path, spec)  # of an earlier run in segments, voxelized whole now
     _finish(config, t, spec, path, empty, index, log)
     return path
 
@@ -94,7 +110,7 @@ def main(config):
 def _remove_parts(traversal_dir, spec):
     folder = _part_path(traversal_dir, spec, 0, 0).parent
     shutil.rmtree(folder, ignore_errors=True)
-    with contextlib.suppress(OSError):      # grids/.parts once no spec has parts left
+    with contextlib.suppress(OSError):  # grids/.parts once no spec has parts left
         folder.parent.rmdir()
 
 
@@ -102,8 +118,10 @@ def _finish(config, t, spec, path, empty, index, log):
     n = len(empty)
     if empty.any():
         first = [int(i) for i in empty.nonzero()[0][:5]]
-        log(f"voxelize: {int(empty.sum())} of {n} frames have an empty submap (flagged in "
-            f"`empty`), e.g. frames {first}")
+        log(
+            f"voxelize: {int(empty.sum())} of {n} frames have an empty submap (flagged in "
+            f"`empty`), e.g. frames {first}"
+        )
     log(f"wrote {path}: {n} grids, {len(index) / max(n, 1):.0f} non-zero voxels per grid")
     _preview(config, t, spec, path, log)
 
@@ -111,13 +129,14 @@ def _finish(config, t, spec, path, empty, index, log):
 def _preview(config, t, spec, path, log):
     if config.preview:
         from .figure import save_submaps_png  # matplotlib only when a picture is wanted
+
         png = save_submaps_png(t, load_grids(t.path, spec), path.with_suffix(".png"))
         log(f"wrote {png}")
 
 
 # -- segments of a traversal as separate jobs -----------------------------------------------------
 
-PARTS = ".parts"    # grids/.parts/<spec>/<first>-<end>.npz: a segment's grids, until joined
+PARTS = ".parts"  # grids/.parts/<spec>/<first>-<end>.npz: a segment's grids, until joined
 
 
 def _part_path(traversal_dir, spec, first, end):
@@ -139,11 +158,16 @@ def segments(config):
     if config.source == "gt":
         frames = len(t)
     else:
-        frames = len(read_npz(output_dir(t.path, config.source) / "poses.npz", "poses file",
-                              timestamps=("iu", (None,)))["timestamps"])
+        frames = len(
+            read_npz(
+                output_dir(t.path, config.source) / "poses.npz",
+                "poses file",
+                timestamps=("iu", (None,)),
+            )["timestamps"]
+        )
     if frames <= n:
         return None
-    if config.overwrite:        # parts of an earlier run are not reused either
+    if config.overwrite:  # parts of an earlier run are not reused either
         shutil.rmtree(_part_path(t.path, spec, 0, 0).parent, ignore_errors=True)
     return [(a, min(a + n, frames)) for a in range(0, frames, n)]
 
@@ -160,18 +184,30 @@ def voxelize_segment(config, first, end):
     else:
         rec = load_source(t, config.source)
     if end > len(rec.timestamps):
-        raise DataError(part.parent, f"frames {first}..{end} asked for, the source has {len(rec.timestamps)}")
+        raise DataError(
+            part.parent, f"frames {first}..{end} asked for, the source has {len(rec.timestamps)}"
+        )
     windows = submap_windows(rec.keyframes, end, spec.keyframes)
     index, value, empty = [], [], np.zeros(end - first, bool)
-    for k, i in enumerate(range(first, end)):       # as recon.grids.build_grids, frames first..end-1
+    for k, i in enumerate(range(first, end)):  # as recon.grids.build_grids, frames first..end-1
         idx, val = np.zeros(0, np.int32), np.zeros(0, np.float32)
         if windows[i] is not None and rec.valid[i]:
-            idx, val = voxelize_sparse(rec.points_between(*windows[i]), rec.poses[i], spec.kind, spec.box, spec.shape)
+            idx, val = voxelize_sparse(
+                rec.points_between(*windows[i]), rec.poses[i], spec.kind, spec.box, spec.shape
+            )
         empty[k] = len(idx) == 0
         index.append(idx)
         value.append(val)
     offsets = np.concatenate([[0], np.cumsum([len(v) for v in index])]).astype(np.int64)
-    save_grids(part, spec, rec.timestamps[first:end], offsets, np.concatenate(index), np.concatenate(value), empty)
+    save_grids(
+        part,
+        spec,
+        rec.timestamps[first:end],
+        offsets,
+        np.concatenate(index),
+        np.concatenate(value),
+        empty,
+    )
     return part
 
 
@@ -203,12 +239,19 @@ def _gt_for_frames(t, config, spec, first, end):
     """The ground-truth Reconstruction of frames [0, end) with the points of the keyframes the
     submaps of frames [first, end) read (keyframes are chosen greedily from frame 0, so those of
     the first `end` frames are the whole traversal's)."""
-    angle = inspect.signature(gt_reconstruction).parameters["keyframe_angle"].default   # as load_source
+    angle = (
+        inspect.signature(gt_reconstruction).parameters["keyframe_angle"].default
+    )  # as load_source
     keyframes = select_keyframes(t.poses[:end], config.gt_keyframe_distance, angle)
     j = int(np.searchsorted(keyframes, first, side="right"))
     k0 = int(keyframes[max(0, j - spec.keyframes)])
-    return load_source(_DepthFrom(t, k0), "gt", frames=end, stride=config.gt_stride,
-                       keyframe_distance=config.gt_keyframe_distance)
+    return load_source(
+        _DepthFrom(t, k0),
+        "gt",
+        frames=end,
+        stride=config.gt_stride,
+        keyframe_distance=config.gt_keyframe_distance,
+    )
 
 
 def join_segments(config, ranges):
@@ -226,8 +269,15 @@ def join_segments(config, ranges):
         base += len(arrays["index"][-1])
     offsets = np.concatenate([np.zeros(1, np.int64)] + arrays["offsets"]).astype(np.int64)
     index, empty = np.concatenate(arrays["index"]), np.concatenate(arrays["empty"])
-    save_grids(path, spec, np.concatenate(arrays["timestamps"]), offsets, index,
-               np.concatenate(arrays["value"]), empty)
+    save_grids(
+        path,
+        spec,
+        np.concatenate(arrays["timestamps"]),
+        offsets,
+        index,
+        np.concatenate(arrays["value"]),
+        empty,
+    )
     _remove_parts(t.path, spec)
     _finish(config, t, spec, path, empty, index, _logger(config))
     return path
@@ -243,6 +293,7 @@ def voxelize_all(configs, workers=0, labels=None, ray=None, log=None):
     those longer than their config's segment_frames in segments, a job each, joined into the one
     grid file; returns the grid paths in the order of `configs`."""
     from structvpr.parallel import run_jobs
+
     configs = list(configs)
     labels = list(labels) if labels is not None else [Path(c.traversal).name for c in configs]
     jobs, job_labels, split = [], [], {}
@@ -257,13 +308,16 @@ def voxelize_all(configs, workers=0, labels=None, ray=None, log=None):
             job_labels.append(label)
     try:
         results = run_jobs(_job, jobs, workers=workers, labels=job_labels, log=log, ray=ray)
-    finally:        # the traversals whose parts are all there, even when another job failed
+    finally:  # the traversals whose parts are all there, even when another job failed
         for k, ranges in split.items():
             t, spec, _, source_file = _open(configs[k])
             if all(_newer(_part_path(t.path, spec, a, b), source_file) for a, b in ranges):
                 join_segments(configs[k], ranges)
     whole = iter(r for job, r in zip(jobs, results) if len(job) == 1)
-    return [grid_path(Path(c.traversal), c.spec()) if k in split else next(whole) for k, c in enumerate(configs)]
+    return [
+        grid_path(Path(c.traversal), c.spec()) if k in split else next(whole)
+        for k, c in enumerate(configs)
+    ]
 
 
 def load_source(t, source, **gt_options):
@@ -272,7 +326,12 @@ def load_source(t, source, **gt_options):
     if source == "gt":
         return gt_reconstruction(t, **gt_options)
     rec = Reconstruction.load(output_dir(t.path, source))
-    if len(rec.timestamps) > len(t) or (rec.timestamps != t.timestamps[:len(rec.timestamps)]).any():
-        raise DataError(output_dir(t.path, source) / "poses.npz",
-                        "frame timestamps differ from the traversal's; reconstruct it again")
+    if (
+        len(rec.timestamps) > len(t)
+        or (rec.timestamps != t.timestamps[: len(rec.timestamps)]).any()
+    ):
+        raise DataError(
+            output_dir(t.path, source) / "poses.npz",
+            "frame timestamps differ from the traversal's; reconstruct it again",
+        )
     return rec

@@ -5,6 +5,7 @@ The box is centred at the camera centre in the gravity-aligned frame of `simworl
 box-frame coordinates [-X/2 + i*dx, -X/2 + (i+1)*dx) and likewise for y and z: i grows forward,
 j to the right, k downward (k = 0 is the top of the box).
 """
+
 import numpy as np
 
 from simworld.frames import yaw_frame
@@ -14,9 +15,9 @@ KINDS = ("bo", "so", "ptc")
 DEFAULT_BOX = (40.0, 40.0, 20.0)
 DEFAULT_SHAPE = (96, 96, 48)
 # what configs may ask for (recon.submaps, recon.export, the benchmark and the demo)
-BOX_RANGE = Range(0.0, 1000.0, open_lo=True)    # metres
-SHAPE_RANGE = Range(1, 1024)                    # voxels per axis: flat indices are int32
-KEYFRAMES_RANGE = Range(1, 10 ** 4)             # keyframes per submap
+BOX_RANGE = Range(0.0, 1000.0, open_lo=True)  # metres
+SHAPE_RANGE = Range(1, 1024)  # voxels per axis: flat indices are int32
+KEYFRAMES_RANGE = Range(1, 10**4)  # keyframes per submap
 
 
 def _check(kind, box, shape):
@@ -77,8 +78,14 @@ def _contributions(points, camera_pose, kind, box, shape):
 
 
 def _inside(g, shape):
-    return ((g[:, 0] >= 0) & (g[:, 0] < shape[0]) & (g[:, 1] >= 0) & (g[:, 1] < shape[1])
-            & (g[:, 2] >= 0) & (g[:, 2] < shape[2]))
+    return (
+        (g[:, 0] >= 0)
+        & (g[:, 0] < shape[0])
+        & (g[:, 1] >= 0)
+        & (g[:, 1] < shape[1])
+        & (g[:, 2] >= 0)
+        & (g[:, 2] < shape[2])
+    )
 
 
 def _flat(cell, shape):
@@ -120,4 +127,8 @@ def voxelize(points, camera_pose, kind="bo", box=DEFAULT_BOX, shape=DEFAULT_SHAP
     if kind != "so":
         return densify(*voxelize_sparse(points, camera_pose, kind, box, shape), shape)
     flat, w = _contributions(points, camera_pose, kind, box, shape)
-    return np.bincount(flat, weights=w, minlength=int(np.prod(shape))).astype(np.float32).reshape(shape)
+    return (
+        np.bincount(flat, weights=w, minlength=int(np.prod(shape)))
+        .astype(np.float32)
+        .reshape(shape)
+    )

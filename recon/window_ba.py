@@ -7,12 +7,12 @@ it; here its own points, seen in the older keyframes, constrain it too, and the 
 are corrected by what the newer ones see. Only the poses are kept: the depths are nuisance
 parameters, as in tracking (their refinement is recon.depth_refine's), so no information is
 counted twice."""
+
 import numpy as np
 
 from simworld.frames import exp_se3, invert_se3, make_rigid
 
 from .pixels import backproject, sample
-
 
 # residuals beyond this many Huber widths (the tracker's inlier bound) are occlusions or changes
 OUTLIER = 2.0
@@ -30,13 +30,21 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
     fb = keyframes[0].K[0, 0] * baseline
     # at most `window_points` points, evenly thinned (deterministic): the cost grows with them
     total = sum(len(kf.xy) for kf in keyframes)
-    picks = [np.linspace(0, len(kf.xy) - 1, int(len(kf.xy) * min(1.0, config.window_points / total))).astype(int)
-             for kf in keyframes]
+    picks = [
+        np.linspace(
+            0, len(kf.xy) - 1, int(len(kf.xy) * min(1.0, config.window_points / total))
+        ).astype(int)
+        for kf in keyframes
+    ]
     host = np.concatenate([np.full(len(p), k) for k, p in enumerate(picks)])
     P = len(host)
-    rays = np.concatenate([backproject(kf.K, kf.xy[p], np.ones(len(p))) for kf, p in zip(keyframes, picks)])
+    rays = np.concatenate(
+        [backproject(kf.K, kf.xy[p], np.ones(len(p))) for kf, p in zip(keyframes, picks)]
+    )
     rho_prior = np.concatenate([1.0 / kf.depth[p] for kf, p in zip(keyframes, picks)])
-    w_prior = np.concatenate([kf.depth_prior(fb, config.photometric_sigma)[p] for kf, p in zip(keyframes, picks)])
+    w_prior = np.concatenate(
+        [kf.depth_prior(fb, config.photometric_sigma)[p] for kf, p in zip(keyframes, picks)]
+    )
     # every point in every keyframe of the window but its own
     point = np.repeat(np.arange(P), n - 1)
     target = (host[point] + 1 + np.tile(np.arange(n - 1), P)) % n
@@ -48,10 +56,12 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
 
     def terms(level, poses, rho):
         """Rows in view: (point, residual, Huber weight, d r / d (poses) (m, 6n), d r / d rho)."""
-        K = keyframes[0].K.copy()          # index coordinates (recon.pixels.index_intrinsics) of level 0
-        K[:2] /= 2.0 ** level              # ... of this level, as _to_level
+        K = keyframes[0].K.copy()  # index coordinates (recon.pixels.index_intrinsics) of level 0
+        K[:2] /= 2.0**level  # ... of this level, as _to_level
         h, w = keyframes[0].levels[level].shape[:2]
-        images = np.concatenate([kf.levels[level] for kf in keyframes])  # keyframe k's rows from k h
+        images = np.concatenate(
+            [kf.levels[level] for kf in keyframes]
+        )  # keyframe k's rows from k h
         ref = np.concatenate([kf.refs[level][p] for kf, p in zip(keyframes, picks)])
         T_cw = np.stack([invert_se3(T) for T in poses])
         rel = np.einsum("tij,hjk->htik", T_cw, np.stack(poses))  # host camera -> target camera
@@ -65,17 +75,27 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
         ok = np.flatnonzero((z > 0.1) & (u >= 1) & (u < w - 2) & (v >= 1) & (v < h - 2))
         if len(ok) < 8:
             return None
-        u, v, zs, Xt, Xh, M, tg, hs, pid = u[ok], v[ok], zs[ok], Xt[ok], Xh[ok], M[ok], target[ok], hostr[ok], point[ok]
-        s = sample(images, np.stack([u, v + tg * h], 1))          # intensity, x and y gradient
+        u, v, zs, Xt, Xh, M, tg, hs, pid = (
+            u[ok],
+            v[ok],
+            zs[ok],
+            Xt[ok],
+            Xh[ok],
+            M[ok],
+            target[ok],
+            hostr[ok],
+            point[ok],
+        )
+        s = sample(images, np.stack([u, v + tg * h], 1))  # intensity, x and y gradient
         r = s[:, 0] - (gain[ok] * ref[pid] + bias[ok])
         ar = np.abs(r)
         wt = np.where(ar <= config.huber, 1.0, config.huber / np.maximum(ar, 1e-9))
         wt[ar > OUTLIER * config.huber] = 0.0
-        G = np.empty((len(ok), 3))                                # d r / d (target-camera point)
+        G = np.empty((len(ok), 3))  # d r / d (target-camera point)
         G[:, 0] = s[:, 1] * K[0, 0] / zs
         G[:, 1] = s[:, 2] * K[1, 1] / zs
         G[:, 2] = -(G[:, 0] * Xt[:, 0] + G[:, 1] * Xt[:, 1]) / zs
-        Gh = np.einsum("mi,mij->mj", G, M)                       # ... in the host's camera frame
+        Gh = np.einsum("mi,mij->mj", G, M)  # ... in the host's camera frame
         J = np.zeros((len(ok), n, 6))
         rows = np.arange(len(ok))
         J[rows, tg, :3] = G
@@ -90,7 +110,10 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
         _, r, _, _, _ = current
         k, ar = config.huber, np.minimum(np.abs(r), OUTLIER * config.huber)
         d = rho - rho_prior
-        return (float(np.sum(np.where(ar <= k, ar * ar, k * (2 * ar - k)))) + float(np.sum(w_prior * d * d))) / len(r)
+        return (
+            float(np.sum(np.where(ar <= k, ar * ar, k * (2 * ar - k))))
+            + float(np.sum(w_prior * d * d))
+        ) / len(r)
 
     rho = rho_prior.copy()
     for level in range(levels - 1, -1, -1):
@@ -114,13 +137,20 @@ def adjust_window(keyframes, baseline, config, iterations, levels=1):
             g = np.einsum("mi,m->i", J, wt * r) - np.einsum("pi,p->i", H_pd, g_d / H_dd)
             delta = np.zeros(6 * n)
             try:
-                delta[6:] = -np.linalg.solve(H[6:, 6:], g[6:])   # the oldest keyframe holds the gauge
+                delta[6:] = -np.linalg.solve(
+                    H[6:, 6:], g[6:]
+                )  # the oldest keyframe holds the gauge
             except np.linalg.LinAlgError:
                 break
-            new_poses = [poses[0]] + [make_rigid(invert_se3(exp_se3(delta[6 * k:6 * k + 6]) @ invert_se3(poses[k])))
-                                      for k in range(1, n)]
-            new_rho = np.clip(rho - (g_d + np.einsum("pi,i->p", H_pd, delta)) / H_dd, 1.0 / (4 * config.max_depth),
-                              1.0 / (0.25 * config.min_depth))
+            new_poses = [poses[0]] + [
+                make_rigid(invert_se3(exp_se3(delta[6 * k : 6 * k + 6]) @ invert_se3(poses[k])))
+                for k in range(1, n)
+            ]
+            new_rho = np.clip(
+                rho - (g_d + np.einsum("pi,i->p", H_pd, delta)) / H_dd,
+                1.0 / (4 * config.max_depth),
+                1.0 / (0.25 * config.min_depth),
+            )
             new = terms(level, new_poses, new_rho)
             new_cost = cost_of(new, new_rho) if new is not None else np.inf
             if new_cost < cost:

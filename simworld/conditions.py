@@ -7,6 +7,7 @@ effects and structural changes. It never changes the permanent world: that comes
 recipe's seed alone. Dates carry the season and times the light, so the RobotCar-style folder
 name of a traversal (`YYYY-MM-DD-HH-MM-SS`) says what it shows.
 """
+
 import dataclasses
 import datetime as dt
 import math
@@ -27,9 +28,11 @@ OXFORD_LAT, OXFORD_LON = 51.75, -1.26
 # The ranges of the numeric keys are also what randomisation ranges may span (simworld.randomize).
 @dataclasses.dataclass
 class Structural:
-    roadworks: int = _config.ranged(0, 0, 1000)       # roadworks sites (barriers, cones, a fenced pit)
-    moved_cars: float = _config.ranged(0.0, 0.0, 1.0)  # fraction of parking slots whose occupancy flips
-    scaffolding: int = _config.ranged(0, 0, 1000)     # buildings wrapped in scaffolding
+    roadworks: int = _config.ranged(0, 0, 1000)  # roadworks sites (barriers, cones, a fenced pit)
+    moved_cars: float = _config.ranged(
+        0.0, 0.0, 1.0
+    )  # fraction of parking slots whose occupancy flips
+    scaffolding: int = _config.ranged(0, 0, 1000)  # buildings wrapped in scaffolding
     replaced_buildings: int = _config.ranged(0, 0, 1000)  # buildings replaced by a different one
 
 
@@ -37,18 +40,22 @@ class Structural:
 class Condition:
     name: str = "summer-sun"
     season: str = _config.choice("summer", *SEASONS)
-    date: str = "2015-06-16"      # YYYY-MM-DD
-    time: str = "12:30:00"        # local solar time HH:MM:SS
+    date: str = "2015-06-16"  # YYYY-MM-DD
+    time: str = "12:30:00"  # local solar time HH:MM:SS
     sky: str = _config.choice("clear", *SKIES)
-    rain: float = _config.ranged(0.0, 0.0, 1.0)        # wet road sheen, streaks
-    snowfall: float = _config.ranged(0.0, 0.0, 1.0)    # falling flakes
+    rain: float = _config.ranged(0.0, 0.0, 1.0)  # wet road sheen, streaks
+    snowfall: float = _config.ranged(0.0, 0.0, 1.0)  # falling flakes
     snow_cover: float = _config.ranged(0.0, 0.0, 1.0)  # snow on horizontal surfaces
-    fog: float = _config.ranged(0.0, 0.0, 1.0)         # 0 none, 1 visibility of about 30 m
-    exposure: float = _config.ranged(0.0, -10.0, 10.0)  # EV shift of the camera (negative: under-exposed)
-    noise: float = _config.ranged(0.01, 0.0, 1.0)      # sensor noise standard deviation (0..1 intensity)
+    fog: float = _config.ranged(0.0, 0.0, 1.0)  # 0 none, 1 visibility of about 30 m
+    exposure: float = _config.ranged(
+        0.0, -10.0, 10.0
+    )  # EV shift of the camera (negative: under-exposed)
+    noise: float = _config.ranged(
+        0.01, 0.0, 1.0
+    )  # sensor noise standard deviation (0..1 intensity)
     # shutter time in seconds (blur grows with speed; beyond a second the zoom blur turns the image over)
     motion_blur: float = _config.ranged(0.0, 0.0, 1.0)
-    flare: bool = True            # glare and ghosts when the sun is in or near the view
+    flare: bool = True  # glare and ghosts when the sun is in or near the view
     lamps: str = _config.choice("auto", "auto", "on", "off")  # auto: on when the sun is down
     headlights: str = _config.choice("auto", "auto", "on", "off")
     tags: list[str] = dataclasses.field(default_factory=list)
@@ -58,7 +65,9 @@ class Condition:
         try:
             self.when()
         except ValueError as e:
-            raise ConfigError(f"condition {self.name}: date/time {self.date} {self.time}: {e}") from None
+            raise ConfigError(
+                f"condition {self.name}: date/time {self.date} {self.time}: {e}"
+            ) from None
 
     def when(self):
         return dt.datetime.strptime(f"{self.date} {self.time}", "%Y-%m-%d %H:%M:%S")
@@ -75,7 +84,9 @@ class Condition:
         return self.lamps == "on" or (self.lamps == "auto" and self.sun()[1] < math.radians(3))
 
     def headlights_on(self):
-        return self.headlights == "on" or (self.headlights == "auto" and (self.sun()[1] < math.radians(3) or self.fog > 0.5))
+        return self.headlights == "on" or (
+            self.headlights == "auto" and (self.sun()[1] < math.radians(3) or self.fog > 0.5)
+        )
 
 
 def sun_position(when, lat_deg):
@@ -88,8 +99,10 @@ def sun_position(when, lat_deg):
     lat = math.radians(lat_deg)
     sin_el = math.sin(lat) * math.sin(decl) + math.cos(lat) * math.cos(decl) * math.cos(ha)
     el = math.asin(max(-1, min(1, sin_el)))
-    az = math.atan2(-math.sin(ha) * math.cos(decl),
-                    math.cos(lat) * math.sin(decl) - math.sin(lat) * math.cos(decl) * math.cos(ha))
+    az = math.atan2(
+        -math.sin(ha) * math.cos(decl),
+        math.cos(lat) * math.sin(decl) - math.sin(lat) * math.cos(decl) * math.cos(ha),
+    )
     return az % (2 * math.pi), el
 
 
@@ -117,9 +130,15 @@ def _setting(token, where):
     cls = {"": Condition, "structural": Structural}.get(group)
     hint = typing.get_type_hints(cls).get(field) if cls else None
     if hint not in (float, int, str, bool) or key == "name":
-        known = [f.name for f in dataclasses.fields(Condition) if f.name not in ("name", "tags", "structural")]
+        known = [
+            f.name
+            for f in dataclasses.fields(Condition)
+            if f.name not in ("name", "tags", "structural")
+        ]
         known += [f"structural.{f.name}" for f in dataclasses.fields(Structural)]
-        raise ConfigError(f"{where}: {key!r} is not a condition key that can be set; known: {', '.join(known)}")
+        raise ConfigError(
+            f"{where}: {key!r} is not a condition key that can be set; known: {', '.join(known)}"
+        )
     try:
         value = {"true": True, "false": False}[text] if hint is bool else hint(text)
     except (KeyError, ValueError):
@@ -137,14 +156,38 @@ def implied_tags(c):
     else:
         light = "sun" if c.sky == "clear" else "overcast"
     st = c.structural
-    flags = {"rain": c.rain > 0, "snow": c.snowfall > 0, "fog": c.fog >= 0.3, "overexposed": c.exposure >= 0.75,
-             "underexposed": c.exposure <= -0.75, "roadworks": st.roadworks > 0, "scaffolding": st.scaffolding > 0,
-             "construction": st.replaced_buildings > 0, "autumn": c.season == "autumn", "winter": c.season == "winter"}
+    flags = {
+        "rain": c.rain > 0,
+        "snow": c.snowfall > 0,
+        "fog": c.fog >= 0.3,
+        "overexposed": c.exposure >= 0.75,
+        "underexposed": c.exposure <= -0.75,
+        "roadworks": st.roadworks > 0,
+        "scaffolding": st.scaffolding > 0,
+        "construction": st.replaced_buildings > 0,
+        "autumn": c.season == "autumn",
+        "winter": c.season == "winter",
+    }
     return [light] + [t for t, on in flags.items() if on]
 
 
-IMPLIED_TAGS = ("sun", "overcast", "dawn", "dusk", "night", "rain", "snow", "fog", "overexposed", "underexposed",
-                "roadworks", "scaffolding", "construction", "autumn", "winter")
+IMPLIED_TAGS = (
+    "sun",
+    "overcast",
+    "dawn",
+    "dusk",
+    "night",
+    "rain",
+    "snow",
+    "fog",
+    "overexposed",
+    "underexposed",
+    "roadworks",
+    "scaffolding",
+    "construction",
+    "autumn",
+    "winter",
+)
 
 
 def get(spec, path=PRESETS):
@@ -159,7 +202,9 @@ def get(spec, path=PRESETS):
             inline = True
             continue
         if name not in table:
-            raise ConfigError(f"{path}: no condition preset {name!r}; known: {', '.join(sorted(table))}")
+            raise ConfigError(
+                f"{path}: no condition preset {name!r}; known: {', '.join(sorted(table))}"
+            )
         entry = dict(table[name])
         tags += [t for t in entry.pop("tags", []) if t not in tags]
         data = _merge(data, entry)
@@ -173,7 +218,7 @@ def get(spec, path=PRESETS):
 def start_time(condition, repeat=0):
     """When the `repeat`-th drive under a condition starts (UTC): repeats are a week apart, as
     RobotCar's drives were, so the date keeps the season."""
-    return (condition.when() + dt.timedelta(days=7 * repeat)).replace(tzinfo=dt.timezone.utc)
+    return (condition.when() + dt.timedelta(days=7 * repeat)).replace(tzinfo=dt.UTC)
 
 
 def folder_name(condition, repeat=0):

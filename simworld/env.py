@@ -27,6 +27,7 @@ Randomization`) draws the condition's keys from ranges, and the world from recip
 Any number of environments may live in one process (each has its own EGL context and pybullet
 client), in `gymnasium.vector.SyncVectorEnv` or `AsyncVectorEnv`; `close()` is idempotent.
 """
+
 import collections
 import dataclasses
 import functools
@@ -46,8 +47,8 @@ from .generate import GenerateConfig
 
 OPTIONS = ("condition", "world", "randomize", "start")
 STEP_SECONDS = Range(0.0, 60.0, open_lo=True)  # simulated at 120 Hz: a longer step is a long wait
-MAX_SPEED = Range(0.0, 100.0, open_lo=True)    # m/s
-START = Range(-1e7, 1e7)                       # metres along the route (wrapping round the loop)
+MAX_SPEED = Range(0.0, 100.0, open_lo=True)  # m/s
+START = Range(-1e7, 1e7)  # metres along the route (wrapping round the loop)
 
 
 @functools.lru_cache(maxsize=4)
@@ -55,6 +56,7 @@ def _world(path, seed):
     """A recipe's world (its seed replaced unless None), built once per process and shared by its
     environments (read-only): a build takes seconds, a randomised reset should not."""
     from . import world as W
+
     recipe = Rc.load(path)
     return W.build(recipe if seed is None else dataclasses.replace(recipe, seed=seed))
 
@@ -67,11 +69,16 @@ def _names(value, what):
 
 
 def _grid_spec(voxels):
-    from recon.grids import GridSpec  # the grids are recon's; only this optional observation needs them
+    from recon.grids import (
+        GridSpec,
+    )  # the grids are recon's; only this optional observation needs them
+
     try:
         if isinstance(voxels, GridSpec):
             return voxels
-        return GridSpec(**dict({"kind": voxels} if isinstance(voxels, str) else voxels, source="gt"))
+        return GridSpec(
+            **dict({"kind": voxels} if isinstance(voxels, str) else voxels, source="gt")
+        )
     except (TypeError, ValueError) as e:
         raise ConfigError(f"StreetDrive-v0: voxels={voxels!r}: {e}") from None
 
@@ -79,9 +86,20 @@ def _grid_spec(voxels):
 class StreetDriveEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, world="tiny", condition="summer-sun", randomize=None, resolution=(160, 120), depth=False,
-                 voxels=None, step_seconds=0.1, max_speed=12.0, render_mode=None):
+    def __init__(
+        self,
+        world="tiny",
+        condition="summer-sun",
+        randomize=None,
+        resolution=(160, 120),
+        depth=False,
+        voxels=None,
+        step_seconds=0.1,
+        max_speed=12.0,
+        render_mode=None,
+    ):
         from .render import ZFAR
+
         self.worlds = _names(world, "world")
         for w in self.worlds:
             Rc.load(w)  # a wrong recipe fails here, not at the first reset
@@ -92,13 +110,17 @@ class StreetDriveEnv(gym.Env):
         try:
             self.W, self.H = (int(v) for v in resolution)
         except (TypeError, ValueError):
-            raise ConfigError(f"StreetDrive-v0: resolution {resolution!r} is not (width, height)") from None
+            raise ConfigError(
+                f"StreetDrive-v0: resolution {resolution!r} is not (width, height)"
+            ) from None
         range_of(GenerateConfig, "resolution").check((self.W, self.H), "StreetDrive-v0: resolution")
         STEP_SECONDS.check(step_seconds, "StreetDrive-v0: step_seconds")
         MAX_SPEED.check(max_speed, "StreetDrive-v0: max_speed")
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ConfigError(f"StreetDrive-v0: render_mode {render_mode!r} is not one of "
-                              f"{', '.join(self.metadata['render_modes'])}")
+            raise ConfigError(
+                f"StreetDrive-v0: render_mode {render_mode!r} is not one of "
+                f"{', '.join(self.metadata['render_modes'])}"
+            )
         self.with_depth = depth
         self.grid = None if voxels is None else _grid_spec(voxels)
         self.step_seconds, self.max_speed = step_seconds, max_speed
@@ -111,27 +133,46 @@ class StreetDriveEnv(gym.Env):
         if self.grid is not None:
             # GT depth on a pixel lattice (as recon.gt samples it), about 80 x 60 points whatever the resolution
             stride = max(1, self.W // 80)
-            self._lattice = np.mgrid[stride // 2:self.H:stride, stride // 2:self.W:stride].reshape(2, -1)
-            most = 1.0 if self.grid.kind == "bo" else float(self._lattice.shape[1] * self.grid.keyframes)
-            obs["voxels"] = spaces.Box(0.0, most, self.grid.shape, np.float32)  # most: every point in one voxel
+            self._lattice = np.mgrid[
+                stride // 2 : self.H : stride, stride // 2 : self.W : stride
+            ].reshape(2, -1)
+            most = (
+                1.0
+                if self.grid.kind == "bo"
+                else float(self._lattice.shape[1] * self.grid.keyframes)
+            )
+            obs["voxels"] = spaces.Box(
+                0.0, most, self.grid.shape, np.float32
+            )  # most: every point in one voxel
         self.observation_space = spaces.Dict(obs)
-        self.action_space = spaces.Box(np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32))
+        self.action_space = spaces.Box(
+            np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32)
+        )
         self._renderer = self._vehicle = self._key = self._last = None
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         from .render import StereoRenderer
         from .vehicle import Vehicle
+
         options = dict(options or {})
         unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
-            raise ConfigError(f"StreetDrive-v0: unknown reset option(s) {', '.join(unknown)}; "
-                              f"known: {', '.join(OPTIONS)}")
+            raise ConfigError(
+                f"StreetDrive-v0: unknown reset option(s) {', '.join(unknown)}; "
+                f"known: {', '.join(OPTIONS)}"
+            )
         rnd = self.randomize if options.get("randomize") is None else Rz.load(options["randomize"])
         rnd = rnd or Rz.Randomization()  # empty: draws from the constructor's lists alone
         rng = self.np_random
-        world, world_seed = (options["world"], None) if "world" in options else rnd.draw_world(rng, self.worlds)
-        spec = options["condition"] if "condition" in options else rnd.draw_condition(rng, self.conditions)
+        world, world_seed = (
+            (options["world"], None) if "world" in options else rnd.draw_world(rng, self.worlds)
+        )
+        spec = (
+            options["condition"]
+            if "condition" in options
+            else rnd.draw_condition(rng, self.conditions)
+        )
         cond = C.get(spec)
         path = str(Rc.resolve(world))
         self.world = _world(path, world_seed)
@@ -139,9 +180,13 @@ class StreetDriveEnv(gym.Env):
         key = (path, world_seed, spec, render_seed)
         if self._key != key:  # a new scene on the same GL context
             gl = self._renderer.renderer if self._renderer is not None else None
-            self._renderer = StereoRenderer(self.world, cond, self.W, self.H, seed=render_seed, gl=gl)
+            self._renderer = StereoRenderer(
+                self.world, cond, self.W, self.H, seed=render_seed, gl=gl
+            )
             self._key = key
-        self._condition = dict(condition=spec, world=self.world.recipe.name, world_seed=self.world.recipe.seed)
+        self._condition = dict(
+            condition=spec, world=self.world.recipe.name, world_seed=self.world.recipe.seed
+        )
         if self._vehicle is not None:
             self._vehicle.close()
         self.route = self.world.route(float(rng.uniform(-0.4, 0.4)))
@@ -158,7 +203,9 @@ class StreetDriveEnv(gym.Env):
 
     def step(self, action):
         if self._vehicle is None:
-            raise gym.error.ResetNeeded("StreetDrive-v0: call reset() before step() (and after close())")
+            raise gym.error.ResetNeeded(
+                "StreetDrive-v0: call reset() before step() (and after close())"
+            )
         a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
         s0 = self._vehicle.s
         lat = self._vehicle.advance(0.5 * a[0], a[1] * self.max_speed, self.step_seconds)
@@ -169,6 +216,7 @@ class StreetDriveEnv(gym.Env):
 
     def _observe(self, lat):
         from . import frames
+
         V, v, w = self._vehicle.state()
         T = V @ frames.T_VEHICLE_CAMERA
         out = self._renderer.render(T, frame=self._frame, speed=v, yaw_rate=w)
@@ -178,8 +226,16 @@ class StreetDriveEnv(gym.Env):
         if self.grid is not None:
             obs["voxels"] = self._voxels(out, T)
         self._last = out["left"]
-        info = dict(pose=T, pose_right=T @ self._renderer.T_lr, K=self._renderer.K.copy(), time=self._vehicle.t,
-                    speed=v, route_s=float(self._vehicle.s), lateral=float(lat), **self._condition)
+        info = dict(
+            pose=T,
+            pose_right=T @ self._renderer.T_lr,
+            K=self._renderer.K.copy(),
+            time=self._vehicle.t,
+            speed=v,
+            route_s=float(self._vehicle.s),
+            lateral=float(lat),
+            **self._condition,
+        )
         return obs, info
 
     def _voxels(self, out, T):
@@ -187,11 +243,14 @@ class StreetDriveEnv(gym.Env):
         pixel lattice, transient objects left out, in the world frame, voxelized at the camera."""
         from recon.pixels import backproject, index_intrinsics
         from recon.voxelize import voxelize
+
         v, u = self._lattice
         z = out["depth_left"][v, u].astype(np.float64)
         ok = (z > 0) & ~out["mask_left"][v, u]
         xy = np.stack([u[ok], v[ok]], 1).astype(np.float64)
-        self._points.append(backproject(index_intrinsics(self._renderer.K), xy, z[ok]) @ T[:3, :3].T + T[:3, 3])
+        self._points.append(
+            backproject(index_intrinsics(self._renderer.K), xy, z[ok]) @ T[:3, :3].T + T[:3, 3]
+        )
         g = self.grid
         return voxelize(np.concatenate(self._points), T, g.kind, g.box, g.shape)
 

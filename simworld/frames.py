@@ -9,6 +9,7 @@ Conventions (DESIGN.md):
 - poses: 4x4 float64 frame-to-world ("camera-to-world"); timestamps: int64 microseconds;
 - quaternions: (w, x, y, z), unit norm, w >= 0.
 """
+
 import math
 
 import cv2
@@ -18,10 +19,9 @@ US_PER_S = 1_000_000
 
 # OpenCV camera axes expressed in the vehicle frame: camera x = vehicle y (right), camera y =
 # vehicle z (down), camera z = vehicle x (forward). This is the SDK's G_camera_image.
-T_VEHICLE_CAMERA = np.array([[0.0, 0.0, 1.0, 0.0],
-                             [1.0, 0.0, 0.0, 0.0],
-                             [0.0, 1.0, 0.0, 0.0],
-                             [0.0, 0.0, 0.0, 1.0]])
+T_VEHICLE_CAMERA = np.array(
+    [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
 
 
 def euler_to_so3(roll, pitch, yaw):
@@ -29,9 +29,13 @@ def euler_to_so3(roll, pitch, yaw):
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def so3_to_euler(R):
@@ -115,9 +119,13 @@ def so3_to_quaternion(R):
 
 def quaternion_to_so3(q):
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def slerp(q0, q1, fraction):
@@ -150,13 +158,17 @@ def interpolate_poses(sample_times, sample_poses, query_times, outside="error", 
         raise ValueError(f"{source}: no pose samples to interpolate")
     if np.any(np.diff(t) <= 0):
         i = int(np.argmax(np.diff(t) <= 0))
-        raise ValueError(f"{source}: pose timestamps not strictly increasing at sample {i + 1} "
-                         f"({t[i]} then {t[i + 1]})")
+        raise ValueError(
+            f"{source}: pose timestamps not strictly increasing at sample {i + 1} "
+            f"({t[i]} then {t[i + 1]})"
+        )
     if len(q) and (q.min() < t[0] or q.max() > t[-1]):
         if outside != "clamp":
             bad = q[(q < t[0]) | (q > t[-1])]
-            raise ValueError(f"{source}: {len(bad)} requested time(s) outside the recorded range "
-                             f"[{t[0]}, {t[-1]}] us, e.g. {bad[0]}")
+            raise ValueError(
+                f"{source}: {len(bad)} requested time(s) outside the recorded range "
+                f"[{t[0]}, {t[-1]}] us, e.g. {bad[0]}"
+            )
         q = np.clip(q, t[0], t[-1])
     out = np.empty((len(q), 4, 4))
     hi = np.searchsorted(t, q, side="left")
@@ -167,8 +179,9 @@ def interpolate_poses(sample_times, sample_poses, query_times, outside="error", 
         i0 = i1 - 1
         f = (tq - t[i0]) / (t[i1] - t[i0])
         out[k] = np.eye(4)
-        out[k, :3, :3] = quaternion_to_so3(slerp(so3_to_quaternion(P[i0, :3, :3]),
-                                                 so3_to_quaternion(P[i1, :3, :3]), f))
+        out[k, :3, :3] = quaternion_to_so3(
+            slerp(so3_to_quaternion(P[i0, :3, :3]), so3_to_quaternion(P[i1, :3, :3]), f)
+        )
         out[k, :3, 3] = (1.0 - f) * P[i0, :3, 3] + f * P[i1, :3, 3]
     return out
 
@@ -193,6 +206,7 @@ def yaw_frame(pose):
 def position_distances(poses_a, poses_b):
     """(Na x Nb) metric distances between the centres of two stacks of poses."""
     from scipy.spatial.distance import cdist
+
     return cdist(np.asarray(poses_a)[:, :3, 3], np.asarray(poses_b)[:, :3, 3])
 
 
@@ -204,7 +218,9 @@ def heading_difference_deg(heading_a, heading_b):
 
 def heading_differences_deg(poses_a, poses_b):
     """(Na x Nb) absolute heading differences of two stacks of camera poses, in degrees."""
-    return heading_difference_deg(camera_heading(poses_a)[:, None], camera_heading(poses_b)[None, :])
+    return heading_difference_deg(
+        camera_heading(poses_a)[:, None], camera_heading(poses_b)[None, :]
+    )
 
 
 def world_to_utm(xyz, origin):
@@ -218,7 +234,11 @@ _A, _F = 6378137.0, 1 / 298.257223563
 _K0, _E0 = 0.9996, 500000.0
 _N = _F / (2 - _F)
 _AA = _A / (1 + _N) * (1 + _N**2 / 4 + _N**4 / 64)
-_ALPHA = (_N / 2 - 2 * _N**2 / 3 + 5 * _N**3 / 16, 13 * _N**2 / 48 - 3 * _N**3 / 5, 61 * _N**3 / 240)
+_ALPHA = (
+    _N / 2 - 2 * _N**2 / 3 + 5 * _N**3 / 16,
+    13 * _N**2 / 48 - 3 * _N**3 / 5,
+    61 * _N**3 / 240,
+)
 _BETA = (_N / 2 - 2 * _N**2 / 3 + 37 * _N**3 / 96, _N**2 / 48 + _N**3 / 15, 17 * _N**3 / 480)
 _DELTA = (2 * _N - 2 * _N**2 / 3 - 2 * _N**3, 7 * _N**2 / 3 - 8 * _N**3 / 5, 56 * _N**3 / 15)
 
@@ -234,8 +254,12 @@ def utm_to_latlon(northing, easting, utm_zone="30U"):
     number, north = _zone(utm_zone)
     xi = (northing - (0.0 if north else 10_000_000.0)) / (_K0 * _AA)
     eta = (easting - _E0) / (_K0 * _AA)
-    xi_p = xi - sum(b * math.sin(2 * j * xi) * math.cosh(2 * j * eta) for j, b in enumerate(_BETA, 1))
-    eta_p = eta - sum(b * math.cos(2 * j * xi) * math.sinh(2 * j * eta) for j, b in enumerate(_BETA, 1))
+    xi_p = xi - sum(
+        b * math.sin(2 * j * xi) * math.cosh(2 * j * eta) for j, b in enumerate(_BETA, 1)
+    )
+    eta_p = eta - sum(
+        b * math.cos(2 * j * xi) * math.sinh(2 * j * eta) for j, b in enumerate(_BETA, 1)
+    )
     chi = math.asin(math.sin(xi_p) / math.cosh(eta_p))
     lat = chi + sum(d * math.sin(2 * j * chi) for j, d in enumerate(_DELTA, 1))
     lon0 = math.radians(6 * number - 183)
@@ -250,6 +274,10 @@ def latlon_to_utm(lat, lon, utm_zone="30U"):
     c = 2 * math.sqrt(_N) / (1 + _N)
     t = math.sinh(math.atanh(math.sin(phi)) - c * math.atanh(c * math.sin(phi)))
     xi_p, eta_p = math.atan2(t, math.cos(lam)), math.atanh(math.sin(lam) / math.sqrt(1 + t * t))
-    xi = xi_p + sum(a * math.sin(2 * j * xi_p) * math.cosh(2 * j * eta_p) for j, a in enumerate(_ALPHA, 1))
-    eta = eta_p + sum(a * math.cos(2 * j * xi_p) * math.sinh(2 * j * eta_p) for j, a in enumerate(_ALPHA, 1))
+    xi = xi_p + sum(
+        a * math.sin(2 * j * xi_p) * math.cosh(2 * j * eta_p) for j, a in enumerate(_ALPHA, 1)
+    )
+    eta = eta_p + sum(
+        a * math.cos(2 * j * xi_p) * math.sinh(2 * j * eta_p) for j, a in enumerate(_ALPHA, 1)
+    )
     return _K0 * _AA * xi + (0.0 if north else 10_000_000.0), _E0 + _K0 * _AA * eta

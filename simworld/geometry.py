@@ -2,6 +2,7 @@
 handful of draw calls. Shapes come from trimesh (or are quads built here), in the world frame:
 local north-east-down metres, so "up" is -z.
 """
+
 import numpy as np
 import trimesh
 
@@ -15,8 +16,15 @@ class Buffers:
         self.chunks = []  # (pos, nrm, uv, col, tri)
 
     def add(self, pos, nrm, uv, col, tri):
-        self.chunks.append((np.asarray(pos, np.float32), np.asarray(nrm, np.float32),
-                            np.asarray(uv, np.float32), np.asarray(col, np.float32), np.asarray(tri, np.uint32)))
+        self.chunks.append(
+            (
+                np.asarray(pos, np.float32),
+                np.asarray(nrm, np.float32),
+                np.asarray(uv, np.float32),
+                np.asarray(col, np.float32),
+                np.asarray(tri, np.uint32),
+            )
+        )
 
     def extend(self, other):
         self.chunks.extend(other.chunks)
@@ -27,9 +35,13 @@ class Buffers:
     def merged(self):
         """(positions, normals, uv, colours, triangles) with triangle indices offset per chunk."""
         offs = np.cumsum([0] + [len(c[0]) for c in self.chunks[:-1]])
-        return (np.concatenate([c[0] for c in self.chunks]), np.concatenate([c[1] for c in self.chunks]),
-                np.concatenate([c[2] for c in self.chunks]), np.concatenate([c[3] for c in self.chunks]),
-                np.concatenate([c[4] + o for c, o in zip(self.chunks, offs)]))
+        return (
+            np.concatenate([c[0] for c in self.chunks]),
+            np.concatenate([c[1] for c in self.chunks]),
+            np.concatenate([c[2] for c in self.chunks]),
+            np.concatenate([c[3] for c in self.chunks]),
+            np.concatenate([c[4] + o for c, o in zip(self.chunks, offs)]),
+        )
 
 
 class MeshSet(dict):
@@ -64,7 +76,9 @@ def quad(ms, material, p0, p1, p2, p3, colour=(1, 1, 1), uv=None, outward=None):
     if uv is None:
         a, b = np.linalg.norm(P[1] - P[0]), np.linalg.norm(P[3] - P[0])
         uv = [(0, 0), (a, 0), (a, b), (0, b)]
-    ms[material].add(P, np.tile(n, (4, 1)), uv, np.tile(_rgba(colour), (4, 1)), [[0, 1, 2], [0, 2, 3]])
+    ms[material].add(
+        P, np.tile(n, (4, 1)), uv, np.tile(_rgba(colour), (4, 1)), [[0, 1, 2], [0, 2, 3]]
+    )
 
 
 def box(ms, material, centre, size, yaw=0.0, colour=(1, 1, 1), tile=1.0, top=True, bottom=False):
@@ -75,17 +89,49 @@ def box(ms, material, centre, size, yaw=0.0, colour=(1, 1, 1), tile=1.0, top=Tru
     L, W, H = size
     o = np.asarray(centre, np.float64)
     corner = lambda a, b, h: o + a * L / 2 * fx + b * W / 2 * fy + h * H * UP
-    faces = [((1, -1), (1, 1), fx), ((1, 1), (-1, 1), fy), ((-1, 1), (-1, -1), -fx), ((-1, -1), (1, -1), -fy)]
+    faces = [
+        ((1, -1), (1, 1), fx),
+        ((1, 1), (-1, 1), fy),
+        ((-1, 1), (-1, -1), -fx),
+        ((-1, -1), (1, -1), -fy),
+    ]
     for (a0, b0), (a1, b1), n in faces:
         w = np.linalg.norm(corner(a1, b1, 0) - corner(a0, b0, 0)) / tile
         h = H / tile
-        quad(ms, material, corner(a0, b0, 0), corner(a1, b1, 0), corner(a1, b1, 1), corner(a0, b0, 1),
-             colour, uv=[(0, h), (w, h), (w, 0), (0, 0)], outward=n)
+        quad(
+            ms,
+            material,
+            corner(a0, b0, 0),
+            corner(a1, b1, 0),
+            corner(a1, b1, 1),
+            corner(a0, b0, 1),
+            colour,
+            uv=[(0, h), (w, h), (w, 0), (0, 0)],
+            outward=n,
+        )
     if top:
-        quad(ms, material, corner(-1, -1, 1), corner(1, -1, 1), corner(1, 1, 1), corner(-1, 1, 1), colour,
-             uv=[(0, 0), (L / tile, 0), (L / tile, W / tile), (0, W / tile)], outward=UP)
+        quad(
+            ms,
+            material,
+            corner(-1, -1, 1),
+            corner(1, -1, 1),
+            corner(1, 1, 1),
+            corner(-1, 1, 1),
+            colour,
+            uv=[(0, 0), (L / tile, 0), (L / tile, W / tile), (0, W / tile)],
+            outward=UP,
+        )
     if bottom:
-        quad(ms, material, corner(-1, -1, 0), corner(1, -1, 0), corner(1, 1, 0), corner(-1, 1, 0), colour, outward=-UP)
+        quad(
+            ms,
+            material,
+            corner(-1, -1, 0),
+            corner(1, -1, 0),
+            corner(1, 1, 0),
+            corner(-1, 1, 0),
+            colour,
+            outward=-UP,
+        )
 
 
 def trimesh_part(ms, material, mesh, transform, colour=(1, 1, 1), uv_scale=1.0):
@@ -102,7 +148,9 @@ def trimesh_part(ms, material, mesh, transform, colour=(1, 1, 1), uv_scale=1.0):
 
 def translate(x, y, h=0.0, yaw=0.0, scale=(1.0, 1.0, 1.0)):
     """4x4 transform of the z-up frame used by `trimesh_part`: at world (x, y), h metres up."""
-    T = trimesh.transformations.rotation_matrix(-yaw, [0, 0, 1])  # world yaw is clockwise seen from above
+    T = trimesh.transformations.rotation_matrix(
+        -yaw, [0, 0, 1]
+    )  # world yaw is clockwise seen from above
     T[:3, :3] = T[:3, :3] @ np.diag(scale)
     T[:3, 3] = [x, -y, h]
     return T

@@ -8,6 +8,7 @@ A drawn condition is a condition spec (`simworld.conditions.get`): a preset from
 with the drawn keys set inline, so the string alone reproduces it (`--conditions`,
 `reset(options={"condition": ...})`). A range replaces the preset's value of that key.
 """
+
 import dataclasses
 import datetime as dt
 from pathlib import Path
@@ -20,10 +21,25 @@ from . import recipe as Rc
 
 SPECS = Rc.REPO / "scenes" / "randomize"
 # the first day of each season and its length in days (RobotCar drove in 2014 and 2015)
-SEASON_DAYS = {"spring": ("2015-03-01", 92), "summer": ("2015-06-01", 92), "autumn": ("2014-09-01", 91),
-               "winter": ("2014-12-01", 90)}
-RANGES = ("rain", "snowfall", "snow_cover", "fog", "exposure", "noise", "motion_blur",
-          "roadworks", "moved_cars", "scaffolding", "replaced_buildings")
+SEASON_DAYS = {
+    "spring": ("2015-03-01", 92),
+    "summer": ("2015-06-01", 92),
+    "autumn": ("2014-09-01", 91),
+    "winter": ("2014-12-01", 90),
+}
+RANGES = (
+    "rain",
+    "snowfall",
+    "snow_cover",
+    "fog",
+    "exposure",
+    "noise",
+    "motion_blur",
+    "roadworks",
+    "moved_cars",
+    "scaffolding",
+    "replaced_buildings",
+)
 STRUCTURAL = ("roadworks", "moved_cars", "scaffolding", "replaced_buildings")
 COUNTS = ("roadworks", "scaffolding", "replaced_buildings")
 
@@ -36,9 +52,11 @@ def _span(key):
 
 @dataclasses.dataclass
 class Randomization:
-    conditions: list[str] = dataclasses.field(default_factory=list)  # presets to draw from (empty: the env's)
+    conditions: list[str] = dataclasses.field(
+        default_factory=list
+    )  # presets to draw from (empty: the env's)
     seasons: list[str] = _config.choice([], *C.SEASONS)  # draw a season and a date in it
-    time: tuple[str, str] | None = None       # local solar time, uniform in [from, to] (HH:MM:SS)
+    time: tuple[str, str] | None = None  # local solar time, uniform in [from, to] (HH:MM:SS)
     sky: list[str] = _config.choice([], *C.SKIES)
     # [low, high], uniform; missing: the preset's value
     rain: tuple[float, float] | None = _span("rain")
@@ -54,10 +72,12 @@ class Randomization:
     scaffolding: tuple[int, int] | None = _span("scaffolding")
     replaced_buildings: tuple[int, int] | None = _span("replaced_buildings")
     # the world (gymnasium environment only: a dataset holds one world)
-    worlds: list[str] = dataclasses.field(default_factory=list)     # recipes (paths or names) to draw from
+    worlds: list[str] = dataclasses.field(
+        default_factory=list
+    )  # recipes (paths or names) to draw from
     # the recipe's seed, uniform in [low, high] (a new seed: a build, seconds)
     world_seeds: tuple[int, int] | None = _config.ranged(None, 0, _config.SEED_MAX, ordered=True)
-    source: str = ""                            # where it came from, for messages (set by load)
+    source: str = ""  # where it came from, for messages (set by load)
 
     def __post_init__(self):
         where = self.source or "randomization"
@@ -67,9 +87,13 @@ class Randomization:
             try:
                 a, b = (_seconds(t) for t in self.time)
             except ValueError:
-                raise ConfigError(f"{where}: time {list(self.time)} must be two times HH:MM:SS") from None
+                raise ConfigError(
+                    f"{where}: time {list(self.time)} must be two times HH:MM:SS"
+                ) from None
             if a > b:
-                raise ConfigError(f"{where}: time {list(self.time)}: the first is later than the second")
+                raise ConfigError(
+                    f"{where}: time {list(self.time)}: the first is later than the second"
+                )
         for w in self.worlds:
             Rc.load(w)
 
@@ -104,7 +128,11 @@ class Randomization:
         """(recipe path or name, seed or None for the recipe's own)."""
         worlds = self.worlds or list(fallback)
         world = worlds[int(rng.integers(len(worlds)))]
-        seed = None if self.world_seeds is None else int(rng.integers(self.world_seeds[0], self.world_seeds[1] + 1))
+        seed = (
+            None
+            if self.world_seeds is None
+            else int(rng.integers(self.world_seeds[0], self.world_seeds[1] + 1))
+        )
         return world, seed
 
 

@@ -1,4 +1,5 @@
 """World recipes: `scenes/worlds/*.toml`, loaded into dataclasses with defaults (structvpr.config)."""
+
 import dataclasses
 from pathlib import Path
 
@@ -13,15 +14,17 @@ WORLDS = REPO / "scenes" / "worlds"
 # lamp or parking slot every so many metres), the upper ones a world buildable in memory.
 @dataclasses.dataclass
 class Roads:
-    blocks: tuple[int, int] = ranged((2, 1), 1, 20)                  # grid of blocks, north x east
-    block_size: tuple[float, float] = ranged((80.0, 60.0), 20.0, 1000.0)  # between street centrelines
+    blocks: tuple[int, int] = ranged((2, 1), 1, 20)  # grid of blocks, north x east
+    block_size: tuple[float, float] = ranged(
+        (80.0, 60.0), 20.0, 1000.0
+    )  # between street centrelines
     lane_width: float = ranged(3.25, 1.0, 10.0)
     parking_width: float = ranged(2.2, 0.0, 10.0)
     sidewalk_width: float = ranged(3.0, 0.0, 20.0)
     curb_height: float = ranged(0.15, 0.0, 1.0)
     # closed route through grid nodes [north index, east index]; consecutive nodes share a row or column
     route: list[tuple[int, int]] = ranged([(0, 0), (2, 0), (2, 1), (0, 1)], 0, 20)
-    turn_radius: float = ranged(9.0, 2.0, 500.0, open_lo=True)   # and under half a block (load)
+    turn_radius: float = ranged(9.0, 2.0, 500.0, open_lo=True)  # and under half a block (load)
     zebra_probability: float = ranged(0.4, 0.0, 1.0)
 
 
@@ -34,8 +37,12 @@ class Buildings:
     gap_probability: float = ranged(0.15, 0.0, 1.0)
     # distinct designs in the atlas: fewer means more aliasing (the atlas holds designs x tile_px^2)
     facade_designs: int = ranged(16, 1, 256)
-    repeat_probability: float = ranged(0.2, 0.0, 1.0)  # a building copies its neighbour's design (terraced rows)
-    tile_px: int = ranged(256, 32, 1024)  # atlas pixels per storey height (texture detail; smaller tiles fail)
+    repeat_probability: float = ranged(
+        0.2, 0.0, 1.0
+    )  # a building copies its neighbour's design (terraced rows)
+    tile_px: int = ranged(
+        256, 32, 1024
+    )  # atlas pixels per storey height (texture detail; smaller tiles fail)
 
 
 @dataclasses.dataclass
@@ -87,19 +94,26 @@ def resolve(world):
 def load(world, overrides=None):
     """WorldRecipe from a TOML file (or a name in scenes/worlds); validated."""
     from structvpr.errors import ConfigError
+
     path = resolve(world)
     r = _config.load(WorldRecipe, path, overrides)
     route = r.roads.route
     nx, ny = r.roads.blocks
     for k, (a, b) in enumerate(route):
         if not (0 <= a <= nx and 0 <= b <= ny):
-            raise ConfigError(f"{path}: roads.route[{k}] = {[a, b]} is outside the grid of {nx}x{ny} blocks")
+            raise ConfigError(
+                f"{path}: roads.route[{k}] = {[a, b]} is outside the grid of {nx}x{ny} blocks"
+            )
         a2, b2 = route[(k + 1) % len(route)]
         if (a != a2) == (b != b2):
-            raise ConfigError(f"{path}: roads.route[{k}] -> [{k + 1}] must move along one street (row or column)")
+            raise ConfigError(
+                f"{path}: roads.route[{k}] -> [{k + 1}] must move along one street (row or column)"
+            )
     if not r.roads.turn_radius < min(r.roads.block_size) / 2 - r.roads.lane_width:
-        raise ConfigError(f"{path}: roads.turn_radius {r.roads.turn_radius} m does not fit blocks of "
-                          f"{list(r.roads.block_size)} m")
+        raise ConfigError(
+            f"{path}: roads.turn_radius {r.roads.turn_radius} m does not fit blocks of "
+            f"{list(r.roads.block_size)} m"
+        )
     if len(route) < 4:
         raise ConfigError(f"{path}: roads.route needs at least 4 nodes (a closed loop)")
     return r

@@ -5,6 +5,7 @@ Any number of renderers per process, each with its own EGL context on the shared
 Depth is rendered without MSAA: under MSAA pyrender resolves depth from sample 0, biased by a
 third of a pixel (STACK.md).
 """
+
 import math
 import os
 
@@ -37,7 +38,9 @@ def _mesh_nodes_in_order(renderer, scene):
     cam = scene.get_pose(scene.main_camera_node)[:3, 3]
     nodes = sorted(scene.mesh_nodes, key=lambda n: n.name or "")
     nodes.sort(key=lambda n: -np.linalg.norm(scene.get_pose(n)[:3, 3] - cam))  # stable
-    return [n for n in nodes if not n.mesh.is_transparent] + [n for n in nodes if n.mesh.is_transparent]
+    return [n for n in nodes if not n.mesh.is_transparent] + [
+        n for n in nodes if n.mesh.is_transparent
+    ]
 
 
 _pr.Renderer._sorted_mesh_nodes = _mesh_nodes_in_order
@@ -63,6 +66,7 @@ def _shared_display_contexts():
 
     from OpenGL import EGL
     from pyrender.platforms import egl
+
     init = egl.EGLPlatform.init_context
 
     def address(ctx):  # PyOpenGL's opaque pointers compare by identity, not by address
@@ -74,7 +78,8 @@ def _shared_display_contexts():
                 "this process was forked while its parent held EGL contexts (live simulator renderers), "
                 "and offscreen rendering cannot continue in a forked copy of them: start worker processes "
                 "with 'spawn' or 'forkserver' (AsyncVectorEnv(..., context=\"spawn\"), "
-                "multiprocessing.get_context(\"spawn\")), or before the first renderer")
+                'multiprocessing.get_context("spawn")), or before the first renderer'
+            )
         init(self)
         _GL["live"] += 1
 
@@ -83,7 +88,9 @@ def _shared_display_contexts():
             return
         if self._egl_context is not None:
             if address(EGL.eglGetCurrentContext()) == address(self._egl_context):
-                EGL.eglMakeCurrent(self._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+                EGL.eglMakeCurrent(
+                    self._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT
+                )
             EGL.eglDestroyContext(self._egl_display, self._egl_context)
             self._egl_context = None
             _GL["live"] -= 1
@@ -101,15 +108,31 @@ if os.environ["PYOPENGL_PLATFORM"] == "egl":
 HFOV_DEG = 66.0
 BASELINE = 0.24
 ZNEAR, ZFAR = 0.25, 400.0
-SUN_DISTANCE, SHADOW_HALF_WIDTH = 2000.0, 45.0  # the shadow map covers 90 m across, ahead of the car
+SUN_DISTANCE, SHADOW_HALF_WIDTH = (
+    2000.0,
+    45.0,
+)  # the shadow map covers 90 m across, ahead of the car
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 # Lighting is baked into vertex colours and rendered FLAT (texture x vertex colour): llvmpipe
 # runs pyrender's PBR shader about 4x slower than the flat one (STACK.md measures the rest).
 # Night light (lamps, headlights) is deferred to numpy on depth. The alpha channel tags
 # surfaces for the effects: 1 plain, TAG_WET road (rain sheen), TAG_LAMP emissive, 0 sky.
-MATERIALS = ("asphalt", "paving", "concrete", "grass", "bark", "foliage", "roof", "facade", "paint", "metal",
-             "car", "glass", "lamp")
+MATERIALS = (
+    "asphalt",
+    "paving",
+    "concrete",
+    "grass",
+    "bark",
+    "foliage",
+    "roof",
+    "facade",
+    "paint",
+    "metal",
+    "car",
+    "glass",
+    "lamp",
+)
 TAG_WET, TAG_LAMP = 0.8, 0.4
 TAGS = {"asphalt": TAG_WET, "paving": TAG_WET, "lamp": TAG_LAMP}
 FLAGS = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
@@ -141,21 +164,33 @@ class StereoRenderer:
         self.scene = pyrender.Scene(bg_color=(0, 0, 0, 0))
         common, base_only, added = S.compose(world, condition, seed)
         tex = S.textures(world, condition)
-        self.materials = {m: pyrender.MetallicRoughnessMaterial(baseColorTexture=pyrender.Texture(
-            source=tex[m], source_channels="RGBA" if tex[m].shape[2] == 4 else "RGB") if m in tex else None)
-            for m in MATERIALS}
+        self.materials = {
+            m: pyrender.MetallicRoughnessMaterial(
+                baseColorTexture=pyrender.Texture(
+                    source=tex[m], source_channels="RGBA" if tex[m].shape[2] == 4 else "RGB"
+                )
+                if m in tex
+                else None
+            )
+            for m in MATERIALS
+        }
         self.common = [self._add(m, b) for m, b in common.items() if b]
         self.base_only = [self._add(m, b) for m, b in base_only.items() if b]
         self.added = [self._add(m, b) for m, b in added.items() if b]
         for n in self.base_only:
             n.mesh.is_visible = False
         fx = self.K[0, 0]
-        self.cam_node = self.scene.add(pyrender.IntrinsicsCamera(fx, fx, self.W / 2, self.H / 2, ZNEAR, ZFAR))
+        self.cam_node = self.scene.add(
+            pyrender.IntrinsicsCamera(fx, fx, self.W / 2, self.H / 2, ZNEAR, ZFAR)
+        )
         if self.shadows:  # the sun's camera: far away along the sun, nearly parallel rays
             f = self.W / 2 * SUN_DISTANCE / SHADOW_HALF_WIDTH
             self.sun_K = np.array([[f, 0, self.W / 2], [0, f, self.H / 2], [0, 0, 1.0]])
-            self.sun_node = self.scene.add(pyrender.IntrinsicsCamera(
-                f, f, self.W / 2, self.H / 2, SUN_DISTANCE - 300.0, SUN_DISTANCE + 300.0))
+            self.sun_node = self.scene.add(
+                pyrender.IntrinsicsCamera(
+                    f, f, self.W / 2, self.H / 2, SUN_DISTANCE - 300.0, SUN_DISTANCE + 300.0
+                )
+            )
         # an OffscreenRenderer may be handed on (the gym environment keeps its own across resets)
         self.renderer = gl or pyrender.OffscreenRenderer(self.W, self.H)
         self.post = Post(self, condition, seed)
@@ -179,9 +214,17 @@ class StereoRenderer:
             # with sun shadows the alpha channel carries the sun's share of each surface's light
             col[:, 3] = sun_share if self.shadows else TAGS.get(material, 1.0)
         mat = self.materials[material]
-        prim = pyrender.Primitive(positions=pos, normals=nrm, color_0=col, indices=tri, material=mat,
-                                  texcoord_0=uv if mat.baseColorTexture is not None else None)
-        return self.scene.add(pyrender.Mesh([prim]), name=f"{len(self.scene.mesh_nodes):04d} {material}")
+        prim = pyrender.Primitive(
+            positions=pos,
+            normals=nrm,
+            color_0=col,
+            indices=tri,
+            material=mat,
+            texcoord_0=uv if mat.baseColorTexture is not None else None,
+        )
+        return self.scene.add(
+            pyrender.Mesh([prim]), name=f"{len(self.scene.mesh_nodes):04d} {material}"
+        )
 
     def render(self, T_world_left, frame=0, speed=0.0, yaw_rate=0.0):
         """Both cameras at a left-camera pose: dict of left/right RGB uint8, depth float32 metres
@@ -226,7 +269,9 @@ class StereoRenderer:
             n.mesh.is_visible = True
         for n in self.base_only:
             n.mesh.is_visible = False
-        return np.abs(base - depth) > 1e-6 * (1.0 + np.maximum(base, depth))  # the same surface gives the same bits
+        return np.abs(base - depth) > 1e-6 * (
+            1.0 + np.maximum(base, depth)
+        )  # the same surface gives the same bits
 
     def close(self):
         self.renderer.delete()
@@ -237,8 +282,12 @@ class _Look:
 
     def __init__(self, c):
         az, el = c.sun()
-        self.sun_dir = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)])  # towards the sun
-        day = float(np.clip((el + math.radians(6)) / math.radians(16), 0.0, 1.0))  # 0 at night, 1 by 10 deg up
+        self.sun_dir = np.array(
+            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)]
+        )  # towards the sun
+        day = float(
+            np.clip((el + math.radians(6)) / math.radians(16), 0.0, 1.0)
+        )  # 0 at night, 1 by 10 deg up
         warm = float(np.clip(1.0 - el / math.radians(25), 0.0, 1.0))
         overcast = c.sky == "overcast"
         self.sun = 0.0 if (overcast or el <= 0) else 0.62 * day
@@ -249,13 +298,18 @@ class _Look:
         self.night_ambient = 0.04 + 0.3 * day
         self.lamps = c.lamps_on()
         self.headlights = c.headlights_on()
-        self.lamp_light = np.array([1.0, 0.95, 0.85]) if self.lamps else np.array([0.35, 0.35, 0.35])
+        self.lamp_light = (
+            np.array([1.0, 0.95, 0.85]) if self.lamps else np.array([0.35, 0.35, 0.35])
+        )
         if day < 0.05:
             self.sky = ((0.05, 0.05, 0.08), (0.01, 0.01, 0.03))
         elif overcast:
             self.sky = ((0.8, 0.81, 0.82), (0.64, 0.66, 0.69))
         else:
-            self.sky = ((0.75 + 0.2 * warm, 0.82 - 0.1 * warm, 0.92 - 0.35 * warm), (0.35, 0.55, 0.9))
+            self.sky = (
+                (0.75 + 0.2 * warm, 0.82 - 0.1 * warm, 0.92 - 0.35 * warm),
+                (0.35, 0.55, 0.9),
+            )
         self.sky = tuple(tuple(v * max(day, 0.08) ** 0.5 for v in col) for col in self.sky)
 
     def vertex_light(self, normals):
@@ -267,7 +321,9 @@ class _Look:
         sun = self.sun * np.clip(normals @ self.sun_dir, 0.0, None)[:, None]
         L = self.ambient + self.sky_light * (0.6 + 0.4 * up)
         share = (sun / (L + sun + 1e-6))[:, 0]
-        return np.clip(L + sun * self.sun_colour, 0.0, 1.0).astype(np.float32), share.astype(np.float32)
+        return np.clip(L + sun * self.sun_colour, 0.0, 1.0).astype(np.float32), share.astype(
+            np.float32
+        )
 
 
 class Post:
@@ -280,12 +336,14 @@ class Post:
         self.W, self.H = r.W, r.H
         self.seed = seed
         u, v = np.meshgrid(np.arange(self.W) + 0.5, np.arange(self.H) + 0.5)
-        self.rays = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1], np.ones_like(u)],
-                             -1).astype(np.float32)
+        self.rays = np.stack(
+            [(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1], np.ones_like(u)],
+            -1,
+        ).astype(np.float32)
         rng = np.random.default_rng([seed, 99])
         self.noise = rng.normal(0, 1, (self.H * 2, self.W * 2, 3)).astype(np.float32)
         self.unit_rays = self.rays / np.linalg.norm(self.rays, axis=-1, keepdims=True)
-        yy, xx = np.mgrid[0:self.H // 4, 0:self.W // 4].astype(np.float32) * 4 + 1.5
+        yy, xx = np.mgrid[0 : self.H // 4, 0 : self.W // 4].astype(np.float32) * 4 + 1.5
         self.grid4 = (xx, yy)  # quarter-resolution pixel centres (flare)
         self.offsets = {"left": np.zeros(3), "right": r.T_lr[:3, 3]}
         self.lamps = r.world.lamps
@@ -301,7 +359,11 @@ class Post:
         if self.look.deferred:
             img = self._night(img, depth, tag, T, cam)
         if shadow is not None:
-            img *= 1.0 - self._shadowed(depth, T, shadow)[..., None] * (tag.astype(np.float32) / 255.0)[..., None]
+            img *= (
+                1.0
+                - self._shadowed(depth, T, shadow)[..., None]
+                * (tag.astype(np.float32) / 255.0)[..., None]
+            )
         hor, zen = (np.array(v, np.float32) for v in self.look.sky)
         img[sky] = hor + (zen - hor) * np.clip(up[sky], 0, 1)[:, None] ** 0.6
         if c.rain > 0:
@@ -312,18 +374,20 @@ class Post:
             t = np.where(sky, 0.0, np.exp(-k * depth))[..., None]
             img = img * t + fog_col * (1 - t)
         extra = np.zeros(depth.shape, bool)
-        rng = np.random.default_rng([self.seed, frame, 7])  # same for both cameras: the same 3D flakes
+        rng = np.random.default_rng(
+            [self.seed, frame, 7]
+        )  # same for both cameras: the same 3D flakes
         if c.snowfall > 0 or c.rain > 0:
             extra = self._particles(img, depth, cam, rng)
         if c.flare and self.look.sun > 0:
             img = self._flare(img, R, depth)
         if c.motion_blur > 0 and (speed > 0.5 or abs(yaw_rate) > 0.05):
             img = self._blur(img, c.motion_blur * speed, c.motion_blur * yaw_rate)
-        img *= 2.0 ** c.exposure
+        img *= 2.0**c.exposure
         if c.noise > 0:
             nr = np.random.default_rng([self.seed, frame, 1 if cam == "left" else 2])
             y0, x0 = nr.integers(0, self.H), nr.integers(0, self.W)
-            n = self.noise[y0:y0 + self.H, x0:x0 + self.W]
+            n = self.noise[y0 : y0 + self.H, x0 : x0 + self.W]
             img += n * (c.noise * (0.5 + img))  # read noise plus a shot-noise-like part
         img *= 255.0
         img += 0.5
@@ -342,17 +406,30 @@ class Post:
         P = P.reshape(-1, 3)
         # float32 and einsum (no BLAS: the same bytes with any thread count), three times faster
         n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None] + np.float32(1e-9)
-        n *= np.where(np.einsum("ij,ij->i", n, P) > 0, np.float32(-1), np.float32(1))[:, None]  # towards the camera
+        n *= np.where(np.einsum("ij,ij->i", n, P) > 0, np.float32(-1), np.float32(1))[
+            :, None
+        ]  # towards the camera
         E = np.full(P.shape, lk.night_ambient, np.float32)
         Rt, t = T[:3, :3].T, T[:3, 3]
         sources = []
         if lk.lamps and len(self.lamps):
             near = np.argsort(np.linalg.norm(self.lamps - t, axis=1))[:4]
-            sources += [((self.lamps[i] - t) @ Rt.T, 22.0, np.array([1.0, 0.8, 0.55]), None) for i in near]
+            sources += [
+                ((self.lamps[i] - t) @ Rt.T, 22.0, np.array([1.0, 0.8, 0.55]), None) for i in near
+            ]
         if lk.headlights:
-            base = -self.offsets[cam]  # headlights sit on the car, below and ahead of the left camera
+            base = -self.offsets[
+                cam
+            ]  # headlights sit on the car, below and ahead of the left camera
             for x in (-0.65, 0.85):
-                sources.append((base + [x, 0.8, 0.8], 35.0, np.array([0.95, 0.95, 1.0]), np.array([0, 0.1, 1.0])))
+                sources.append(
+                    (
+                        base + [x, 0.8, 0.8],
+                        35.0,
+                        np.array([0.95, 0.95, 1.0]),
+                        np.array([0, 0.1, 1.0]),
+                    )
+                )
         for pos, power, col, axis in sources:
             L = np.asarray(pos, np.float32) - P
             dist2 = np.einsum("ij,ij->i", L, L)
@@ -360,17 +437,26 @@ class Post:
             f = np.float32(power) * np.maximum(np.einsum("ij,ij->i", n, L) * inv, 0) / (dist2 + 1)
             if axis is not None:  # spot cone
                 a = (axis / np.linalg.norm(axis)).astype(np.float32)
-                f *= np.clip((-np.einsum("ij,j->i", L, a) * inv - np.float32(0.85)) / np.float32(0.1), 0, 1)
+                f *= np.clip(
+                    (-np.einsum("ij,j->i", L, a) * inv - np.float32(0.85)) / np.float32(0.1), 0, 1
+                )
             E += f[:, None] * col.astype(np.float32)
         lamp = tag == round(255 * TAG_LAMP)
         out = img * E.reshape(img.shape)
         if lamp.any():  # glowing lamp heads with a halo (blurred at quarter resolution)
             out[lamp] = img[lamp]
             h, w = self.H // 4, self.W // 4
-            small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) * \
-                cv2.resize(lamp.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)[..., None]
-            out += 1.5 * cv2.resize(cv2.GaussianBlur(small, (0, 0), 1.0), (self.W, self.H),
-                                    interpolation=cv2.INTER_LINEAR)
+            small = (
+                cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+                * cv2.resize(lamp.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)[
+                    ..., None
+                ]
+            )
+            out += 1.5 * cv2.resize(
+                cv2.GaussianBlur(small, (0, 0), 1.0),
+                (self.W, self.H),
+                interpolation=cv2.INTER_LINEAR,
+            )
         return out
 
     def _shadowed(self, depth, T, shadow):
@@ -399,7 +485,9 @@ class Post:
         horizon = self.K[1, 2]
         mirror = np.clip((2 * horizon - v).astype(int), 0, self.H - 1)
         refl = cv2.GaussianBlur(img, (0, 0), 2.0)[mirror[:, 0]]
-        w = (0.45 * self.c.rain) * np.clip(1.0 + up * 6, 0.2, 1.0)  # stronger at grazing angles (Fresnel)
+        w = (0.45 * self.c.rain) * np.clip(
+            1.0 + up * 6, 0.2, 1.0
+        )  # stronger at grazing angles (Fresnel)
         w = np.where(ground, w, 0.0)[..., None]
         return img * (1 - w) + refl * w
 
@@ -444,10 +532,17 @@ class Post:
         glow = vis * (cosang - 0.3) / 0.7 * (0.9 * np.exp(-r2 * 2.0) + 0.25 * np.exp(-r2 * 0.2))
         add = glow[..., None] * np.array([1.0, 0.95, 0.8], np.float32)
         cx, cy = self.K[0, 2], self.K[1, 2]
-        for k, (t, rad) in enumerate(((-0.4, 0.05), (-0.8, 0.09), (0.5, 0.03))):  # ghosts through the centre
+        for k, (t, rad) in enumerate(
+            ((-0.4, 0.05), (-0.8, 0.09), (0.5, 0.03))
+        ):  # ghosts through the centre
             gx, gy = cx + (u - cx) * t, cy + (v - cy) * t
-            g = np.exp(-(((xx - gx) ** 2 + (yy - gy) ** 2) / (rad * self.W) ** 2) ** 2)
-            add += 0.12 * vis * g[..., None] * np.array([0.6, 0.9, 1.0] if k % 2 else [1.0, 0.8, 0.5], np.float32)
+            g = np.exp(-((((xx - gx) ** 2 + (yy - gy) ** 2) / (rad * self.W) ** 2) ** 2))
+            add += (
+                0.12
+                * vis
+                * g[..., None]
+                * np.array([0.6, 0.9, 1.0] if k % 2 else [1.0, 0.8, 0.5], np.float32)
+            )
         return img + cv2.resize(add, (self.W, self.H), interpolation=cv2.INTER_LINEAR)
 
     def _blur(self, img, metres, radians):
@@ -458,6 +553,8 @@ class Post:
             f = i / (steps - 1) - 0.5
             zoom = 1.0 + metres * f / 12.0
             shift = self.K[0, 0] * radians * f
-            M = np.array([[zoom, 0, (1 - zoom) * self.K[0, 2] + shift], [0, zoom, (1 - zoom) * self.K[1, 2]]])
+            M = np.array(
+                [[zoom, 0, (1 - zoom) * self.K[0, 2] + shift], [0, zoom, (1 - zoom) * self.K[1, 2]]]
+            )
             acc += cv2.warpAffine(img, M, (self.W, self.H), borderMode=cv2.BORDER_REFLECT)
         return acc / steps

@@ -1,5 +1,6 @@
 """The drive's route: a closed polyline through grid nodes, offset into the left lane (the UK
 drives on the left, as RobotCar does) and filleted at the corners. World frame: north, east."""
+
 import numpy as np
 
 
@@ -35,8 +36,11 @@ class Route:
             centre = a - side * radius * left_of(h_in[k])
             m = max(2, int(np.ceil(abs(turn) * radius / step)))
             ang0 = np.arctan2(*(a - centre)[::-1])
-            arc = [centre + radius * np.array([np.cos(ang0 + turn * i / m), np.sin(ang0 + turn * i / m)])
-                   for i in range(m + 1)]
+            arc = [
+                centre
+                + radius * np.array([np.cos(ang0 + turn * i / m), np.sin(ang0 + turn * i / m)])
+                for i in range(m + 1)
+            ]
             pts.append((arc[0], arc))
         dense = []
         for k in range(n):

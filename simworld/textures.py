@@ -4,6 +4,7 @@ Every texture is an HxWx3 uint8 RGB array made from one `numpy.random.Generator`
 gives the same bytes. Facades live in one atlas (one draw call for every building); how many
 distinct designs the atlas holds is what dials perceptual aliasing up or down.
 """
+
 import cv2
 import numpy as np
 
@@ -16,12 +17,18 @@ def value_noise(rng, h, w, cells, octaves=4):
     out = np.zeros((h, w), np.float32)
     amp, total = 1.0, 0.0
     for o in range(octaves):
-        c = int(2 ** round(np.log2(max(2.0, cells * 2 ** o))))  # a power of two divides the texture size
+        c = int(
+            2 ** round(np.log2(max(2.0, cells * 2**o)))
+        )  # a power of two divides the texture size
         grid = np.pad(rng.random((c, c), dtype=np.float32), 2, mode="wrap")
         sy, sx = h / c, w / c
-        big = cv2.resize(grid, (int(round(sx * (c + 4))), int(round(sy * (c + 4)))), interpolation=cv2.INTER_CUBIC)
+        big = cv2.resize(
+            grid,
+            (int(round(sx * (c + 4))), int(round(sy * (c + 4)))),
+            interpolation=cv2.INTER_CUBIC,
+        )
         oy, ox = int(round(2 * sy)), int(round(2 * sx))
-        out += amp * big[oy:oy + h, ox:ox + w]
+        out += amp * big[oy : oy + h, ox : ox + w]
         total += amp
         amp *= 0.5
     return np.clip(out / total, 0.0, 1.0)
@@ -38,7 +45,9 @@ def _speckle(rng, h, w, density, size=1):
     return cv2.resize(s, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-ASPHALT_TILE_M = 8.0  # metres one asphalt texture covers: long enough that its cracks do not look tiled
+ASPHALT_TILE_M = (
+    8.0  # metres one asphalt texture covers: long enough that its cracks do not look tiled
+)
 
 
 def asphalt(rng, px=1024):
@@ -66,7 +75,12 @@ def paving(rng, px=512, slabs=4):
 
 
 def concrete(rng, px=256):
-    g = 165 + 30 * value_noise(rng, px, px, 5) + rng.normal(0, 8, (px, px)) + 20 * _speckle(rng, px, px, 0.04)
+    g = (
+        165
+        + 30 * value_noise(rng, px, px, 5)
+        + rng.normal(0, 8, (px, px))
+        + 20 * _speckle(rng, px, px, 0.04)
+    )
     return _finish(np.stack([g, g, g * 0.97], -1))
 
 
@@ -104,8 +118,13 @@ def roof(rng, px=256):
 # ---- facades -------------------------------------------------------------------------------
 
 WALLS = ("brick", "plaster", "stone", "panel", "glass")
-_BRICK_COLOURS = np.array([[150, 70, 50], [170, 95, 65], [120, 60, 45], [185, 150, 110], [110, 85, 70]], np.float32)
-_PLASTER_COLOURS = np.array([[225, 215, 190], [200, 200, 195], [230, 200, 160], [190, 205, 215], [215, 180, 170]], np.float32)
+_BRICK_COLOURS = np.array(
+    [[150, 70, 50], [170, 95, 65], [120, 60, 45], [185, 150, 110], [110, 85, 70]], np.float32
+)
+_PLASTER_COLOURS = np.array(
+    [[225, 215, 190], [200, 200, 195], [230, 200, 160], [190, 205, 215], [215, 180, 170]],
+    np.float32,
+)
 
 
 def _wall(rng, kind, h, w, colour):
@@ -117,13 +136,13 @@ def _wall(rng, kind, h, w, colour):
             off = (r0 // bh) % 2 * (bw // 2)
             for c0 in range(-off, w, bw):
                 c = colour * (0.8 + 0.35 * rng.random()) + rng.normal(0, 8, 3)
-                img[r0:r0 + bh, max(0, c0):c0 + bw] = c
-            img[r0:r0 + 1, :] = 200  # mortar joint
+                img[r0 : r0 + bh, max(0, c0) : c0 + bw] = c
+            img[r0 : r0 + 1, :] = 200  # mortar joint
         img += (n[..., None] - 0.5) * 40 + rng.normal(0, 6, (h, w, 1))
         # vertical joints
         for r0 in range(0, h, bh):
             off = (r0 // bh) % 2 * (bw // 2)
-            img[r0:r0 + bh, (np.arange(-off, w, bw) % w)] = 200
+            img[r0 : r0 + bh, (np.arange(-off, w, bw) % w)] = 200
         return img
     if kind == "stone":
         img = np.empty((h, w, 3), np.float32)
@@ -131,8 +150,8 @@ def _wall(rng, kind, h, w, colour):
         for r0 in range(0, h, bh):
             off = rng.integers(0, bw)
             for c0 in range(-off, w, bw):
-                img[r0:r0 + bh, max(0, c0):c0 + bw] = colour * (0.85 + 0.25 * rng.random())
-            img[r0:r0 + 2, :] = colour * 0.6
+                img[r0 : r0 + bh, max(0, c0) : c0 + bw] = colour * (0.85 + 0.25 * rng.random())
+            img[r0 : r0 + 2, :] = colour * 0.6
         img += (n[..., None] - 0.5) * 50 + rng.normal(0, 9, (h, w, 1))
         return img
     if kind == "panel":
@@ -148,8 +167,12 @@ def _wall(rng, kind, h, w, colour):
         return img
     # plaster: smooth with stains and grit
     stains = value_noise(rng, h, w, 3, octaves=2)
-    return colour * (0.85 + 0.25 * n[..., None]) - 30 * (stains[..., None] > 0.7) + rng.normal(0, 5, (h, w, 1)) \
+    return (
+        colour * (0.85 + 0.25 * n[..., None])
+        - 30 * (stains[..., None] > 0.7)
+        + rng.normal(0, 5, (h, w, 1))
         + 18 * _speckle(rng, h, w, 0.02)[..., None]
+    )
 
 
 def _window(rng, img, x0, y0, x1, y1, frame):
@@ -160,18 +183,28 @@ def _window(rng, img, x0, y0, x1, y1, frame):
     if rng.random() < 0.5:  # curtain
         cw = int(w * rng.uniform(0.2, 0.5))
         col = rng.uniform(80, 230, 3)
-        inner[:, :cw] = col * (0.7 + 0.3 * np.sin(np.arange(cw) * rng.uniform(0.5, 1.5)))[None, :, None]
+        inner[:, :cw] = (
+            col * (0.7 + 0.3 * np.sin(np.arange(cw) * rng.uniform(0.5, 1.5)))[None, :, None]
+        )
     for _ in range(rng.integers(0, 4)):  # interior blobs
         cx, cy = rng.integers(0, w), rng.integers(0, h)
-        cv2.circle(inner, (int(cx), int(cy)), int(rng.integers(2, max(3, w // 4))), rng.uniform(20, 200, 3).tolist(), -1)
-    refl = np.clip(np.linspace(-1, 1, w)[None, :] * rng.uniform(-1, 1) + rng.uniform(-0.3, 0.3), 0, 1)
-    inner += (refl[..., None] * 70)
+        cv2.circle(
+            inner,
+            (int(cx), int(cy)),
+            int(rng.integers(2, max(3, w // 4))),
+            rng.uniform(20, 200, 3).tolist(),
+            -1,
+        )
+    refl = np.clip(
+        np.linspace(-1, 1, w)[None, :] * rng.uniform(-1, 1) + rng.uniform(-0.3, 0.3), 0, 1
+    )
+    inner += refl[..., None] * 70
     img[y0:y1, x0:x1] = inner
     if rng.random() < 0.7:  # muntins
         cv2.line(img, ((x0 + x1) // 2, y0), ((x0 + x1) // 2, y1), frame, 2)
         if rng.random() < 0.5:
             cv2.line(img, (x0, (y0 + y1) // 2), (x1, (y0 + y1) // 2), frame, 2)
-    img[y1 + 3:y1 + 7, x0 - 6:x1 + 6] = np.array(frame) * 0.8  # sill
+    img[y1 + 3 : y1 + 7, x0 - 6 : x1 + 6] = np.array(frame) * 0.8  # sill
 
 
 def _tile(rng, px, kind, colour, ground, style):
@@ -182,17 +215,27 @@ def _tile(rng, px, kind, colour, ground, style):
     windows = []
     frame = tuple(float(v) for v in style["frame"])
     if ground and style["shop"]:
-        cv2.rectangle(img, (0, int(h * 0.05)), (w, int(h * 0.22)), tuple(float(v) for v in style["sign"]), -1)
+        cv2.rectangle(
+            img, (0, int(h * 0.05)), (w, int(h * 0.22)), tuple(float(v) for v in style["sign"]), -1
+        )
         for _ in range(int(rng.integers(3, 8))):  # lettering
             x = int(rng.integers(4, w - 12))
-            cv2.rectangle(img, (x, int(h * 0.09)), (x + int(rng.integers(4, 12)), int(h * 0.18)), (250, 250, 240), -1)
+            cv2.rectangle(
+                img,
+                (x, int(h * 0.09)),
+                (x + int(rng.integers(4, 12)), int(h * 0.18)),
+                (250, 250, 240),
+                -1,
+            )
         windows.append((int(w * 0.06), int(h * 0.3), int(w * 0.94), int(h * 0.97)))
         _window(rng, img, *windows[-1], frame)
     elif ground and rng.random() < 0.5:  # door
         x0, x1 = int(w * 0.3), int(w * 0.7)
         cv2.rectangle(img, (x0 - 4, int(h * 0.25) - 4), (x1 + 4, h), frame, -1)
-        door = np.array(style["door"], np.float32) * (0.7 + 0.3 * value_noise(rng, h - int(h * 0.25), x1 - x0, 3)[..., None])
-        img[int(h * 0.25):h, x0:x1] = door
+        door = np.array(style["door"], np.float32) * (
+            0.7 + 0.3 * value_noise(rng, h - int(h * 0.25), x1 - x0, 3)[..., None]
+        )
+        img[int(h * 0.25) : h, x0:x1] = door
         cv2.circle(img, (x1 - 8, int(h * 0.62)), 3, (220, 200, 120), -1)
     else:
         ww, wh = style["window"]
@@ -201,7 +244,7 @@ def _tile(rng, px, kind, colour, ground, style):
         windows.append((x0, y0, x1, int(h * (0.55 + wh / 2))))
         _window(rng, img, *windows[-1], frame)
     # a storey band at the bottom edge and fine grime so no two bays are pixel-identical
-    img[h - max(2, h // 40):, :] *= 0.8
+    img[h - max(2, h // 40) :, :] *= 0.8
     img += rng.normal(0, 4, img.shape)
     return _finish(img), windows
 
@@ -219,23 +262,40 @@ def facade_atlas(rng, designs, tile_px=256):
     rects, windows = [], []
     for d in range(designs):
         kind = WALLS[int(rng.integers(0, len(WALLS)))]
-        colour = (_BRICK_COLOURS if kind in ("brick", "stone") else _PLASTER_COLOURS)[int(rng.integers(0, 5))]
+        colour = (_BRICK_COLOURS if kind in ("brick", "stone") else _PLASTER_COLOURS)[
+            int(rng.integers(0, 5))
+        ]
         if kind == "glass":
             colour = np.array([90, 120, 140], np.float32)
-        style = {"frame": rng.uniform(30, 240, 3) if rng.random() < 0.4 else np.full(3, rng.uniform(200, 250)),
-                 "door": rng.uniform(30, 150, 3), "sign": rng.uniform(20, 200, 3),
-                 "shop": bool(rng.random() < 0.5), "window": (rng.uniform(0.3, 0.6), rng.uniform(0.35, 0.6))}
+        style = {
+            "frame": rng.uniform(30, 240, 3)
+            if rng.random() < 0.4
+            else np.full(3, rng.uniform(200, 250)),
+            "door": rng.uniform(30, 150, 3),
+            "sign": rng.uniform(20, 200, 3),
+            "shop": bool(rng.random() < 0.5),
+            "window": (rng.uniform(0.3, 0.6), rng.uniform(0.35, 0.6)),
+        }
         trio = []
         for k in range(3):
             i = d * 3 + k
             r, c = divmod(i, cols)
             img, wins = _tile(rng, tile_px, kind, colour, k == 0, style)
-            atlas[r * tile_px:(r + 1) * tile_px, c * tw:(c + 1) * tw] = img
-            windows += [(x0 + c * tw, y0 + r * tile_px, x1 + c * tw, y1 + r * tile_px) for x0, y0, x1, y1 in wins]
+            atlas[r * tile_px : (r + 1) * tile_px, c * tw : (c + 1) * tw] = img
+            windows += [
+                (x0 + c * tw, y0 + r * tile_px, x1 + c * tw, y1 + r * tile_px)
+                for x0, y0, x1, y1 in wins
+            ]
             inset = 2.0  # keep bilinear filtering inside the tile
             # (u_left, v_top, u_right, v_bottom); v = image row / H (pyrender uploads rows as-is)
-            trio.append(((c * tw + inset) / W, (r * tile_px + inset) / H,
-                         ((c + 1) * tw - inset) / W, ((r + 1) * tile_px - inset) / H))
+            trio.append(
+                (
+                    (c * tw + inset) / W,
+                    (r * tile_px + inset) / H,
+                    ((c + 1) * tw - inset) / W,
+                    ((r + 1) * tile_px - inset) / H,
+                )
+            )
         rects.append(trio)
     return atlas, rects, np.array(windows, np.int32).reshape(-1, 4)
 

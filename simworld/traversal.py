@@ -14,6 +14,7 @@ Layout (DESIGN.md "The traversal on disk"): stereo.timestamps, stereo/{left,righ
 models/extrinsics/), sim/ (meta.json, depth/{left,right}/<us>.png in uint16 millimetres,
 masks/<name>/{left,right}/<us>.png). Importing this module does not import the simulator.
 """
+
 import csv
 import dataclasses
 import json
@@ -34,9 +35,23 @@ CAMERAS = ("left", "right")
 # The SDK's camera model for each stereo folder (python/camera_model.py).
 MODEL_NAMES = {"left": "stereo_wide_left", "right": "stereo_wide_right"}
 XB3_WIDE_BASELINE = 0.24  # metres, Bumblebee XB3 outer pair
-INS_COLUMNS = ["timestamp", "ins_status", "latitude", "longitude", "altitude", "northing",
-               "easting", "down", "utm_zone", "velocity_north", "velocity_east",
-               "velocity_down", "roll", "pitch", "yaw"]
+INS_COLUMNS = [
+    "timestamp",
+    "ins_status",
+    "latitude",
+    "longitude",
+    "altitude",
+    "northing",
+    "easting",
+    "down",
+    "utm_zone",
+    "velocity_north",
+    "velocity_east",
+    "velocity_down",
+    "roll",
+    "pitch",
+    "yaw",
+]
 VO_COLUMNS = ["source_timestamp", "destination_timestamp", "x", "y", "z", "roll", "pitch", "yaw"]
 DEPTH_SCALE = 1000.0  # sim depth PNGs hold millimetres; 0 = no surface or beyond 65.535 m
 JOURNAL = ".journal.csv"  # present while a traversal is being written
@@ -44,6 +59,7 @@ ORIGIN_GRID = 100_000.0  # default world origin: the 100 km UTM square of the fi
 
 
 # --- images ------------------------------------------------------------------------------------
+
 
 def mosaic_gbrg(rgb):
     """The Bayer GBRG mosaic the Bumblebee XB3 records: rows G B G B... / R G R G..."""
@@ -91,7 +107,7 @@ def _read_text(path):
 def _int64(text):
     """int(text), refused (ValueError) beyond the int64 that every array of timestamps holds."""
     value = int(text)
-    if not -2**63 <= value < 2**63:
+    if not -(2**63) <= value < 2**63:
         raise ValueError(f"{text!r} is out of range")
     return value
 
@@ -108,10 +124,12 @@ def _read_png(path, flags=cv2.IMREAD_UNCHANGED):
 
 # --- the SDK's text formats -----------------------------------------------------------------------
 
+
 @dataclasses.dataclass
 class CameraModel:
     """A camera model of the SDK: intrinsics and G_camera_image (OpenCV image frame -> the
     x-forward camera frame, which for the stereo camera is the vehicle frame)."""
+
     fx: float
     fy: float
     cx: float
@@ -127,7 +145,9 @@ class CameraModel:
     def read(cls, models_dir, name):
         path = Path(models_dir) / f"{name}.txt"
         if not path.is_file():
-            raise DataError(path, f"camera model {name!r} not found (give the SDK's models/ folder)")
+            raise DataError(
+                path, f"camera model {name!r} not found (give the SDK's models/ folder)"
+            )
         rows = [line.split() for line in _read_text(path).splitlines() if line.strip()]
         try:
             if len(rows) < 5 or len(rows[0]) != 4 or any(len(r) != 4 for r in rows[1:5]):
@@ -157,8 +177,9 @@ class CameraModel:
             return rgb
         h, w = rgb.shape[:2]
         if self.lut.shape[0] != h * w:
-            raise DataError(path, f"image is {w}x{h} but the distortion LUT has "
-                                  f"{self.lut.shape[0]} entries")
+            raise DataError(
+                path, f"image is {w}x{h} but the distortion LUT has {self.lut.shape[0]} entries"
+            )
         map_x = self.lut[:, 0].reshape(h, w).astype(np.float32)
         map_y = self.lut[:, 1].reshape(h, w).astype(np.float32)
         return cv2.remap(rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -190,22 +211,28 @@ def _read_csv(path, columns, parse, exact_header=True):
             header = next(reader, None)
             if header is None:
                 raise DataError(path, "empty file (no header)", line=1)
-            names = [h.strip() for h in header[:len(columns)]]
-            if len(header) < len(columns) or (names != columns if exact_header else names[0] != columns[0]):
-                raise DataError(path, f"unexpected header; expected columns {','.join(columns)}", line=1)
+            names = [h.strip() for h in header[: len(columns)]]
+            if len(header) < len(columns) or (
+                names != columns if exact_header else names[0] != columns[0]
+            ):
+                raise DataError(
+                    path, f"unexpected header; expected columns {','.join(columns)}", line=1
+                )
             for row in reader:
                 line = reader.line_num
                 if not row:
                     continue
                 if len(row) < len(columns):
-                    raise DataError(path, f"truncated row: {len(row)} of {len(columns)} columns", line=line)
+                    raise DataError(
+                        path, f"truncated row: {len(row)} of {len(columns)} columns", line=line
+                    )
                 try:
                     out.append(parse(row))
                 except ValueError as e:
                     raise DataError(path, f"malformed value: {e}", line=line) from None
                 if not all(math.isfinite(v) for v in out[-1][1:] if isinstance(v, float)):
                     raise DataError(path, "NaN or infinite value in a pose", line=line)
-        except (UnicodeDecodeError, csv.Error) as e:    # a damaged file: bytes that are not text
+        except (UnicodeDecodeError, csv.Error) as e:  # a damaged file: bytes that are not text
             raise DataError(path, f"not a CSV text file: {e}", line=reader.line_num + 1) from None
     if not out:
         raise DataError(path, "no data rows")
@@ -213,25 +240,54 @@ def _read_csv(path, columns, parse, exact_header=True):
 
 
 def _parse_ins(row):
-    return (_int64(row[0]), float(row[5]), float(row[6]), float(row[7]),
-            float(row[12]), float(row[13]), float(row[14]))
+    return (
+        _int64(row[0]),
+        float(row[5]),
+        float(row[6]),
+        float(row[7]),
+        float(row[12]),
+        float(row[13]),
+        float(row[14]),
+    )
 
 
 def _parse_rtk(row):
     # rtk.csv: northing/easting/down in columns 4:7, roll/pitch/yaw in 11:14 (ROBOTCAR.md §4).
-    return (_int64(row[0]), float(row[4]), float(row[5]), float(row[6]),
-            float(row[11]), float(row[12]), float(row[13]))
+    return (
+        _int64(row[0]),
+        float(row[4]),
+        float(row[5]),
+        float(row[6]),
+        float(row[11]),
+        float(row[12]),
+        float(row[13]),
+    )
 
 
 def _parse_vo(row):
     return (_int64(row[0]), _int64(row[1]), *(float(v) for v in row[2:8]))
 
 
-RTK_COLUMNS = ["timestamp", "latitude", "longitude", "altitude", "northing", "easting", "down",
-               "utm_zone", "velocity_north", "velocity_east", "velocity_down", "roll", "pitch", "yaw"]
+RTK_COLUMNS = [
+    "timestamp",
+    "latitude",
+    "longitude",
+    "altitude",
+    "northing",
+    "easting",
+    "down",
+    "utm_zone",
+    "velocity_north",
+    "velocity_east",
+    "velocity_down",
+    "roll",
+    "pitch",
+    "yaw",
+]
 
 
 # --- the traversal ------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class Frame:
@@ -248,21 +304,28 @@ class Traversal:
     """A traversal read from disk. Poses are the left camera's (OpenCV axes) in the world frame:
     local north-east-down metres whose origin is `origin` (UTM northing, easting, down)."""
 
-    def __init__(self, path, models=None, extrinsics=None, pose_source="ins", origin=None,
-                 outside="error"):
+    def __init__(
+        self, path, models=None, extrinsics=None, pose_source="ins", origin=None, outside="error"
+    ):
         self.path = Path(path)
         self.name = self.path.name
         if not self.path.is_dir():
             raise DataError(self.path, "traversal folder not found")
         if (self.path / JOURNAL).exists():
-            raise DataError(self.path, "incomplete traversal (interrupted while being written); "
-                                       "run the command that wrote it again to resume")
+            raise DataError(
+                self.path,
+                "incomplete traversal (interrupted while being written); "
+                "run the command that wrote it again to resume",
+            )
         self.sim_meta = self._read_sim_meta()
         self.has_sim = bool(self.sim_meta)
         self._models_dir = Path(models) if models else self.path / "models"
         if not self._models_dir.is_dir():
-            raise DataError(self._models_dir, "no camera models: a real RobotCar traversal needs "
-                                              "the SDK's models/ folder (models=... / --models)")
+            raise DataError(
+                self._models_dir,
+                "no camera models: a real RobotCar traversal needs "
+                "the SDK's models/ folder (models=... / --models)",
+            )
         self._models = {c: CameraModel.read(self._models_dir, MODEL_NAMES[c]) for c in CAMERAS}
         self._extr_dir = self._find_extrinsics(extrinsics)
         self.timestamps = self._read_timestamps()
@@ -284,11 +347,17 @@ class Traversal:
         if not isinstance(meta, dict):
             raise DataError(path, f"expected a JSON object, got {type(meta).__name__}")
         size, origin = meta.get("image_size"), meta.get("origin")
-        if size is not None and not (isinstance(size, list) and len(size) == 2 and
-                                     all(isinstance(v, int) and v > 0 for v in size)):
+        if size is not None and not (
+            isinstance(size, list)
+            and len(size) == 2
+            and all(isinstance(v, int) and v > 0 for v in size)
+        ):
             raise DataError(path, f"image_size: expected [width, height], got {size!r:.60}")
-        if origin is not None and not (isinstance(origin, list) and len(origin) == 3 and
-                                       all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)):
+        if origin is not None and not (
+            isinstance(origin, list)
+            and len(origin) == 3
+            and all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)
+        ):
             raise DataError(path, f"origin: expected three finite numbers, got {origin!r:.60}")
         return meta
 
@@ -383,7 +452,9 @@ class Traversal:
         path = self._sim_file("depth", camera, i)
         d = _read_png(path)
         if d.dtype != np.uint16 or d.ndim != 2:
-            raise DataError(path, f"depth must be a 16-bit single-channel PNG, got {d.dtype} {d.shape}")
+            raise DataError(
+                path, f"depth must be a 16-bit single-channel PNG, got {d.dtype} {d.shape}"
+            )
         self._check_size(path, d)
         return d.astype(np.float32) / DEPTH_SCALE
 
@@ -394,7 +465,9 @@ class Traversal:
     def _sim_file(self, kind, camera, i):
         self._check_camera(camera)
         if not self.has_sim:
-            raise DataError(self.path, f"no sim/ folder: {kind} exists only for simulated traversals")
+            raise DataError(
+                self.path, f"no sim/ folder: {kind} exists only for simulated traversals"
+            )
         return self.path / "sim" / kind / camera / f"{int(self.timestamps[i])}.png"
 
     def _check_camera(self, camera):
@@ -444,11 +517,16 @@ class Traversal:
             folder = self.path / "stereo" / camera
             if not folder.is_dir():
                 raise DataError(folder, "image folder missing")
-            present = {int(f[:-4]) for f in os.listdir(folder) if f.endswith(".png") and f[:-4].isdigit()}
+            present = {
+                int(f[:-4]) for f in os.listdir(folder) if f.endswith(".png") and f[:-4].isdigit()
+            }
             missing = [t for t in ts if t not in present]
             if missing:
-                raise DataError(folder, f"{len(missing)} image(s) listed in {path.name} are missing, "
-                                        f"first {missing[0]}.png (an extracted chunk missing?)")
+                raise DataError(
+                    folder,
+                    f"{len(missing)} image(s) listed in {path.name} are missing, "
+                    f"first {missing[0]}.png (an extracted chunk missing?)",
+                )
         return ts
 
     def _read_tags(self):
@@ -478,15 +556,22 @@ class Traversal:
             path = self.path / "gps" / "ins.csv"
             rows = _read_csv(path, INS_COLUMNS, _parse_ins)
         else:
-            path = next((p for p in (self.path / "rtk.csv", self.path / "gps" / "rtk.csv")
-                         if p.is_file()), self.path / "rtk.csv")
+            path = next(
+                (p for p in (self.path / "rtk.csv", self.path / "gps" / "rtk.csv") if p.is_file()),
+                self.path / "rtk.csv",
+            )
             rows = _read_csv(path, RTK_COLUMNS, _parse_rtk, exact_header=False)
         rows = np.array(rows, dtype=object)
         t = rows[:, 0].astype(np.int64)
         v = rows[:, 1:].astype(np.float64)
         if self.origin is None:
-            self.origin = np.array([math.floor(v[0, 0] / ORIGIN_GRID) * ORIGIN_GRID,
-                                    math.floor(v[0, 1] / ORIGIN_GRID) * ORIGIN_GRID, 0.0])
+            self.origin = np.array(
+                [
+                    math.floor(v[0, 0] / ORIGIN_GRID) * ORIGIN_GRID,
+                    math.floor(v[0, 1] / ORIGIN_GRID) * ORIGIN_GRID,
+                    0.0,
+                ]
+            )
         v[:, :3] -= self.origin
         keep = np.concatenate([[True], np.diff(t) > 0])  # repeated samples would divide 0 by 0
         if np.any(np.diff(t[keep]) < 0):
@@ -494,8 +579,9 @@ class Traversal:
             raise DataError(path, "timestamps go backwards", line=i + 3)
         P = np.stack([frames.build_se3(r) for r in v[keep]])
         try:
-            G_world_sensor = frames.interpolate_poses(t[keep], P, self.timestamps, self._outside,
-                                                     source=str(path))
+            G_world_sensor = frames.interpolate_poses(
+                t[keep], P, self.timestamps, self._outside, source=str(path)
+            )
         except ValueError as e:
             raise DataError(path, f"{e} (stereo.timestamps needs poses there)") from None
         # RTK solutions are of the INS as well (the SDK chains both through extrinsics/ins.txt)
@@ -512,8 +598,9 @@ class Traversal:
             t.append(src)
             P.append(P[-1] @ frames.build_se3(xyzrpy))
         try:
-            rel = frames.interpolate_poses(t, np.stack(P), self.timestamps, self._outside,
-                                           source=str(path))
+            rel = frames.interpolate_poses(
+                t, np.stack(P), self.timestamps, self._outside, source=str(path)
+            )
         except ValueError as e:
             raise DataError(path, str(e)) from None
         rel = frames.invert_se3(rel[0]) @ rel
@@ -531,8 +618,11 @@ def open_dataset(path, models=None, **kw):
     path = Path(path)
     if not path.is_dir():
         raise DataError(path, "dataset folder not found")
-    folders = sorted(p for p in path.iterdir()
-                     if p.is_dir() and ((p / "stereo.timestamps").exists() or (p / JOURNAL).exists()))
+    folders = sorted(
+        p
+        for p in path.iterdir()
+        if p.is_dir() and ((p / "stereo.timestamps").exists() or (p / JOURNAL).exists())
+    )
     if not folders:
         raise DataError(path, "no traversals (folders with stereo.timestamps) in the dataset")
     first = Traversal.open(folders[0], models, **kw)
@@ -541,6 +631,7 @@ def open_dataset(path, models=None, **kw):
 
 
 # --- writing ------------------------------------------------------------------------------------
+
 
 def read_journal(folder):
     """[(timestamp, pose)] of the whole lines of the journal of a traversal being written in
@@ -562,15 +653,28 @@ class TraversalWriter:
     frame is recorded in a journal after its files, so an interrupted writer resumes at the
     first frame it had not finished; `close()` writes the index files and removes the journal."""
 
-    def __init__(self, path, K, image_size, baseline=XB3_WIDE_BASELINE, tags=(), origin=(0.0, 0.0, 0.0),
-                 utm_zone="30U", sim_meta=None, resume=False, bayer=True):
+    def __init__(
+        self,
+        path,
+        K,
+        image_size,
+        baseline=XB3_WIDE_BASELINE,
+        tags=(),
+        origin=(0.0, 0.0, 0.0),
+        utm_zone="30U",
+        sim_meta=None,
+        resume=False,
+        bayer=True,
+    ):
         self.path = Path(path)
         self.image_size = tuple(int(v) for v in image_size)
         self.origin = np.asarray(origin, dtype=np.float64)
         self.utm_zone = utm_zone
         self.bayer = bayer
         self.timestamps, self.poses = [], []
-        self.complete = (self.path / "stereo.timestamps").exists() and not (self.path / JOURNAL).exists()
+        self.complete = (self.path / "stereo.timestamps").exists() and not (
+            self.path / JOURNAL
+        ).exists()
         exists = self.complete or (self.path / JOURNAL).exists()
         if exists and not resume:
             raise DataError(self.path, "traversal already exists (resume=True to continue it)")
@@ -578,12 +682,20 @@ class TraversalWriter:
         G_left = frames.T_VEHICLE_CAMERA
         G_right = G_left.copy()
         G_right[:3, 3] = (0.0, baseline, 0.0)  # the right camera sits `baseline` to the right
-        models = {"left": CameraModel(K[0, 0], K[1, 1], K[0, 2], K[1, 2], G_left),
-                  "right": CameraModel(K[0, 0], K[1, 1], K[0, 2], K[1, 2], G_right)}
+        models = {
+            "left": CameraModel(K[0, 0], K[1, 1], K[0, 2], K[1, 2], G_left),
+            "right": CameraModel(K[0, 0], K[1, 1], K[0, 2], K[1, 2], G_right),
+        }
         meta = dict(sim_meta) if sim_meta is not None else None
         if meta is not None:
-            meta.update(origin=self.origin.tolist(), utm_zone=utm_zone, image_size=list(self.image_size),
-                        K=K.tolist(), baseline=float(baseline), depth_scale=DEPTH_SCALE)
+            meta.update(
+                origin=self.origin.tolist(),
+                utm_zone=utm_zone,
+                image_size=list(self.image_size),
+                K=K.tolist(),
+                baseline=float(baseline),
+                depth_scale=DEPTH_SCALE,
+            )
         if exists:
             self._check_same(models, meta)
             self._load_progress()
@@ -601,10 +713,17 @@ class TraversalWriter:
     def _check_same(self, models, meta):
         for cam, model in models.items():
             old = CameraModel.read(self.path / "models", MODEL_NAMES[cam])
-            if not (np.allclose(old.K, model.K) and np.allclose(old.G_camera_image, model.G_camera_image)):
+            if not (
+                np.allclose(old.K, model.K)
+                and np.allclose(old.G_camera_image, model.G_camera_image)
+            ):
                 raise DataError(self.path / "models", f"resuming with a different {cam} camera")
         old_meta = self.path / "sim" / "meta.json"
-        if meta is not None and old_meta.is_file() and json.loads(old_meta.read_text()) != json.loads(json.dumps(meta)):
+        if (
+            meta is not None
+            and old_meta.is_file()
+            and json.loads(old_meta.read_text()) != json.loads(json.dumps(meta))
+        ):
             raise DataError(old_meta, "resuming with different simulation settings")
 
     def _load_progress(self):
@@ -612,14 +731,17 @@ class TraversalWriter:
             t = Traversal.open(self.path, origin=self.origin)
             self.timestamps, self.poses = list(t.timestamps), list(t.poses)
             return
-        remove_temporaries(self.path)   # files a killed writer had not finished
+        remove_temporaries(self.path)  # files a killed writer had not finished
         for ts, pose in read_journal(self.path):
             if not all((self.path / "stereo" / c / f"{ts}.png").is_file() for c in CAMERAS):
                 break
             self.timestamps.append(ts)
             self.poses.append(pose)
         # rewrite the journal without a torn tail
-        write_text(self.path / JOURNAL, "".join(self._journal_line(t, p) for t, p in zip(self.timestamps, self.poses)))
+        write_text(
+            self.path / JOURNAL,
+            "".join(self._journal_line(t, p) for t, p in zip(self.timestamps, self.poses)),
+        )
 
     @property
     def num_frames(self):
@@ -639,14 +761,20 @@ class TraversalWriter:
             raise ValueError(f"timestamps must increase: {timestamp} after {self.timestamps[-1]}")
         pose = np.asarray(pose, dtype=np.float64)
         R = pose[:3, :3]
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)) or \
-                not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        if (
+            pose.shape != (4, 4)
+            or not np.all(np.isfinite(pose))
+            or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+            or np.linalg.det(R) < 0
+        ):
             raise ValueError(f"frame {timestamp}: pose is not a finite rigid transform")
         w, h = self.image_size
         for cam, img in zip(CAMERAS, (left, right)):
             if img.shape != (h, w, 3) or img.dtype != np.uint8:
-                raise ValueError(f"frame {timestamp}: {cam} image is {img.shape} {img.dtype}, "
-                                 f"expected ({h}, {w}, 3) uint8")
+                raise ValueError(
+                    f"frame {timestamp}: {cam} image is {img.shape} {img.dtype}, "
+                    f"expected ({h}, {w}, 3) uint8"
+                )
             px = mosaic_gbrg(img) if self.bayer else cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
             _encode_png(self.path / "stereo" / cam / f"{timestamp}.png", px)
         if depth is not None:
@@ -656,8 +784,10 @@ class TraversalWriter:
                 _encode_png(self.path / "sim" / "depth" / cam / f"{timestamp}.png", d)
         for name, pair in (masks or {}).items():
             for cam, m in zip(CAMERAS, pair):
-                _encode_png(self.path / "sim" / "masks" / name / cam / f"{timestamp}.png",
-                            np.asarray(m, dtype=bool).astype(np.uint8) * 255)
+                _encode_png(
+                    self.path / "sim" / "masks" / name / cam / f"{timestamp}.png",
+                    np.asarray(m, dtype=bool).astype(np.uint8) * 255,
+                )
         self._record(timestamp, pose)
 
     def adopt(self, part, timestamp, pose):
@@ -671,10 +801,16 @@ class TraversalWriter:
         if self.timestamps and timestamp <= self.timestamps[-1]:
             raise ValueError(f"timestamps must increase: {timestamp} after {self.timestamps[-1]}")
         folders = [Path("stereo") / c for c in CAMERAS]
-        folders += [Path("sim", "depth", c) for c in CAMERAS if (part / "sim" / "depth" / c).is_dir()]
+        folders += [
+            Path("sim", "depth", c) for c in CAMERAS if (part / "sim" / "depth" / c).is_dir()
+        ]
         if (part / "sim" / "masks").is_dir():
-            folders += [Path("sim", "masks", m.name, c) for m in sorted((part / "sim" / "masks").iterdir())
-                        if m.is_dir() for c in CAMERAS]
+            folders += [
+                Path("sim", "masks", m.name, c)
+                for m in sorted((part / "sim" / "masks").iterdir())
+                if m.is_dir()
+                for c in CAMERAS
+            ]
         for folder in folders:
             src, dst = part / folder / f"{timestamp}.png", self.path / folder / f"{timestamp}.png"
             if src.is_file():
@@ -691,7 +827,7 @@ class TraversalWriter:
                 f.write(self._journal_line(timestamp, pose))
                 f.flush()
                 os.fsync(f.fileno())
-        except OSError as e:    # a line cut short is dropped on resume (read_journal)
+        except OSError as e:  # a line cut short is dropped on resume (read_journal)
             raise WriteError(self.path / JOURNAL, e.strerror or str(e)) from None
         self.timestamps.append(timestamp)
         self.poses.append(pose)
@@ -721,8 +857,18 @@ class TraversalWriter:
             x, y, z, roll, pitch, yaw = frames.se3_to_xyzrpy(Vi)
             north, east, down = frames.world_to_utm((x, y, z), self.origin)
             lat, lon = frames.utm_to_latlon(north, east, self.utm_zone)
-            ins.append(",".join([str(ts), "INS_SOLUTION_GOOD", *map(_num, (lat, lon, -down, north, east, down)),
-                                 self.utm_zone, *map(_num, vi), *map(_num, (roll, pitch, yaw))]))
+            ins.append(
+                ",".join(
+                    [
+                        str(ts),
+                        "INS_SOLUTION_GOOD",
+                        *map(_num, (lat, lon, -down, north, east, down)),
+                        self.utm_zone,
+                        *map(_num, vi),
+                        *map(_num, (roll, pitch, yaw)),
+                    ]
+                )
+            )
         vo = [",".join(VO_COLUMNS)]
         for i in range(1, len(t)):  # source = the newer frame, expressed in the previous one
             rel = frames.invert_se3(V[i - 1]) @ V[i]

@@ -2,6 +2,7 @@
 plane, steered along the route by pure pursuit with a speed profile (slower in turns, stops at
 traffic lights). Pybullet's frame is x north, y west, z up; the world is north-east-down.
 """
+
 import math
 
 import numpy as np
@@ -12,13 +13,13 @@ from structvpr.errors import StructVPRError
 
 from . import frames
 
-SCALE = 4.0                 # racecar.urdf is 1:10; x4 gives a 1.3 m wheelbase
+SCALE = 4.0  # racecar.urdf is 1:10; x4 gives a 1.3 m wheelbase
 WHEEL_RADIUS = 0.05 * SCALE
 WHEELBASE = 0.325 * SCALE
 WHEELS, STEERING = (2, 3, 5, 7), (4, 6)
-CAMERA_HEIGHT = 1.5         # metres above the road, roughly the Bumblebee on RobotCar's roof
+CAMERA_HEIGHT = 1.5  # metres above the road, roughly the Bumblebee on RobotCar's roof
 CHASSIS_MASS = 60.0
-MAX_TORQUE = 12.0           # N m per wheel: about 3 m/s^2 for the 62 kg car
+MAX_TORQUE = 12.0  # N m per wheel: about 3 m/s^2 for the 62 kg car
 F = np.diag([1.0, -1.0, -1.0])  # pybullet (x north, y west, z up) <-> NED, and body flu <-> frd
 
 
@@ -39,13 +40,20 @@ class Vehicle:
         pybullet.createMultiBody(0, ground, physicsClientId=c)
         xy, h = route.at(start_s)
         q = pybullet.getQuaternionFromEuler([0, 0, -h])
-        self.car = pybullet.loadURDF("racecar/racecar.urdf", [xy[0], -xy[1], 0.05 * SCALE], q,
-                                     globalScaling=SCALE, physicsClientId=c)
+        self.car = pybullet.loadURDF(
+            "racecar/racecar.urdf",
+            [xy[0], -xy[1], 0.05 * SCALE],
+            q,
+            globalScaling=SCALE,
+            physicsClientId=c,
+        )
         # a heavier chassis: the scaled 1:10 model is light and top-heavy enough to flip when braking
         pybullet.changeDynamics(self.car, 1, mass=CHASSIS_MASS, physicsClientId=c)
         for j in range(pybullet.getNumJoints(self.car, physicsClientId=c)):  # free-rolling joints
-            pybullet.setJointMotorControl2(self.car, j, pybullet.VELOCITY_CONTROL, force=0, physicsClientId=c)
-        self.s = start_s   # progress along the route (unwrapped)
+            pybullet.setJointMotorControl2(
+                self.car, j, pybullet.VELOCITY_CONTROL, force=0, physicsClientId=c
+            )
+        self.s = start_s  # progress along the route (unwrapped)
         self.t = 0.0
         self.waited = {}
 
@@ -94,12 +102,24 @@ class Vehicle:
         """Steering angle (radians, positive to the right) and target speed (m/s) at speed v."""
         c = self.client
         for j in STEERING:
-            pybullet.setJointMotorControl2(self.car, j, pybullet.POSITION_CONTROL, targetPosition=-steer,
-                                           force=50 * SCALE, physicsClientId=c)
+            pybullet.setJointMotorControl2(
+                self.car,
+                j,
+                pybullet.POSITION_CONTROL,
+                targetPosition=-steer,
+                force=50 * SCALE,
+                physicsClientId=c,
+            )
         brake = vt < v - 0.5
         for j in WHEELS:
-            pybullet.setJointMotorControl2(self.car, j, pybullet.VELOCITY_CONTROL, targetVelocity=vt / WHEEL_RADIUS,
-                                           force=MAX_TORQUE * (1.6 if brake else 1.0), physicsClientId=c)
+            pybullet.setJointMotorControl2(
+                self.car,
+                j,
+                pybullet.VELOCITY_CONTROL,
+                targetVelocity=vt / WHEEL_RADIUS,
+                force=MAX_TORQUE * (1.6 if brake else 1.0),
+                physicsClientId=c,
+            )
 
     def advance(self, steer, vt, seconds):
         """Manual driving (the gymnasium environment): hold the controls for `seconds`."""
@@ -121,7 +141,9 @@ class Vehicle:
         """Yields (time s, T_world_camera, speed, yaw rate, lateral offset from the path) every
         `spacing` metres of route progress, `n_frames` times."""
         start, k, steps = self.s, 0, 0
-        limit = int((n_frames * spacing / 1.0 + 60.0 * (len(self.stops) + 1)) / self.dt)  # stuck: fail, not hang
+        limit = int(
+            (n_frames * spacing / 1.0 + 60.0 * (len(self.stops) + 1)) / self.dt
+        )  # stuck: fail, not hang
         while k < n_frames:
             if self.s - start >= k * spacing:
                 T, v, w = self.state()
@@ -131,8 +153,10 @@ class Vehicle:
             self.step()  # at least one step between frames: timestamps strictly increase
             steps += 1
             if steps > limit:
-                raise StructVPRError(f"the simulated vehicle made no progress at s = {self.s:.1f} m "
-                                     f"of the route (a turn too tight for the controller?)")
+                raise StructVPRError(
+                    f"the simulated vehicle made no progress at s = {self.s:.1f} m "
+                    f"of the route (a turn too tight for the controller?)"
+                )
 
     def close(self):
         pybullet.disconnect(self.client)

@@ -2,4 +2,5 @@
 
 The pipeline itself lives in the four stage packages: simworld -> recon -> learning -> eval.
 """
+
 __version__ = "0.1.0"

@@ -3,6 +3,7 @@
 Each stage registers its own subcommands (`<stage>/cli.py: register(subparsers)`), so that
 the command line of a stage sits beside its code and this file only dispatches.
 """
+
 import argparse
 import importlib
 import os
@@ -17,16 +18,24 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from .errors import NotBuiltYet, StructVPRError, WriteError, one_line_warnings
 
 # In pipeline order; each module has register(subparsers).
-STAGE_CLIS = ["structvpr.info", "simworld.cli", "recon.cli", "learning.cli", "eval.cli", "structvpr.demo",
-              "structvpr.benchmark"]
+STAGE_CLIS = [
+    "structvpr.info",
+    "simworld.cli",
+    "recon.cli",
+    "learning.cli",
+    "eval.cli",
+    "structvpr.demo",
+    "structvpr.benchmark",
+]
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="structvpr",
         description="Appearance-change datasets on demand and place-recognition descriptors "
-                    "with structural cues. Pipeline: generate -> reconstruct -> voxelize -> "
-                    "train -> evaluate; `demo` runs all of them on the embedded tiny world.")
+        "with structural cues. Pipeline: generate -> reconstruct -> voxelize -> "
+        "train -> evaluate; `demo` runs all of them on the embedded tiny world.",
+    )
     parser.add_argument("--version", action="version", version=f"structvpr {version('structvpr')}")
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
     for name in STAGE_CLIS:
@@ -44,10 +53,16 @@ def main(argv=None):
         print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
         return 3
     except WriteError as e:
-        again = "run it again with --resume to continue" if args.command == "train" else "run it again to resume"
+        again = (
+            "run it again with --resume to continue"
+            if args.command == "train"
+            else "run it again to resume"
+        )
         print(f"structvpr {args.command}: error: {e}; once there is room, {again}", file=sys.stderr)
         return 1
-    except OSError as e:    # the system refused something outside structvpr.files (a library's own file)
+    except (
+        OSError
+    ) as e:  # the system refused something outside structvpr.files (a library's own file)
         print(f"structvpr {args.command}: error: {e}", file=sys.stderr)
         return 1
     except StructVPRError as e:
@@ -56,8 +71,6 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"structvpr {args.command}: interrupted; run it again to resume", file=sys.stderr)
         return 130
-
-
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Configs are dataclasses with defaults, loaded from TOML; nested dataclasses are TOML tables.
 A field declares its valid values beside its default: `ranged` (numbers, element by element in
 lists) or `choice` (a fixed set); loading checks them after the types."""
+
 import dataclasses
 import math
 import tomllib
@@ -12,22 +13,27 @@ from .errors import ConfigError
 # Upper bounds keep an absurd value from hanging a run or exhausting memory; they are far above
 # any useful setting, not tuning: counts (iterations, frames, samples) at most COUNT_MAX,
 # processes and threads WORKERS_MAX, seeds 32-bit (faiss and OpenCV take C ints).
-COUNT_MAX = 10 ** 7
+COUNT_MAX = 10**7
 WORKERS_MAX = 1024
-SEED_MAX = 2 ** 31 - 1
+SEED_MAX = 2**31 - 1
 
 
 @dataclasses.dataclass(frozen=True)
 class Range:
     """Valid numbers: lo <= v <= hi (lo < v where open_lo), finite. A list or tuple is checked
     element by element, and in increasing order where `ordered`."""
+
     lo: float
     hi: float
     open_lo: bool = False
     ordered: bool = False
 
     def admits(self, v):
-        return math.isfinite(v) and (v > self.lo or (v == self.lo and not self.open_lo)) and v <= self.hi
+        return (
+            math.isfinite(v)
+            and (v > self.lo or (v == self.lo and not self.open_lo))
+            and v <= self.hi
+        )
 
     def check(self, value, where):
         """ConfigError naming `where`, the value and the range unless every number of `value` (a
@@ -36,11 +42,17 @@ class Range:
         unordered = self.ordered and any(a > b for a, b in zip(numbers, numbers[1:]))
         if all(map(self.admits, numbers)) and not unordered:
             return
-        kind = "an integer" if isinstance(self.lo, int) and all(isinstance(v, int) for v in numbers) else "a number"
+        kind = (
+            "an integer"
+            if isinstance(self.lo, int) and all(isinstance(v, int) for v in numbers)
+            else "a number"
+        )
         each = "each " if isinstance(value, (list, tuple)) else ""
         bounds = f"{'(' if self.open_lo else '['}{_number(self.lo)}, {_number(self.hi)}]"
         order = ", in increasing order" if self.ordered else ""
-        raise ConfigError(f"{where}: {_shown(value)} is out of range: {each}{kind} in {bounds}{order}")
+        raise ConfigError(
+            f"{where}: {_shown(value)} is out of range: {each}{kind} in {bounds}{order}"
+        )
 
 
 def _number(v):
@@ -127,8 +139,10 @@ def from_dict(cls, data, source="config"):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)} for {cls.__name__}; "
-                          f"known: {', '.join(fields)}")
+        raise ConfigError(
+            f"{source}: unknown key(s) {', '.join(unknown)} for {cls.__name__}; "
+            f"known: {', '.join(fields)}"
+        )
     kwargs = {}
     for name, value in data.items():
         kind = hints[name]
@@ -157,7 +171,7 @@ def _check(kind, value, where):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
         (arg,) = typing.get_args(kind) or (typing.Any,)
-        if dataclasses.is_dataclass(arg):            # a TOML array of tables
+        if dataclasses.is_dataclass(arg):  # a TOML array of tables
             return [from_dict(arg, v, f"{where}[{i}]") for i, v in enumerate(value)]
         return [_check(arg, v, where) for v in value]
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
@@ -191,7 +205,7 @@ def read(path, _seen=()):
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: config file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:    # UnicodeDecodeError: a damaged file
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:  # UnicodeDecodeError: a damaged file
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     base = data.pop("extends", None)
     if base is None:
@@ -237,7 +251,7 @@ def dumps_toml(data, _prefix=""):
     for key, value in tables:
         name = f"{_prefix}{key}"
         out += f"\n[{name}]\n" + dumps_toml(value, name + ".")
-    for key, items in arrays:           # arrays of tables, after the tables (TOML scoping)
+    for key, items in arrays:  # arrays of tables, after the tables (TOML scoping)
         name = f"{_prefix}{key}"
         for item in items:
             out += f"\n[[{name}]]\n" + dumps_toml(item, name + ".")

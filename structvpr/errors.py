@@ -1,5 +1,6 @@
 """Errors every stage raises for bad input (the command line turns them into a message and exit 2)
 and for output it cannot write (exit 1)."""
+
 import contextlib
 import sys
 import warnings
@@ -18,7 +19,7 @@ class DataError(StructVPRError):
         where = f"{path}:{line}" if line is not None else str(path)
         super().__init__(f"{where}: {problem}")
 
-    def __reduce__(self):       # so that it crosses from a worker process intact
+    def __reduce__(self):  # so that it crosses from a worker process intact
         return DataError, (self.path, self.problem, self.line)
 
 
@@ -50,5 +51,7 @@ def one_line_warnings():
     command line and its worker processes report them."""
     with warnings.catch_warnings():
         warnings.simplefilter("always")
-        warnings.showwarning = lambda message, *a, **k: print(f"warning: {message}", file=sys.stderr)
+        warnings.showwarning = lambda message, *a, **k: print(
+            f"warning: {message}", file=sys.stderr
+        )
         yield

@@ -1,6 +1,7 @@
 """Atomic file writing: nothing is left half-written (write to a temporary name, then rename); a
 write the file system refuses (disk full, a file-size limit) is a WriteError naming the file. And
 read_npz, which reads an .npz whole or says which file is damaged."""
+
 import contextlib
 import json
 import os
@@ -21,8 +22,9 @@ def atomic_path(path):
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + "".join(path.suffixes[-1:]),
-                                   dir=path.parent)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{path.name}.", suffix=".tmp" + "".join(path.suffixes[-1:]), dir=path.parent
+        )
         os.close(fd)
     except OSError as e:
         raise WriteError(path, _reason(e)) from None
@@ -72,6 +74,7 @@ def write_npz(path, compressed=True, **arrays):
     """np.savez(_compressed) of `arrays`, atomically and with fixed member dates: numpy stamps each
     member with the current time, so the same arrays gave different bytes from run to run."""
     import numpy as np
+
     with atomic_path(path) as tmp:
         method = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
         with zipfile.ZipFile(tmp, "w", compression=method, allowZip64=True) as zf:
@@ -89,22 +92,29 @@ def read_npz(path, what="file", **expected):
     DataError naming it. expected: name=(dtype kinds, shape), e.g. xyz=("f", (None, 3)): float,
     N x 3 (kinds as numpy's dtype.kind: b bool, i / u integer, f float, U text)."""
     import numpy as np
+
     try:
         with np.load(path) as f:
             arrays = {name: f[name] for name in f.files}
     except FileNotFoundError:
         raise DataError(path, f"{what} missing") from None
-    except Exception as e:      # zipfile, zlib and numpy each raise their own kinds
+    except Exception as e:  # zipfile, zlib and numpy each raise their own kinds
         raise DataError(path, f"unreadable {what}: {type(e).__name__}: {e}") from None
     for name, (kinds, shape) in expected.items():
         a = arrays.get(name)
         if a is None:
             raise DataError(path, f"not a {what}: no {name!r} array")
-        if a.dtype.kind not in kinds or a.ndim != len(shape) or \
-                any(d is not None and d != n for d, n in zip(shape, a.shape)):
+        if (
+            a.dtype.kind not in kinds
+            or a.ndim != len(shape)
+            or any(d is not None and d != n for d, n in zip(shape, a.shape))
+        ):
             want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + ")"
-            raise DataError(path, f"{name!r} is {a.dtype} of shape {a.shape}; a {what} holds "
-                                  f"{'/'.join(_KINDS[k] for k in kinds)} of shape {want}")
+            raise DataError(
+                path,
+                f"{name!r} is {a.dtype} of shape {a.shape}; a {what} holds "
+                f"{'/'.join(_KINDS[k] for k in kinds)} of shape {want}",
+            )
     return arrays
 
 

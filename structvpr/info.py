@@ -1,5 +1,6 @@
 """`structvpr info TRAVERSAL`: read a traversal (synthetic or real RobotCar) and summarise it;
 a quick check that a download or a generated drive is complete and readable."""
+
 import numpy as np
 
 from simworld import frames
@@ -7,9 +8,12 @@ from simworld.traversal import Traversal
 
 
 def register(sub):
-    p = sub.add_parser("info", help="check and summarise a traversal folder",
-                       description="Reads a traversal through the same reader every stage uses "
-                                   "and prints frames, duration, route length, cameras and tags.")
+    p = sub.add_parser(
+        "info",
+        help="check and summarise a traversal folder",
+        description="Reads a traversal through the same reader every stage uses "
+        "and prints frames, duration, route length, cameras and tags.",
+    )
     p.add_argument("traversal", help="traversal folder (RobotCar layout)")
     p.add_argument("--models", help="the RobotCar SDK's models/ folder (real RobotCar data)")
     p.add_argument("--extrinsics", help="the RobotCar SDK's extrinsics/ folder")
@@ -25,11 +29,18 @@ def main(path, models=None, extrinsics=None, pose_source="ins", check_images=Fal
             for camera in ("left", "right"):
                 t.image(i, camera)
     steps = np.linalg.norm(np.diff(t.poses[:, :3, 3], axis=0), axis=1)
-    return {"name": t.name, "frames": len(t),
-            "duration_s": float(t.timestamps[-1] - t.timestamps[0]) / frames.US_PER_S,
-            "length_m": float(steps.sum()), "image_size": t.image_size,
-            "fx": float(t.intrinsics()[0, 0]), "baseline_m": t.baseline, "tags": t.tags,
-            "simulated": t.has_sim, "origin_utm": t.origin.tolist()}
+    return {
+        "name": t.name,
+        "frames": len(t),
+        "duration_s": float(t.timestamps[-1] - t.timestamps[0]) / frames.US_PER_S,
+        "length_m": float(steps.sum()),
+        "image_size": t.image_size,
+        "fx": float(t.intrinsics()[0, 0]),
+        "baseline_m": t.baseline,
+        "tags": t.tags,
+        "simulated": t.has_sim,
+        "origin_utm": t.origin.tolist(),
+    }
 
 
 def main_cli(args):

@@ -13,6 +13,7 @@ whatever the executor and the number of workers, and a retried job leaves nothin
 Every line a job prints to stderr is prefixed with its label. When a job fails, the others still
 finish; then the first failure is raised.
 """
+
 import concurrent.futures
 import contextlib
 import multiprocessing
@@ -24,15 +25,15 @@ from .errors import ConfigError, StructVPRError
 
 # OpenMP/BLAS, and Mesa's llvmpipe rasteriser (read when a renderer's EGL context is created)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
-RAY_RETRIES = 3                  # a job whose worker died is run again this many times
-RAY_OBJECT_STORE = 200 * 2**20   # a local cluster's object store: jobs pass configs, not arrays
+RAY_RETRIES = 3  # a job whose worker died is run again this many times
+RAY_OBJECT_STORE = 200 * 2**20  # a local cluster's object store: jobs pass configs, not arrays
 
 
 def cores():
     """CPU cores this process may use."""
     try:
         return len(os.sched_getaffinity(0))
-    except AttributeError:          # not Linux
+    except AttributeError:  # not Linux
         return os.cpu_count() or 1
 
 
@@ -57,7 +58,11 @@ def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None, shared=None):
 
 
 def _done(log, labels, k, count, n, error=None):
-    log(f"[{labels[k]}] " + (f"failed: {error}" if error is not None else "done") + f" ({count}/{n} jobs)")
+    log(
+        f"[{labels[k]}] "
+        + (f"failed: {error}" if error is not None else "done")
+        + f" ({count}/{n} jobs)"
+    )
 
 
 def _run_local(fn, jobs, labels, log, workers, extra=()):
@@ -68,16 +73,25 @@ def _run_local(fn, jobs, labels, log, workers, extra=()):
     threads = max(1, cores() // workers)
     log(f"{len(jobs)} jobs in {workers} worker processes, {threads} thread(s) each")
     outcomes = [None] * len(jobs)
-    with _thread_env(threads), concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker, initargs=(threads, extra)) as pool:
-        futures = {pool.submit(_local_job, fn, job, label): k for k, (job, label) in enumerate(zip(jobs, labels))}
+    with (
+        _thread_env(threads),
+        concurrent.futures.ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(threads, extra),
+        ) as pool,
+    ):
+        futures = {
+            pool.submit(_local_job, fn, job, label): k
+            for k, (job, label) in enumerate(zip(jobs, labels))
+        }
         for count, done in enumerate(concurrent.futures.as_completed(futures), 1):
             k = futures[done]
             try:
                 outcomes[k] = (True, done.result())
                 _done(log, labels, k, count, len(jobs))
-            except Exception as e:            # the others go on; reported by run_jobs
+            except Exception as e:  # the others go on; reported by run_jobs
                 outcomes[k] = (False, e)
                 _done(log, labels, k, count, len(jobs), e)
     return outcomes
@@ -85,31 +99,50 @@ def _run_local(fn, jobs, labels, log, workers, extra=()):
 
 def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
     """[(True, result) or (False, exception)] per job, as Ray tasks."""
-    os.environ.setdefault("RAY_DEDUP_LOGS", "0")    # progress lines differ only in numbers: keep them all
+    os.environ.setdefault(
+        "RAY_DEDUP_LOGS", "0"
+    )  # progress lines differ only in numbers: keep them all
     try:
         import ray
     except ImportError:
-        raise ConfigError("--ray needs Ray, an optional extra: pip install 'structvpr[distributed]'") from None
+        raise ConfigError(
+            "--ray needs Ray, an optional extra: pip install 'structvpr[distributed]'"
+        ) from None
     started = not ray.is_initialized()
     if started:
         try:
-            if address == "auto":       # Ray's own "local": a new cluster even if one runs here
-                ray.init(address="local", num_cpus=workers or cores(), include_dashboard=False,
-                         object_store_memory=RAY_OBJECT_STORE, logging_level="warning")
+            if address == "auto":  # Ray's own "local": a new cluster even if one runs here
+                ray.init(
+                    address="local",
+                    num_cpus=workers or cores(),
+                    include_dashboard=False,
+                    object_store_memory=RAY_OBJECT_STORE,
+                    logging_level="warning",
+                )
             else:
-                if not _reachable(address):     # Ray itself would retry an unreachable head for minutes
+                if not _reachable(
+                    address
+                ):  # Ray itself would retry an unreachable head for minutes
                     raise ConnectionError("nothing answers there")
                 ray.init(address=address, logging_level="warning")
         except (ConnectionError, ValueError, RuntimeError) as e:
-            raise ConfigError(f"--ray {address}: cannot reach a Ray cluster ({e}); give the head's "
-                              f"HOST:PORT (`ray start --head` prints it) or auto for a local cluster") from None
+            raise ConfigError(
+                f"--ray {address}: cannot reach a Ray cluster ({e}); give the head's "
+                f"HOST:PORT (`ray start --head` prints it) or auto for a local cluster"
+            ) from None
     try:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         log(f"{len(jobs)} jobs on the Ray cluster at {address} ({cpus} CPUs, one thread per job)")
-        task = ray.remote(_ray_job).options(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)
-        extra = tuple(ray.put(x) for x in extra)     # once; a task's ObjectRef argument arrives as the object
-        refs = {task.remote(fn, job, label, os.getcwd(), *extra): k
-                for k, (job, label) in enumerate(zip(jobs, labels))}
+        task = ray.remote(_ray_job).options(
+            num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False
+        )
+        extra = tuple(
+            ray.put(x) for x in extra
+        )  # once; a task's ObjectRef argument arrives as the object
+        refs = {
+            task.remote(fn, job, label, os.getcwd(), *extra): k
+            for k, (job, label) in enumerate(zip(jobs, labels))
+        }
         outcomes, pending = [None] * len(jobs), list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
@@ -117,11 +150,11 @@ def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
             try:
                 outcomes[k] = (True, ray.get(ready[0]))
                 _done(log, labels, k, len(jobs) - len(pending), len(jobs))
-            except ray.exceptions.RayTaskError as e:     # the job raised: its own error
+            except ray.exceptions.RayTaskError as e:  # the job raised: its own error
                 cause = e.cause if isinstance(e.cause, Exception) else StructVPRError(str(e))
                 outcomes[k] = (False, cause)
                 _done(log, labels, k, len(jobs) - len(pending), len(jobs), cause)
-            except ray.exceptions.RayError as e:         # its worker or node died every time
+            except ray.exceptions.RayError as e:  # its worker or node died every time
                 err = StructVPRError(f"[{labels[k]}] lost after {RAY_RETRIES} retries: {e}")
                 outcomes[k] = (False, err)
                 _done(log, labels, k, len(jobs) - len(pending), len(jobs), err)
@@ -146,12 +179,12 @@ def _ray_job(fn, job, label, cwd, *extra):
     mounted at the same place on every node), one thread (the task holds one CPU)."""
     if os.path.isdir(cwd):
         os.chdir(cwd)
-    os.environ["LP_NUM_THREADS"] = "1"     # Ray sets OMP_NUM_THREADS from the task's CPUs, not this
+    os.environ["LP_NUM_THREADS"] = "1"  # Ray sets OMP_NUM_THREADS from the task's CPUs, not this
     _limit_threads(1)
     return _labelled(fn, job, label, extra)
 
 
-_worker_extra = ()      # in a local worker process: run_jobs' (shared,) or ()
+_worker_extra = ()  # in a local worker process: run_jobs' (shared,) or ()
 
 
 def _init_worker(threads, extra):
@@ -183,6 +216,7 @@ def _thread_env(threads):
 def _limit_threads(threads):
     import cv2
     import torch
+
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
 
@@ -207,6 +241,7 @@ class _Prefixed:
 
 def _labelled(fn, job, label, extra=()):
     from .errors import one_line_warnings
+
     stderr = sys.stderr
     sys.stderr = _Prefixed(stderr, label)
     try:

@@ -1,5 +1,6 @@
 """Matplotlib for the figures of every stage: the Agg backend (no display needed, imported only when
 a figure is drawn: `structvpr --help` must not load matplotlib) and PNGs written atomically."""
+
 from pathlib import Path
 
 from .files import atomic_path
@@ -7,8 +8,10 @@ from .files import atomic_path
 
 def pyplot():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 

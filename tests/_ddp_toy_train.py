@@ -1,5 +1,6 @@
 """Run by test_learning_distributed.py under torchrun: OUT [STOP_AT]: train on the toy places
 into OUT (resuming what is there); with STOP_AT, rank 0 dies when it logs iteration STOP_AT."""
+
 import sys
 
 from test_learning_distributed import config, data  # this script's folder is on sys.path

@@ -1,4 +1,5 @@
 """Checks of an evaluation's metrics.json shared by the end-to-end tests."""
+
 import pytest
 
 
@@ -13,14 +14,22 @@ def assert_every_pair_scored(metrics, methods):
         for p in r["pairs"]:
             assert p["status"] == "ok", (name, p)
             # sequence methods see the spaced frames: no more than the others
-            assert 0 < p["queries_with_match"] <= p["queries"] <= metrics["frames"][p["query"]], (name, p)
+            assert 0 < p["queries_with_match"] <= p["queries"] <= metrics["frames"][p["query"]], (
+                name,
+                p,
+            )
             assert 0 < p["database_frames"] <= metrics["frames"][p["database"]], (name, p)
             # comparisons are False for NaN: a non-finite number fails these too
             assert 0 < p["ap"] <= 1, (name, p)
             recalls = [p["recall"][n] for n in ns]
-            assert all(0 <= x <= 1 for x in recalls) and recalls == sorted(recalls), (name, p)  # grows with N
+            assert all(0 <= x <= 1 for x in recalls) and recalls == sorted(recalls), (
+                name,
+                p,
+            )  # grows with N
         mean = r["mean"]
         assert (mean["pairs"], mean["pairs_without_matches"]) == (len(pairs), 0), name
         assert mean["ap"] == pytest.approx(sum(p["ap"] for p in r["pairs"]) / len(pairs)), name
         for n in ns:
-            assert mean["recall"][n] == pytest.approx(sum(p["recall"][n] for p in r["pairs"]) / len(pairs)), name
+            assert mean["recall"][n] == pytest.approx(
+                sum(p["recall"][n] for p in r["pairs"]) / len(pairs)
+            ), name

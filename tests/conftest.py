@@ -5,6 +5,7 @@ Each is made once per test session (and reused by later sessions while the code 
 the settings are unchanged), shared by pytest-xdist workers through a file lock in a cache folder
 beside the session's base temp folder.
 """
+
 import contextlib
 import fcntl
 import hashlib
@@ -16,13 +17,22 @@ REPO = Path(__file__).resolve().parent.parent
 
 # The tiny world, three conditions (sorted by date: autumn-sun, night, summer-sun), 40 frames
 # 1 m apart over the same 40 m of road, 320x240, with GT depth and transient masks.
-TINY = dict(world="tiny", conditions=["summer-sun", "autumn-sun", "night"], frames=40, distance=40.0,
-            resolution=(320, 240), seed=0, workers=2)
+TINY = dict(
+    world="tiny",
+    conditions=["summer-sun", "autumn-sun", "night"],
+    frames=40,
+    distance=40.0,
+    resolution=(320, 240),
+    seed=0,
+    workers=2,
+)
 
 
 def _code_hash(settings, packages=("simworld",)):
     h = hashlib.sha256(repr(sorted(settings.items())).encode())
-    code = sorted(p for pkg in packages for p in (REPO / pkg).rglob("*") if p.suffix in (".py", ".toml"))
+    code = sorted(
+        p for pkg in packages for p in (REPO / pkg).rglob("*") if p.suffix in (".py", ".toml")
+    )
     for p in code + sorted((REPO / "scenes").rglob("*.toml")):
         h.update(p.read_bytes())
     return h.hexdigest()[:12]
@@ -47,8 +57,14 @@ def _cached(tmp_path_factory, name, key, build, folder):
 def cached_dataset(tmp_path_factory, name, **settings):
     """Generates (once) the dataset of `settings` (GenerateConfig fields) and returns its folder."""
     from simworld.generate import GenerateConfig, main
-    return _cached(tmp_path_factory, name, _code_hash(settings),
-                   lambda out: main(GenerateConfig(out=str(out), quiet=True, **settings)), "dataset")
+
+    return _cached(
+        tmp_path_factory,
+        name,
+        _code_hash(settings),
+        lambda out: main(GenerateConfig(out=str(out), quiet=True, **settings)),
+        "dataset",
+    )
 
 
 @pytest.fixture(scope="session")
@@ -63,7 +79,7 @@ def tiny_dataset(tmp_path_factory):
 # The tiny benchmark cut down to what every stage writes, fast: two traversals of 16 frames, one
 # appearance run of 4 iterations on 32x24 images, one seed, no baselines (fp32: an `auto` choice
 # would be timed).
-SMALL_BENCHMARK = f"""extends = "{REPO / 'scenes' / 'benchmarks' / 'tiny.toml'}"
+SMALL_BENCHMARK = f"""extends = "{REPO / "scenes" / "benchmarks" / "tiny.toml"}"
 name = "small"
 seeds = [0]
 workers = 1
@@ -104,13 +120,18 @@ def small_benchmark(tmp_path_factory):
     folder writes the same bytes: data/ (two traversals, 2015-06-16-12-30-00 summer-sun and
     2014-12-10-22-30-00 night, each with recon/stereo-dso/ and grids/bo_b40x40x20_s16x16x8_n10_stereo-dso.npz),
     runs/appearance-s0/ (with descriptors/), eval/seed-0/, report/. Read-only."""
+
     def build(out):
         from structvpr import benchmark
+
         out.mkdir()
         out.with_suffix(".toml").write_text(SMALL_BENCHMARK)
         with contextlib.chdir(out):
             benchmark.main(str(out.with_suffix(".toml")), ".", log=lambda *a: None)
-    key = _code_hash({"recipe": SMALL_BENCHMARK}, ("simworld", "recon", "learning", "eval", "structvpr"))
+
+    key = _code_hash(
+        {"recipe": SMALL_BENCHMARK}, ("simworld", "recon", "learning", "eval", "structvpr")
+    )
     return _cached(tmp_path_factory, "small-benchmark", key, build, "benchmark")
 
 
@@ -119,6 +140,7 @@ def one_torch_thread():
     """One torch thread per test: tests run two at a time (pytest -n 2) on two cores, where two
     threads each spin against each other and run several times slower."""
     import torch
+
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -2,6 +2,7 @@
 loading checks them: zero, negative, NaN, infinite and absurdly large values are either within
 the declared range (accepted) or a ConfigError naming the key, the value and the range; never
 another exception. `structvpr train` stops on such a setting with exit 2 before training."""
+
 import ast
 import dataclasses
 import math
@@ -15,9 +16,9 @@ from eval.baselines.densevlad import DenseVLADConfig
 from eval.baselines.mpf import MPFConfig
 from eval.baselines.netvlad import NetVLADConfig
 from eval.baselines.seqslam import SeqSLAMConfig
+from eval.export_set import ExportSetConfig
 from eval.protocol import EvalConfig
 from learning.config import SplitConfig, TrainConfig
-from eval.export_set import ExportSetConfig
 from recon.export import ExportConfig
 from recon.reconstruct import ReconstructConfig
 from recon.submaps import VoxelizeConfig
@@ -33,20 +34,55 @@ from structvpr.errors import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
 # what loads from TOML or the command line; the nested tables are reached from these
-CONFIGS = [TrainConfig, SplitConfig, EvalConfig, NetVLADConfig, DenseVLADConfig, SeqSLAMConfig, MPFConfig,
-           GenerateConfig, WorldRecipe, Randomization, Condition, ReconstructConfig, VoxelizeConfig,
-           ExportConfig, ExportSetConfig, BenchmarkRecipe, DemoConfig]
+CONFIGS = [
+    TrainConfig,
+    SplitConfig,
+    EvalConfig,
+    NetVLADConfig,
+    DenseVLADConfig,
+    SeqSLAMConfig,
+    MPFConfig,
+    GenerateConfig,
+    WorldRecipe,
+    Randomization,
+    Condition,
+    ReconstructConfig,
+    VoxelizeConfig,
+    ExportConfig,
+    ExportSetConfig,
+    BenchmarkRecipe,
+    DemoConfig,
+]
 # dataclasses that are records built by code, never loaded: no ranges
-RECORDS = {"CameraModel", "Frame", "Part", "World", "Job", "Reconstruction", "Keyframe", "GridSpec",
-           "Capability", "Choice", "Ranks", "Source", "ImageSet", "Comparison", "Range"}
-INTS = [0, -1, 10 ** 12, math.nan, math.inf]       # NaN and inf are floats: the wrong type here
+RECORDS = {
+    "CameraModel",
+    "Frame",
+    "Part",
+    "World",
+    "Job",
+    "Reconstruction",
+    "Keyframe",
+    "GridSpec",
+    "Capability",
+    "Choice",
+    "Ranks",
+    "Source",
+    "ImageSet",
+    "Comparison",
+    "Range",
+}
+INTS = [0, -1, 10**12, math.nan, math.inf]  # NaN and inf are floats: the wrong type here
 FLOATS = [0.0, -1.0, math.nan, math.inf, 1e12]
 
 
 def _bare(kind):
     """`kind` without `| None`."""
     args = [a for a in typing.get_args(kind) if a is not type(None)]
-    return args[0] if typing.get_origin(kind) in (typing.Union, type(int | None)) and len(args) == 1 else kind
+    return (
+        args[0]
+        if typing.get_origin(kind) in (typing.Union, type(int | None)) and len(args) == 1
+        else kind
+    )
 
 
 def _leaf(kind):
@@ -73,7 +109,11 @@ def _probe(kind, default, v):
 
 def _table(kind):
     """(the dataclass, whether an [[array]] of it) a field of type `kind` holds, or (None, False)."""
-    inner = typing.get_args(kind)[0] if typing.get_origin(kind) is list and typing.get_args(kind) else None
+    inner = (
+        typing.get_args(kind)[0]
+        if typing.get_origin(kind) is list and typing.get_args(kind)
+        else None
+    )
     if dataclasses.is_dataclass(kind):
         return kind, False
     return (inner, True) if dataclasses.is_dataclass(inner) else (None, False)
@@ -114,12 +154,18 @@ def _key(path):
     return "cfg" + "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path)
 
 
-NUMERIC = [(cls, path, f, kind) for cls in CONFIGS for path, f, kind in _fields(cls)
-           if _leaf(kind) and "choice" not in f.metadata]
+NUMERIC = [
+    (cls, path, f, kind)
+    for cls in CONFIGS
+    for path, f, kind in _fields(cls)
+    if _leaf(kind) and "choice" not in f.metadata
+]
 ENUMS = [(cls, path, f) for cls in CONFIGS for path, f, _ in _fields(cls) if "choice" in f.metadata]
 
 
-@pytest.mark.parametrize("cls, path, f, kind", NUMERIC, ids=[f"{c.__name__}:{_key(p)}" for c, p, _, _ in NUMERIC])
+@pytest.mark.parametrize(
+    "cls, path, f, kind", NUMERIC, ids=[f"{c.__name__}:{_key(p)}" for c, p, _, _ in NUMERIC]
+)
 def test_every_numeric_key_accepts_its_range_and_names_itself_outside_it(cls, path, f, kind):
     rng = f.metadata.get("range")
     assert rng is not None, f"{cls.__name__}.{_key(path)}: a numeric key without a declared range"
@@ -130,12 +176,16 @@ def test_every_numeric_key_accepts_its_range_and_names_itself_outside_it(cls, pa
             from_dict(cls, _nest(path, value), "cfg")
         except ConfigError as e:
             assert f"{_key(path)}: " in str(e), str(e)
-            assert not (isinstance(v, leaf) and rng.admits(v)), f"{_key(path)} = {value} refused: {e}"
+            assert not (isinstance(v, leaf) and rng.admits(v)), (
+                f"{_key(path)} = {value} refused: {e}"
+            )
         else:
             assert isinstance(v, leaf) and rng.admits(v), f"{_key(path)} = {value} accepted"
 
 
-@pytest.mark.parametrize("cls, path, f", ENUMS, ids=[f"{c.__name__}:{_key(p)}" for c, p, _ in ENUMS])
+@pytest.mark.parametrize(
+    "cls, path, f", ENUMS, ids=[f"{c.__name__}:{_key(p)}" for c, p, _ in ENUMS]
+)
 def test_every_enum_key_refuses_a_value_not_among_its_own(cls, path, f):
     options = f.metadata["choice"]
     bad = -7 if all(isinstance(o, int) for o in options) else "nonsense"
@@ -155,55 +205,92 @@ def test_every_dataclass_is_a_config_with_ranges_or_a_record():
     for package in ("simworld", "recon", "learning", "eval", "structvpr"):
         for file in (REPO / package).rglob("*.py"):
             for node in ast.walk(ast.parse(file.read_text())):
-                if isinstance(node, ast.ClassDef) and any("dataclass" in ast.unparse(d) for d in node.decorator_list):
+                if isinstance(node, ast.ClassDef) and any(
+                    "dataclass" in ast.unparse(d) for d in node.decorator_list
+                ):
                     found.add(node.name)
-    assert found - reached - RECORDS == set(), "new dataclasses: configs need ranges, records go in RECORDS"
+    assert found - reached - RECORDS == set(), (
+        "new dataclasses: configs need ranges, records go in RECORDS"
+    )
 
 
 def test_toml_nan_and_inf_are_refused_naming_the_key(tmp_path):
     path = tmp_path / "cfg.toml"
     path.write_text("alpha = nan\n")
-    with pytest.raises(ConfigError, match=r"cfg.toml.alpha: nan is out of range: a number in \(0, 1000\]"):
+    with pytest.raises(
+        ConfigError, match=r"cfg.toml.alpha: nan is out of range: a number in \(0, 1000\]"
+    ):
         load(TrainConfig, path)
     path.write_text("[split]\ntrain = [0.0, inf]\n")
-    with pytest.raises(ConfigError, match=r"split.train: \[0.0, inf\] is out of range: each a number in \[0, 1\]"):
+    with pytest.raises(
+        ConfigError, match=r"split.train: \[0.0, inf\] is out of range: each a number in \[0, 1\]"
+    ):
         load(TrainConfig, path)
-    path.write_text("[split]\nval = [0.8, 0.6]\n")      # a part must run forward along the route
+    path.write_text("[split]\nval = [0.8, 0.6]\n")  # a part must run forward along the route
     with pytest.raises(ConfigError, match="split.val: .* in increasing order"):
         load(TrainConfig, path)
 
 
 def test_a_config_built_in_code_is_checked_as_a_loaded_one():
-    with pytest.raises(ConfigError, match=r"train.appearance.iterations: -5 is out of range: an integer in \[0, "):
-        validate(TrainConfig(appearance=dataclasses.replace(TrainConfig().appearance, iterations=-5)), "train")
+    with pytest.raises(
+        ConfigError, match=r"train.appearance.iterations: -5 is out of range: an integer in \[0, "
+    ):
+        validate(
+            TrainConfig(appearance=dataclasses.replace(TrainConfig().appearance, iterations=-5)),
+            "train",
+        )
     with pytest.raises(ConfigError, match="generate.frames: 0 is out of range"):
         from simworld.generate import main
+
         main(GenerateConfig(frames=0))
 
 
-@pytest.mark.parametrize("table, key, value, message", [
-    ("appearance", "iterations", "-5", r"appearance.iterations: -5 is out of range: an integer in \[0, 10000000\]"),
-    ("", "val_every", "0", r"val_every: 0 is out of range: an integer in \[1, 10000000\]"),
-    ("data", "image_size", "[0, 48]", r"data.image_size: \[0, 48\] is out of range: each an integer in \[8, 4096\]"),
-    ("appearance", "lr", "-1.0", r"appearance.lr: -1.0 is out of range: a number in \(0, 10\]"),
-    ("", "alpha", "-0.3", r"alpha: -0.3 is out of range: a number in \(0, 1000\]"),
-])
-def test_train_refuses_nonsense_settings_before_training(tmp_path, capsys, table, key, value, message):
+@pytest.mark.parametrize(
+    "table, key, value, message",
+    [
+        (
+            "appearance",
+            "iterations",
+            "-5",
+            r"appearance.iterations: -5 is out of range: an integer in \[0, 10000000\]",
+        ),
+        ("", "val_every", "0", r"val_every: 0 is out of range: an integer in \[1, 10000000\]"),
+        (
+            "data",
+            "image_size",
+            "[0, 48]",
+            r"data.image_size: \[0, 48\] is out of range: each an integer in \[8, 4096\]",
+        ),
+        ("appearance", "lr", "-1.0", r"appearance.lr: -1.0 is out of range: a number in \(0, 10\]"),
+        ("", "alpha", "-0.3", r"alpha: -0.3 is out of range: a number in \(0, 1000\]"),
+    ],
+)
+def test_train_refuses_nonsense_settings_before_training(
+    tmp_path, capsys, table, key, value, message
+):
     cfg = tmp_path / "cfg.toml"
     head = 'modality = "appearance"\n'
     cfg.write_text(head + (f"{key} = {value}\n" if not table else f"[{table}]\n{key} = {value}\n"))
     run = tmp_path / "run"
-    assert cli(["train", "--data", str(tmp_path / "data"), "--out", str(run), "--config", str(cfg)]) == 2
+    assert (
+        cli(["train", "--data", str(tmp_path / "data"), "--out", str(run), "--config", str(cfg)])
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("structvpr train: error: ") and len(err.strip().splitlines()) == 1, err
     assert re.search(rf"cfg.toml.{message}", err), err
-    assert not run.exists()     # refused at load: nothing trained, nothing written
+    assert not run.exists()  # refused at load: nothing trained, nothing written
 
 
 def test_a_baseline_setting_out_of_range_stops_evaluate_at_load(tmp_path):
     from eval.protocol import load_config
-    for table, key, value in (("densevlad", "vocabulary", 0), ("netvlad", "iterations", -1),
-                              ("seqslam", "vmin", float("nan")), ("mpf", "r_window", 10 ** 12)):
+
+    for table, key, value in (
+        ("densevlad", "vocabulary", 0),
+        ("netvlad", "iterations", -1),
+        ("seqslam", "vmin", float("nan")),
+        ("mpf", "r_window", 10**12),
+    ):
         with pytest.raises(ConfigError, match=f"{table}.{key}: .* out of range"):
             load_config("cpu-small", {table: {key: value}})
     with pytest.raises(ConfigError, match="unknown key"):

@@ -2,6 +2,7 @@
 its file-name pattern and radius search, hloc's lists and pairs by its parsers' rules and the model
 by pycolmap, PointNetVLAD's submaps and CSVs by numpy; every ground truth against the one of the
 poses (horizontal distance within the radius)."""
+
 import csv
 import pickle
 
@@ -56,11 +57,19 @@ def test_vprbench_round_trip(tiny_dataset, tmp_path):
 
 
 def test_vpr_methods_names_give_the_same_positives(tiny_dataset, tmp_path):
-    (folder,) = _export(tiny_dataset, tmp_path / "vm", format="vpr-methods", part="all", size=(80, 50), crop="40")
+    (folder,) = _export(
+        tiny_dataset, tmp_path / "vm", format="vpr-methods", part="all", size=(80, 50), crop="40"
+    )
     trs = _by_condition(tiny_dataset)
     # as VPR-methods-evaluation's test_dataset.py: sorted glob, UTM from path.split("@")[1:3]
-    paths = {sub: sorted(str(p) for p in (folder / sub).rglob("*.jpg")) for sub in ("database", "queries")}
-    utms = {sub: np.array([(p.split("@")[1], p.split("@")[2]) for p in ps]).astype(float) for sub, ps in paths.items()}
+    paths = {
+        sub: sorted(str(p) for p in (folder / sub).rglob("*.jpg"))
+        for sub in ("database", "queries")
+    }
+    utms = {
+        sub: np.array([(p.split("@")[1], p.split("@")[2]) for p in ps]).astype(float)
+        for sub, ps in paths.items()
+    }
     knn = NearestNeighbors(n_jobs=1).fit(utms["database"])
     found = knn.radius_neighbors(utms["queries"], radius=25, return_distance=False)
     q, db = trs["night"], trs["summer-sun"]
@@ -74,6 +83,7 @@ def test_vpr_methods_names_give_the_same_positives(tiny_dataset, tmp_path):
     east, north = utms["queries"][0]
     assert (north, east) == tuple(q.origin[:2] + q.poses[fq[0], :2, 3])
     from eval.vprbench import read_image
+
     assert read_image(paths["queries"][0]).shape == (50, 80, 3)
     with pytest.raises(ConfigError, match="@"):
         _export(tiny_dataset, tmp_path / "a@b", format="vpr-methods")
@@ -87,14 +97,22 @@ def test_hloc_lists_pairs_and_reference_model(tiny_dataset, tmp_path):
     ts_db = {f"db/{ts}.png": i for i, ts in enumerate(db.timestamps)}
     K = q.intrinsics("left") * [[160 / 320], [100 / 220], [1]]
     queries = []
-    for line in (folder / "queries_with_intrinsics.txt").read_text().splitlines():   # as hloc's parser
+    for line in (
+        (folder / "queries_with_intrinsics.txt").read_text().splitlines()
+    ):  # as hloc's parser
         name, model, w, h, *params = line.split()
-        cam = pycolmap.Camera(model=model, width=int(w), height=int(h), params=np.array(params, float))
-        assert (cam.width, cam.height) == (160, 100) and np.allclose(cam.params, K[[0, 1, 0, 1], [0, 1, 2, 2]])
+        cam = pycolmap.Camera(
+            model=model, width=int(w), height=int(h), params=np.array(params, float)
+        )
+        assert (cam.width, cam.height) == (160, 100) and np.allclose(
+            cam.params, K[[0, 1, 0, 1], [0, 1, 2, 2]]
+        )
         assert (folder / "images" / name).is_file()
         queries.append(ts_q[name])
     dbs = [ts_db[n] for n in (folder / "db_list.txt").read_text().split()]
-    pairs = {tuple(line.split()) for line in (folder / "pairs-query-gt.txt").read_text().splitlines()}
+    pairs = {
+        tuple(line.split()) for line in (folder / "pairs-query-gt.txt").read_text().splitlines()
+    }
     truth = _truth(q, queries, db, dbs)
     names_q = [f"query/{q.timestamps[i]}.png" for i in queries]
     names_db = [f"db/{db.timestamps[i]}.png" for i in dbs]
@@ -115,17 +133,25 @@ def test_hloc_lists_pairs_and_reference_model(tiny_dataset, tmp_path):
 
 
 def test_pointnetvlad_submaps_csvs_and_sets(tiny_dataset, tmp_path):
-    (folder,) = _export(tiny_dataset, tmp_path / "pnv", format="pointnetvlad", part="all", source="gt",
-                        spacing_m=5.0)
+    (folder,) = _export(
+        tiny_dataset,
+        tmp_path / "pnv",
+        format="pointnetvlad",
+        part="all",
+        source="gt",
+        spacing_m=5.0,
+    )
     trs = _by_condition(tiny_dataset)
     sets = pickle.loads((folder / "evaluation_query.pickle").read_bytes())
     database = pickle.loads((folder / "evaluation_database.pickle").read_bytes())
-    runs = [trs["summer-sun"], trs["night"]]         # the database first, then the query
+    runs = [trs["summer-sun"], trs["night"]]  # the database first, then the query
     located = []
     for t, entries in zip(runs, database):
         with open(folder / t.name / "pointcloud_locations_5m.csv", newline="") as f:
             rows = list(csv.reader(f))
-        assert rows[0] == ["timestamp", "northing", "easting"] and len(rows) - 1 == len(entries) >= 5
+        assert (
+            rows[0] == ["timestamp", "northing", "easting"] and len(rows) - 1 == len(entries) >= 5
+        )
         frames = [int(np.flatnonzero(t.timestamps == int(r[0]))[0]) for r in rows[1:]]
         for (ts, north, east), i, (k, e) in zip(rows[1:], frames, entries.items()):
             assert (float(north), float(east)) == tuple(t.origin[:2] + t.poses[i, :2, 3])
@@ -133,27 +159,37 @@ def test_pointnetvlad_submaps_csvs_and_sets(tiny_dataset, tmp_path):
             cloud = np.fromfile(folder / e["query"], dtype=np.float64)
             assert cloud.size == 4096 * 3
             cloud = cloud.reshape(-1, 3)
-            assert np.allclose(cloud.mean(0), 0, atol=1e-12) and np.isclose(np.abs(cloud).max(), 1.0)
+            assert np.allclose(cloud.mean(0), 0, atol=1e-12) and np.isclose(
+                np.abs(cloud).max(), 1.0
+            )
         travel = np.linalg.norm(np.diff(t.poses[frames, :3, 3], axis=0), axis=1)
         assert travel.min() >= 5.0
         located.append(frames)
-    for n, run in enumerate(sets):          # query_sets[n][i][m]: positives of query i of run n in run m
+    for n, run in enumerate(sets):  # query_sets[n][i][m]: positives of query i of run n in run m
         for m, other in enumerate(runs):
             truth = _truth(runs[n], located[n], other, located[m])
-            assert [run[i][m] for i in range(len(run))] == [np.flatnonzero(r).tolist() for r in truth]
+            assert [run[i][m] for i in range(len(run))] == [
+                np.flatnonzero(r).tolist() for r in truth
+            ]
     with pytest.raises(ConfigError, match="point clouds"):
         _export(tiny_dataset, tmp_path / "x", format="pointnetvlad", size=(64, 48))
 
 
 def test_ground_removal_downsampling_and_normalisation():
     rng = np.random.default_rng(0)
-    ground = np.c_[rng.uniform(-20, 20, (5000, 2)), 1.6 + rng.normal(0, 0.02, 5000)]   # 1.6 m below, z down
+    ground = np.c_[
+        rng.uniform(-20, 20, (5000, 2)), 1.6 + rng.normal(0, 0.02, 5000)
+    ]  # 1.6 m below, z down
     wall = np.c_[np.full(3000, 8.0), rng.uniform(-20, 20, 3000), rng.uniform(-6, 1.5, 3000)]
     kept = remove_ground(np.concatenate([ground, wall]), 0.25, np.random.default_rng(1))
     assert len(kept) > 0.95 * len(wall) and np.all(kept[:, 0] == 8.0)
     for n in (100, 4096, 9000):
         cloud = normalise(downsample(rng.normal(size=(n, 3)), 4096, np.random.default_rng(2)))
-        assert cloud.shape == (4096, 3) and np.allclose(cloud.mean(0), 0) and np.isclose(np.abs(cloud).max(), 1)
+        assert (
+            cloud.shape == (4096, 3)
+            and np.allclose(cloud.mean(0), 0)
+            and np.isclose(np.abs(cloud).max(), 1)
+        )
     assert len(np.unique(downsample(rng.normal(size=(9000, 3)), 4096, rng), axis=0)) == 4096
 
 
@@ -161,10 +197,11 @@ def test_all_pairs_resume_and_errors(tiny_dataset, tmp_path, capsys):
     out = tmp_path / "all"
     folders = _export(tiny_dataset, out, query="all", database="all")
     names = sorted(t.name for t in open_dataset(tiny_dataset))
-    assert [f.name for f in folders] == [f"{a}__{b}" for a, b in [(names[0], names[1]), (names[0], names[2]),
-                                                                   (names[1], names[2])]]
+    assert [f.name for f in folders] == [
+        f"{a}__{b}" for a, b in [(names[0], names[1]), (names[0], names[2]), (names[1], names[2])]
+    ]
     stamp = (folders[0] / "ground_truth_new.npy").stat().st_mtime_ns
-    _export(tiny_dataset, out, query="all", database="all")       # up to date: kept
+    _export(tiny_dataset, out, query="all", database="all")  # up to date: kept
     assert (folders[0] / "ground_truth_new.npy").stat().st_mtime_ns == stamp
     with pytest.raises(ConfigError, match="no traversal or condition"):
         _export(tiny_dataset, tmp_path / "x", query="fog")
@@ -172,6 +209,19 @@ def test_all_pairs_resume_and_errors(tiny_dataset, tmp_path, capsys):
     (tmp_path / "mine" / "notes.txt").write_text("keep me")
     with pytest.raises(ConfigError, match="not an export"):
         _export(tiny_dataset, tmp_path / "mine")
-    assert cli(["export-set", str(tiny_dataset), "--query", "fog", "--database", "night",
-                "--out", str(tmp_path / "y")]) == 2
+    assert (
+        cli(
+            [
+                "export-set",
+                str(tiny_dataset),
+                "--query",
+                "fog",
+                "--database",
+                "night",
+                "--out",
+                str(tmp_path / "y"),
+            ]
+        )
+        == 2
+    )
     assert "fog" in capsys.readouterr().err

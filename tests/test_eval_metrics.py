@@ -2,9 +2,17 @@ import numpy as np
 import pytest
 from sklearn.metrics import average_precision_score
 
-from eval.metrics import (EvalError, NoTrueMatches, average_precision, ground_truth, nearest,
-                          pairwise_distances,
-                          pr_curve, recall_at_n, recall_from_neighbors)
+from eval.metrics import (
+    EvalError,
+    NoTrueMatches,
+    average_precision,
+    ground_truth,
+    nearest,
+    pairwise_distances,
+    pr_curve,
+    recall_at_n,
+    recall_from_neighbors,
+)
 
 
 def test_ap_matches_sklearn_doc_vectors():
@@ -13,7 +21,7 @@ def test_ap_matches_sklearn_doc_vectors():
     y = np.array([[0, 0, 1, 1]], bool)
     assert average_precision(-s, y, ~y) == pytest.approx(0.833333, abs=1e-6)
     # Ties form one threshold: 0.5333 (a per-sample sweep would give something else).
-    s = np.array([[.9, .9, .5, .5, .1]])
+    s = np.array([[0.9, 0.9, 0.5, 0.5, 0.1]])
     y = np.array([[1, 0, 1, 0, 1]], bool)
     assert average_precision(-s, y, ~y) == pytest.approx(0.533333, abs=1e-6)
 
@@ -21,7 +29,7 @@ def test_ap_matches_sklearn_doc_vectors():
 def test_ap_ignores_pairs_in_neither_mask():
     d = np.array([[0.1, 0.2, 0.3, 0.4]])
     sm = np.array([[False, False, True, False]])
-    snm = np.array([[False, True, False, True]])   # pair 0 (closest, 5-20 m) is ignored
+    snm = np.array([[False, True, False, True]])  # pair 0 (closest, 5-20 m) is ignored
     # Ranked kept pairs: neg(0.2), pos(0.3) -> P = 1/2 at R = 1.
     assert average_precision(d, sm, snm) == pytest.approx(0.5)
     # Counting the ignored pair as a negative would lower it to 1/3.
@@ -56,10 +64,14 @@ def test_ap_bad_input():
 
 
 def test_recall_hand_computed():
-    d = np.array([[0.5, 0.1, 0.9],     # nearest is db 1 (positive)      -> R@1
-                  [0.1, 0.2, 0.3],     # positive db 2 is third          -> R@3 only
-                  [0.2, 0.2, 0.9],     # tie: db 0 first by index, positive is db 1 -> R@2
-                  [0.0, 0.0, 0.0]])    # no positive: left out
+    d = np.array(
+        [
+            [0.5, 0.1, 0.9],  # nearest is db 1 (positive)      -> R@1
+            [0.1, 0.2, 0.3],  # positive db 2 is third          -> R@3 only
+            [0.2, 0.2, 0.9],  # tie: db 0 first by index, positive is db 1 -> R@2
+            [0.0, 0.0, 0.0],
+        ]
+    )  # no positive: left out
     pos = np.array([[0, 1, 0], [0, 0, 1], [0, 1, 0], [0, 0, 0]], bool)
     assert recall_at_n(d, pos, ns=(1, 2, 3)) == pytest.approx({1: 1 / 3, 2: 2 / 3, 3: 1.0})
 
@@ -84,7 +96,9 @@ def test_distances_and_faiss_search_agree_with_numpy():
         np.testing.assert_allclose(dist, np.sort(full, 1)[:, :5], rtol=1e-4)
     pos = full < np.quantile(full, 0.05)
     _, idx = nearest(q, db, 10, "l2")
-    assert recall_from_neighbors(idx, pos, (1, 5, 10)) == pytest.approx(recall_at_n(l2, pos, (1, 5, 10)))
+    assert recall_from_neighbors(idx, pos, (1, 5, 10)) == pytest.approx(
+        recall_at_n(l2, pos, (1, 5, 10))
+    )
 
 
 def test_distances_bad_input():
@@ -99,16 +113,16 @@ def test_distances_bad_input():
 def test_ground_truth_from_poses():
     from simworld.frames import T_VEHICLE_CAMERA, build_se3
 
-    def cam(x, y, yaw):     # camera of a vehicle at (x north, y east) with heading yaw
+    def cam(x, y, yaw):  # camera of a vehicle at (x north, y east) with heading yaw
         return build_se3([x, y, 0, 0, 0, yaw]) @ T_VEHICLE_CAMERA
 
     # Database: every 2 m along north, heading north.
     db = np.stack([cam(2.0 * i, 0, 0) for i in range(20)])
-    q = np.stack([cam(10.0, 1.0, 0.0), cam(10.0, 1.0, np.pi)])   # same place, opposite heading
+    q = np.stack([cam(10.0, 1.0, 0.0), cam(10.0, 1.0, np.pi)])  # same place, opposite heading
     gt = ground_truth(q, db)
     dist = np.hypot(2.0 * np.arange(20) - 10.0, 1.0)
     np.testing.assert_array_equal(gt.should_match[0], dist < 5)
-    assert not gt.should_match[1].any()                           # heading 180 deg off
+    assert not gt.should_match[1].any()  # heading 180 deg off
     np.testing.assert_array_equal(gt.should_not_match[1], dist > 20)
-    np.testing.assert_array_equal(gt.positives[1], dist < 20)     # recall ignores heading
+    np.testing.assert_array_equal(gt.positives[1], dist < 20)  # recall ignores heading
     assert not (gt.should_match & gt.should_not_match).any()

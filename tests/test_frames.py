@@ -1,4 +1,5 @@
 """The frame conventions of simworld.frames against hand-computed cases, both ways."""
+
 import math
 
 import numpy as np
@@ -9,18 +10,23 @@ from simworld import frames
 H = math.pi / 2
 
 
-@pytest.mark.parametrize("rpy, R", [
-    ((0, 0, H), [[0, -1, 0], [1, 0, 0], [0, 0, 1]]),   # yaw: north -> east
-    ((0, H, 0), [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]),   # pitch: nose up (z down)
-    ((H, 0, 0), [[1, 0, 0], [0, 0, -1], [0, 1, 0]]),   # roll: right wing down
-])
+@pytest.mark.parametrize(
+    "rpy, R",
+    [
+        ((0, 0, H), [[0, -1, 0], [1, 0, 0], [0, 0, 1]]),  # yaw: north -> east
+        ((0, H, 0), [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]),  # pitch: nose up (z down)
+        ((H, 0, 0), [[1, 0, 0], [0, 0, -1], [0, 1, 0]]),  # roll: right wing down
+    ],
+)
 def test_single_axis_rotations(rpy, R):
     np.testing.assert_allclose(frames.euler_to_so3(*rpy), R, atol=1e-15)
 
 
 def test_euler_order_is_z_y_x():
     # Rz(90) Rx(90) maps the OpenCV camera axes onto the vehicle's: the SDK's G_camera_image.
-    np.testing.assert_allclose(frames.build_se3([0, 0, 0, H, 0, H]), frames.T_VEHICLE_CAMERA, atol=1e-15)
+    np.testing.assert_allclose(
+        frames.build_se3([0, 0, 0, H, 0, H]), frames.T_VEHICLE_CAMERA, atol=1e-15
+    )
     # Rx(90) Rz(90) would differ; check the composition against explicit products.
     r, p, y = 0.3, -0.2, 1.1
     Rx = frames.euler_to_so3(r, 0, 0)
@@ -44,7 +50,9 @@ def test_se3_round_trip_and_inverse():
     np.testing.assert_allclose(frames.se3_to_xyzrpy(T), xyzrpy, atol=1e-12)
     np.testing.assert_allclose(frames.invert_se3(T) @ T, np.eye(4), atol=1e-12)
     stack = np.stack([T, frames.T_VEHICLE_CAMERA])
-    np.testing.assert_allclose(frames.invert_se3(stack) @ stack, np.stack([np.eye(4)] * 2), atol=1e-12)
+    np.testing.assert_allclose(
+        frames.invert_se3(stack) @ stack, np.stack([np.eye(4)] * 2), atol=1e-12
+    )
 
 
 def test_quaternions():
@@ -55,7 +63,9 @@ def test_quaternions():
     rng = np.random.default_rng(2)
     for _ in range(100):
         R = frames.euler_to_so3(*rng.uniform(-3, 3, 3))
-        np.testing.assert_allclose(frames.quaternion_to_so3(frames.so3_to_quaternion(R)), R, atol=1e-12)
+        np.testing.assert_allclose(
+            frames.quaternion_to_so3(frames.so3_to_quaternion(R)), R, atol=1e-12
+        )
 
 
 def test_slerp_halfway_and_shorter_arc():
@@ -93,13 +103,18 @@ def test_interpolation_outside_range_refused_or_clamped():
 
 
 def test_heading_distance_and_yaw_frame():
-    east_cam = frames.build_se3([5, 5, -1, 0, 0, H]) @ frames.T_VEHICLE_CAMERA  # vehicle facing east
+    east_cam = (
+        frames.build_se3([5, 5, -1, 0, 0, H]) @ frames.T_VEHICLE_CAMERA
+    )  # vehicle facing east
     north_cam = frames.T_VEHICLE_CAMERA
     assert frames.camera_heading(east_cam) == pytest.approx(H)
     assert frames.camera_heading(north_cam) == pytest.approx(0.0)
-    np.testing.assert_allclose(frames.heading_differences_deg(np.stack([east_cam]), np.stack([north_cam])), [[90]])
-    np.testing.assert_allclose(frames.position_distances(np.stack([east_cam]), np.stack([north_cam])),
-                               [[math.sqrt(51)]])
+    np.testing.assert_allclose(
+        frames.heading_differences_deg(np.stack([east_cam]), np.stack([north_cam])), [[90]]
+    )
+    np.testing.assert_allclose(
+        frames.position_distances(np.stack([east_cam]), np.stack([north_cam])), [[math.sqrt(51)]]
+    )
     Y = frames.yaw_frame(east_cam)
     np.testing.assert_allclose(Y[:3, 0], [0, 1, 0], atol=1e-12)  # x along the heading (east)
     np.testing.assert_allclose(Y[:3, 2], [0, 0, 1], atol=1e-12)  # z down along gravity

@@ -1,4 +1,5 @@
 """Training from traversals on disk (RobotCar layout + recon grid files) and `structvpr describe`."""
+
 import dataclasses
 import json
 import os
@@ -19,17 +20,25 @@ from structvpr.cli import main as cli
 from structvpr.config import dumps_toml
 from structvpr.errors import DataError
 
-
 SPEC = GridSpec(kind="bo", box=(40.0, 40.0, 20.0), shape=(16, 16, 8), keyframes=10, source="toy")
 
 
 def write_dataset(root, traversals=3, length_m=200, drop_grid_of=None):
-    s = toy_samples(traversals=traversals, length_m=length_m, spacing_m=2.0, image_size=(32, 24), seed=3)
+    s = toy_samples(
+        traversals=traversals, length_m=length_m, spacing_m=2.0, image_size=(32, 24), seed=3
+    )
     K = np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
     for g in range(traversals):
         sel = np.flatnonzero(s.groups == g)
-        w = Traversal.create(root / f"2020-0{g + 1}-01-12-00-00", K=K, image_size=(32, 24),
-                             baseline=0.24, tags=["toy"], sim_meta={"toy": True}, bayer=False)
+        w = Traversal.create(
+            root / f"2020-0{g + 1}-01-12-00-00",
+            K=K,
+            image_size=(32, 24),
+            baseline=0.24,
+            tags=["toy"],
+            sim_meta={"toy": True},
+            bayer=False,
+        )
         for k, i in enumerate(sel):
             rgb = np.round((s.images[i].numpy().transpose(1, 2, 0) + 0.5) * 255).astype(np.uint8)
             w.append(1_600_000_000_000_000 + g * 10**9 + k * 100_000, s.poses[i], rgb, rgb)
@@ -38,17 +47,30 @@ def write_dataset(root, traversals=3, length_m=200, drop_grid_of=None):
         keep = np.arange(len(sel)) if drop_grid_of != g else np.arange(1, len(sel))
         index = [np.flatnonzero(dense[i]).astype(np.int32) for i in keep]
         offsets = np.concatenate([[0], np.cumsum([len(x) for x in index])]).astype(np.int64)
-        save_grids(grid_path(t.path, SPEC), SPEC, t.timestamps[keep], offsets, np.concatenate(index),
-                   np.ones(offsets[-1], np.float32), np.array([len(x) == 0 for x in index]))
+        save_grids(
+            grid_path(t.path, SPEC),
+            SPEC,
+            t.timestamps[keep],
+            offsets,
+            np.concatenate(index),
+            np.ones(offsets[-1], np.float32),
+            np.array([len(x) == 0 for x in index]),
+        )
     return root
 
 
 def config():
-    return TrainConfig(optimizer="adam", log_every=10, val_every=10, checkpoint_every=10,
-                       mining=MiningConfig(k_start=12, k_max=24, n_start=8),
-                       appearance=StageConfig(10, 12, 2e-3), structure=StageConfig(10, 12, 2e-3),
-                       composite=StageConfig(10, 12, 1e-3),
-                       data=DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8"))
+    return TrainConfig(
+        optimizer="adam",
+        log_every=10,
+        val_every=10,
+        checkpoint_every=10,
+        mining=MiningConfig(k_start=12, k_max=24, n_start=8),
+        appearance=StageConfig(10, 12, 2e-3),
+        structure=StageConfig(10, 12, 2e-3),
+        composite=StageConfig(10, 12, 1e-3),
+        data=DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8"),
+    )
 
 
 def test_train_from_disk_then_describe(tmp_path):
@@ -56,7 +78,20 @@ def test_train_from_disk_then_describe(tmp_path):
     (data / "split.toml").write_text("train = [0.0, 0.5]\nval = [0.5, 0.75]\ntest = [0.75, 1.0]\n")
     run = tmp_path / "run"
     (tmp_path / "cfg.toml").write_text(dumps_toml(dataclasses.asdict(config())))
-    assert cli(["train", "--data", str(data), "--out", str(run), "--config", str(tmp_path / "cfg.toml")]) == 0
+    assert (
+        cli(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(run),
+                "--config",
+                str(tmp_path / "cfg.toml"),
+            ]
+        )
+        == 0
+    )
     split = json.loads((run / "split.json").read_text())
     parts = {p for t in split["traversals"].values() for p in t["part"]}
     assert {"train", "val", "test"} <= parts and split["source"].endswith("split.toml")
@@ -67,28 +102,44 @@ def test_train_from_disk_then_describe(tmp_path):
     assert cli(["describe", "--run", str(run), str(trav), "--precision", "fp32"]) == 0
     ts, desc = read_descriptors(run / "descriptors" / f"{trav.name}.npz")
     t = Traversal.open(trav)
-    assert np.array_equal(ts, t.timestamps) and desc.shape == (len(t), 256) and desc.dtype == np.float32
+    assert (
+        np.array_equal(ts, t.timestamps)
+        and desc.shape == (len(t), 256)
+        and desc.dtype == np.float32
+    )
     # The same numbers as the model on the same inputs; a branch alone gives its own size.
     model, ck = load_model(run)
     s = TraversalSamples([t], [np.arange(len(t))], config().data)
     with torch.no_grad():
         ref = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, ref, atol=1e-5)
-    _, sp = describe(run, trav, sparse=True, precision="fp32", out=run / "sparse.npz", log=lambda *a: None)
+    _, sp = describe(
+        run, trav, sparse=True, precision="fp32", out=run / "sparse.npz", log=lambda *a: None
+    )
     assert np.allclose(sp, desc, atol=1e-5)
     some = [0, len(t) // 2, len(t) - 1]  # a few: bf16 is emulated, and slow, on CPUs without it
-    _, fast = describe(run, trav, frames=some, precision="bf16", out=run / "fast.npz", log=lambda *a: None)
+    _, fast = describe(
+        run, trav, frames=some, precision="bf16", out=run / "fast.npz", log=lambda *a: None
+    )
     rel = np.abs(fast - desc[some]).sum(1) / np.abs(desc[some]).sum(1)
     assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
-    ts3, d3 = describe(run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz", log=lambda *a: None)
-    assert np.array_equal(ts3, t.timestamps[[2, 5, 7]]) and np.allclose(d3, desc[[2, 5, 7]], atol=1e-5)
+    ts3, d3 = describe(
+        run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz", log=lambda *a: None
+    )
+    assert np.array_equal(ts3, t.timestamps[[2, 5, 7]]) and np.allclose(
+        d3, desc[[2, 5, 7]], atol=1e-5
+    )
     ts2, d2 = describe(run, trav, stage="structure", log=lambda *a: None)
-    assert d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
+    assert (
+        d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
+    )
 
 
 def test_missing_grid_and_wrong_shape_are_errors(tmp_path):
     data = write_dataset(tmp_path / "data", traversals=2, length_m=100, drop_grid_of=1)
-    with pytest.raises(DataError, match=r"grids/bo_b40x40x20_s16x16x8_n10_toy.npz: 1 frame\(s\) .* no grid"):
+    with pytest.raises(
+        DataError, match=r"grids/bo_b40x40x20_s16x16x8_n10_toy.npz: 1 frame\(s\) .* no grid"
+    ):
         train_main(config(), data, tmp_path / "run", log=lambda *a: None)
     t = Traversal.open(sorted(data.iterdir())[0])
     with pytest.raises(DataError, match="the model was trained on"):
@@ -120,7 +171,9 @@ def test_missing_image_is_an_error_naming_it(tmp_path):
     data = write_dataset(tmp_path / "data", traversals=2, length_m=100)
     t = Traversal.open(sorted(data.iterdir())[1])
     t.image_path(0).unlink()
-    with pytest.raises(DataError, match=rf"stereo/left: 1 image.* missing, first {t.image_path(0).name}"):
+    with pytest.raises(
+        DataError, match=rf"stereo/left: 1 image.* missing, first {t.image_path(0).name}"
+    ):
         train_main(config(), data, tmp_path / "run", log=lambda *a: None)
 
 
@@ -129,13 +182,23 @@ def test_simulated_traversals_train_and_describe(tiny_dataset, tmp_path):
     training with a split whose gaps fit 40 m of road, descriptors of every frame."""
     import shutil
 
-    from recon.submaps import VoxelizeConfig, main as voxelize
     from learning.config import SplitConfig
+    from recon.submaps import VoxelizeConfig
+    from recon.submaps import main as voxelize
+
     data = tmp_path / "data"
     shutil.copytree(tiny_dataset, data)
     for t in sorted(p for p in data.iterdir() if p.is_dir()):
-        voxelize(VoxelizeConfig(traversal=str(t), kind="bo", shape=(16, 16, 8), source="gt",
-                                quiet=True, preview=False))
+        voxelize(
+            VoxelizeConfig(
+                traversal=str(t),
+                kind="bo",
+                shape=(16, 16, 8),
+                source="gt",
+                quiet=True,
+                preview=False,
+            )
+        )
     cfg = config()
     cfg.data = DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8")
     cfg.split = SplitConfig(train=(0.0, 0.6), val=(0.6, 0.8), test=(0.8, 1.0), gap_m=2.0)

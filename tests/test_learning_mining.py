@@ -1,4 +1,5 @@
 """Ground-truth pairs, the randomized hard miner, balanced batches and the geographic split."""
+
 import numpy as np
 import pytest
 import torch
@@ -13,8 +14,12 @@ from simworld import frames
 
 def road(xs, yaw_deg=0.0, traversal=0):
     """Camera poses driving north along x, heading `yaw_deg`."""
-    return np.stack([frames.build_se3((x, 0.0, -1.5, 0, 0, np.radians(yaw_deg))) @ frames.T_VEHICLE_CAMERA
-                     for x in xs])
+    return np.stack(
+        [
+            frames.build_se3((x, 0.0, -1.5, 0, 0, np.radians(yaw_deg))) @ frames.T_VEHICLE_CAMERA
+            for x in xs
+        ]
+    )
 
 
 def two_drives(xs):
@@ -27,10 +32,10 @@ def test_pair_labels_follow_distance_heading_and_traversal():
     groups = np.array([0, 0, 1, 1, 1])
     p = PairIndex(poses, groups)
     L = p.labels(np.arange(5)[:, None], np.arange(5)[None, :])
-    assert L[0, 2] == 1                 # 4 m, same heading, other traversal
-    assert L[0, 3] == 0                 # 0.5 m but 45 deg: neither
-    assert L[0, 1] == -1                # 30 m
-    assert L[0, 4] == 0                 # 10 m: between 5 and 20, ignored
+    assert L[0, 2] == 1  # 4 m, same heading, other traversal
+    assert L[0, 3] == 0  # 0.5 m but 45 deg: neither
+    assert L[0, 1] == -1  # 30 m
+    assert L[0, 4] == 0  # 10 m: between 5 and 20, ignored
     assert L[0, 0] == 0
     assert p.num_positive_pairs == 1 and set(p.anchors) == {0, 2}
     same = PairIndex(poses[:3], np.zeros(3, int))  # one traversal: positives within it
@@ -43,10 +48,10 @@ def hand_made(n_places=4):
     xs = np.arange(n_places) * 40.0
     poses, groups = two_drives(xs)
     desc = torch.zeros(len(poses), 4)
-    desc[:n_places, 0] = torch.arange(n_places) * 10.0        # traversal 0: far apart
-    desc[n_places:, 0] = torch.arange(n_places) * 10.0        # traversal 1: same as its place
+    desc[:n_places, 0] = torch.arange(n_places) * 10.0  # traversal 0: far apart
+    desc[n_places:, 0] = torch.arange(n_places) * 10.0  # traversal 1: same as its place
     desc[n_places + 2, 0] = 20.0 + 2.5  # place 2 of traversal 1 drifts a little: a hard positive
-    desc[n_places + 3, 0] = 0.0 + 0.2   # place 3 of traversal 1 looks like place 0: hard negatives
+    desc[n_places + 3, 0] = 0.0 + 0.2  # place 3 of traversal 1 looks like place 0: hard negatives
     #                                     with samples 0 and 4, and the hardest positive with 3
     return PairIndex(poses, groups), desc
 
@@ -54,7 +59,9 @@ def hand_made(n_places=4):
 def test_miner_keeps_the_highest_loss_pairs():
     pairs, desc = hand_made()
     miner = HardMiner(MiningConfig(k_start=8, n_start=8, k_growth=1.0))
-    miner.mine(np.random.default_rng(0), pairs, lambda idx: desc[torch.as_tensor(idx)], "margin", 0.3, 1.0)
+    miner.mine(
+        np.random.default_rng(0), pairs, lambda idx: desc[torch.as_tensor(idx)], "margin", 0.3, 1.0
+    )
     # k = all 8 anchors, so the k^2 candidates are every (sample, other) pair with a label:
     # compute every loss by brute force and compare.
     i, j = np.nonzero(pairs.labels(np.arange(8)[:, None], np.arange(8)[None, :]) != 0)
@@ -62,20 +69,25 @@ def test_miner_keeps_the_highest_loss_pairs():
     d = (desc[i] - desc[j]).abs().sum(1)
     loss = pair_loss("margin", d, torch.from_numpy(y).float(), 0.3, 1.0).numpy()
     top = sorted(loss, reverse=True)[:8]
-    got = [float(pair_loss("margin", (desc[a] - desc[b]).abs().sum(), torch.tensor(float(c)), 0.3, 1.0))
-           for a, b, c in miner.pool]
+    got = [
+        float(
+            pair_loss("margin", (desc[a] - desc[b]).abs().sum(), torch.tensor(float(c)), 0.3, 1.0)
+        )
+        for a, b, c in miner.pool
+    ]
     assert np.allclose(sorted(got, reverse=True), top)
     unordered = {frozenset((int(a), int(b))) for a, b, _ in miner.pool}
     assert unordered == {frozenset((3, 7)), frozenset((2, 6)), frozenset((0, 7)), frozenset((4, 7))}
     assert [int(c) for c in miner.pool[:, 2]] == [1, 1, 1, 1, -1, -1, -1, -1]  # hardest first
     assert {frozenset(map(int, r[:2])) for r in miner.pool[:2]} == {frozenset((3, 7))}
-    assert miner.until_next == 8                                 # next round in n iterations
+    assert miner.until_next == 8  # next round in n iterations
 
 
 def test_k_grows_and_n_shrinks_when_the_kept_pairs_have_zero_loss():
     pairs, desc = hand_made()
-    cfg = MiningConfig(k_start=8, k_max=12, k_growth=1.25, n_start=16, n_min=3, n_decay=0.5,
-                       zero_fraction_max=0.25)
+    cfg = MiningConfig(
+        k_start=8, k_max=12, k_growth=1.25, n_start=16, n_min=3, n_decay=0.5, zero_fraction_max=0.25
+    )
     miner = HardMiner(cfg)
     rng = np.random.default_rng(0)
     describe = lambda idx: desc[torch.as_tensor(idx)]  # noqa: E731
@@ -84,9 +96,9 @@ def test_k_grows_and_n_shrinks_when_the_kept_pairs_have_zero_loss():
     assert stats["n"] == 16 and stats["zero_fraction_kept"] == pytest.approx(8 / 16)
     assert miner.n == 8 and miner.k == 10
     miner.mine(rng, pairs, describe, "margin", 0.3, 1.0)
-    assert miner.k == 12                 # capped at k_max
+    assert miner.k == 12  # capped at k_max
     perfect = desc.clone()
-    perfect[:, 0] = torch.arange(8) % 4 * 10.0   # every loss zero: n halves each round to n_min
+    perfect[:, 0] = torch.arange(8) % 4 * 10.0  # every loss zero: n halves each round to n_min
     ns = []
     for _ in range(3):
         miner.mine(rng, pairs, lambda idx: perfect[torch.as_tensor(idx)], "margin", 0.3, 1.0)
@@ -94,9 +106,10 @@ def test_k_grows_and_n_shrinks_when_the_kept_pairs_have_zero_loss():
     assert ns == [4, 3, 3] and miner.last["zero_fraction"] == 1.0
     easy = HardMiner(MiningConfig(k_start=8, n_start=8, k_growth=1.0))
     easy.mine(rng, pairs, describe, "margin", 0.3, 1.0)
-    assert easy.n == 8                   # the kept pairs all had a loss: n stays
+    assert easy.n == 8  # the kept pairs all had a loss: n stays
     assert stats["zero_fraction"] == pytest.approx(
-        1 - 8 / np.count_nonzero(pairs.labels(np.arange(8)[:, None], np.arange(8)[None, :])))
+        1 - 8 / np.count_nonzero(pairs.labels(np.arange(8)[:, None], np.arange(8)[None, :]))
+    )
 
 
 def test_batch_is_one_third_hard_one_third_positive_one_third_negative():
@@ -116,8 +129,10 @@ def test_batch_is_one_third_hard_one_third_positive_one_third_negative():
         assert (b[8:, 2] == -1).all() and (pairs.labels(b[8:, 0], b[8:, 1]) == -1).all()
         dist = np.linalg.norm(poses[b[8:, 0], :3, 3] - poses[b[8:, 1], :3, 3], axis=1)
         assert (dist > 20).all()
-    t = compose_batch(rng, pairs, None, 9, "triplet")   # triplets: anchor, positive, negative
-    assert (pairs.labels(t[:, 0], t[:, 1]) == 1).all() and (pairs.labels(t[:, 0], t[:, 2]) == -1).all()
+    t = compose_batch(rng, pairs, None, 9, "triplet")  # triplets: anchor, positive, negative
+    assert (pairs.labels(t[:, 0], t[:, 1]) == 1).all() and (
+        pairs.labels(t[:, 0], t[:, 2]) == -1
+    ).all()
 
 
 def test_split_is_geographically_disjoint():
@@ -131,7 +146,7 @@ def test_split_is_geographically_disjoint():
         d = np.linalg.norm(allpos[alllab == a][:, None] - allpos[alllab == b][None], axis=2)
         assert d.min() > 20
     # The same place gets the same part in both drives.
-    assert (labels[0][100] == labels[1][len(xs) - 1 - 100] == "train")
+    assert labels[0][100] == labels[1][len(xs) - 1 - 100] == "train"
 
 
 def test_split_of_a_loop_drops_the_seam():

@@ -1,11 +1,11 @@
 """The networks against Section III-A of the paper: layer counts, channels, pooling, parameter
 counts, fusions, arbitrary input sizes, gradients into both branches."""
+
 import pytest
 import torch
 
 from learning import build_model
 from learning.networks import FUSIONS, STRUCTURE_DEPTHS
-
 
 # The paper's channel lists, written out here independently of the code.
 APPEARANCE = [64] * 6 + [128] * 6
@@ -50,7 +50,9 @@ def test_pooling_after_every_other_layer_from_the_second():
     def record(key):
         def hook(module, inputs, output):
             sizes[key] = inputs[0].shape[2:]
+
         return hook
+
     for branch, net in (("a", m.appearance), ("s", m.structure)):
         for i, conv in enumerate(net.convs):
             conv.register_forward_hook(record((branch, i)))
@@ -67,9 +69,17 @@ def test_max_pool_in_appearance_and_average_pool_in_structure():
     assert m.structure.pool.__name__ == "avg_pool3d"
 
 
-@pytest.mark.parametrize("fusion,dim_f,dim", [("concat", None, 256), ("weighted", None, 256),
-                                              ("linear", 64, 64), ("linear", None, 256),
-                                              ("mlp", None, 256), ("mlp", 32, 32)])
+@pytest.mark.parametrize(
+    "fusion,dim_f,dim",
+    [
+        ("concat", None, 256),
+        ("weighted", None, 256),
+        ("linear", 64, 64),
+        ("linear", None, 256),
+        ("mlp", None, 256),
+        ("mlp", 32, 32),
+    ],
+)
 def test_fusion_output_sizes(fusion, dim_f, dim):
     m = build_model("composite", fusion, dim_f=dim_f)
     out = m(torch.rand(2, 3, 48, 64), torch.rand(2, 32, 32, 16))
@@ -91,7 +101,7 @@ def test_fusion_values():
     with torch.no_grad():
         linear.head.weight.copy_(torch.tensor([[1.0, 0, 0, 1], [0, 1, -1, 0]]))
     assert linear.fuse(g_a, g_s).tolist() == [[1 - 1, 2 - 3]]
-    assert linear.fuse(torch.zeros(1, 2), torch.zeros(1, 2)).tolist() == [[0, 0]]     # no bias
+    assert linear.fuse(torch.zeros(1, 2), torch.zeros(1, 2)).tolist() == [[0, 0]]  # no bias
     mlp = build_model("composite", "mlp", dim_f=3, c_f=2)
     first, last = mlp.head[0], mlp.head[2]
     want = torch.relu(last(torch.relu(first(torch.tensor([[1.0, 2, 3, -1]])))))
@@ -119,7 +129,9 @@ def test_c_f_256_and_single_modalities():
         build_model("composite", "concat", dim_f=64)  # concat cannot change the size
 
 
-@pytest.mark.parametrize("img,grid", [((37, 53), (10, 12, 5)), ((1, 1), (1, 1, 1)), ((240, 320), (96, 96, 48))])
+@pytest.mark.parametrize(
+    "img,grid", [((37, 53), (10, 12, 5)), ((1, 1), (1, 1, 1)), ((240, 320), (96, 96, 48))]
+)
 def test_arbitrary_input_sizes(img, grid):
     m = build_model("composite")
     with torch.no_grad():
@@ -148,7 +160,11 @@ def test_initial_descriptors_tell_inputs_apart(branch):
     # spread across inputs is 1e-5 of the descriptor's size; He initialisation: about 3e-2).
     torch.manual_seed(0)
     net = build_model(modality=branch)
-    x = torch.rand(16, 3, 96, 72) if branch == "appearance" else (torch.rand(16, 32, 32, 16) < 0.1).float()
+    x = (
+        torch.rand(16, 3, 96, 72)
+        if branch == "appearance"
+        else (torch.rand(16, 32, 32, 16) < 0.1).float()
+    )
     with torch.no_grad():
         d = net(x, None) if branch == "appearance" else net(None, x)
     assert d.std(0).mean() > 3e-3 * d.abs().mean()

@@ -1,6 +1,7 @@
 """Precision "auto": fp32 unless bf16 is native and measured faster; explicit choices win; the
 choice is recorded in the run; bf16 training of the structure branch is deterministic even where
 oneDNN emulates bf16."""
+
 import os
 import subprocess
 import sys
@@ -18,12 +19,15 @@ from learning.toy import toy_samples
 from learning.train import train_samples
 
 NATIVE = P.Capability("cpu", True, "native bf16 (amx_bf16)")
-EMULATED = P.Capability("cpu", False, "no AMX-BF16 or AVX512_BF16 on this CPU: bf16 would be emulated")
+EMULATED = P.Capability(
+    "cpu", False, "no AMX-BF16 or AVX512_BF16 on this CPU: bf16 would be emulated"
+)
 
 
 def test_auto_is_fp32_without_native_bf16_and_never_probes():
     def probe():
         raise AssertionError("no probe where bf16 is not native")
+
     c = P.choose("auto", "cpu", probe=probe, capability=EMULATED)
     assert c.precision == "fp32" and "emulated" in c.reason
 
@@ -40,8 +44,11 @@ def test_auto_decides_once_per_key():
     def probe():
         calls.append(1)
         return 1.0, 0.5
+
     for _ in range(3):
-        assert P.choose("auto", probe=probe, key=("test-once",), capability=NATIVE).precision == "bf16"
+        assert (
+            P.choose("auto", probe=probe, key=("test-once",), capability=NATIVE).precision == "bf16"
+        )
     assert len(calls) == 1
 
 
@@ -66,8 +73,15 @@ def test_detection_reads_the_flags_and_respects_onednn_max_cpu_isa(monkeypatch):
 
 
 def _config(**kw):
-    base = dict(optimizer="adam", log_every=5, val_every=10, checkpoint_every=10, modality="structure",
-                mining=MiningConfig(k_start=12, k_max=24, n_start=8), structure=StageConfig(6, 12, 2e-3))
+    base = dict(
+        optimizer="adam",
+        log_every=5,
+        val_every=10,
+        checkpoint_every=10,
+        modality="structure",
+        mining=MiningConfig(k_start=12, k_max=24, n_start=8),
+        structure=StageConfig(6, 12, 2e-3),
+    )
     return TrainConfig(**{**base, **kw})
 
 
@@ -80,14 +94,28 @@ def test_the_run_records_its_precision_and_a_resume_keeps_it(tmp_path, monkeypat
     assert rec == {"requested": "auto", "precision": "fp32", "reason": EMULATED.why}
     assert any("precision fp32" in line for line in lines)
     # the older key wins over precision, and is recorded as what was asked for
-    train_samples(_config(bf16=False, precision="bf16"), train, None, tmp_path / "b", log=lines.append)
-    assert load_config(tmp_path / "b" / "config.toml").resolved_precision["structure"]["precision"] == "fp32"
+    train_samples(
+        _config(bf16=False, precision="bf16"), train, None, tmp_path / "b", log=lines.append
+    )
+    assert (
+        load_config(tmp_path / "b" / "config.toml").resolved_precision["structure"]["precision"]
+        == "fp32"
+    )
     # a resume on a machine that now answers differently continues in the run's own precision
     monkeypatch.setattr(P, "_capabilities", {"cpu": NATIVE})
     monkeypatch.setattr(P, "_decided", {})
-    train_samples(_config(structure=StageConfig(8, 12, 2e-3)), train, None, tmp_path / "a", resume=True,
-                  log=lines.append)
-    assert load_config(tmp_path / "a" / "config.toml").resolved_precision["structure"]["precision"] == "fp32"
+    train_samples(
+        _config(structure=StageConfig(8, 12, 2e-3)),
+        train,
+        None,
+        tmp_path / "a",
+        resume=True,
+        log=lines.append,
+    )
+    assert (
+        load_config(tmp_path / "a" / "config.toml").resolved_precision["structure"]["precision"]
+        == "fp32"
+    )
     assert checkpoint.load(tmp_path / "a" / "structure" / "last.pt")["state"]["it"] == 8
 
 
@@ -120,21 +148,28 @@ def test_bf16_structure_training_is_deterministic_where_bf16_is_emulated():
     ONEDNN_MAX_CPU_ISA) reads uninitialised memory for 3D inputs of depth < 3; the network keeps
     those layers in fp32, so identical steps give identical, finite gradients."""
     env = {**os.environ, "ONEDNN_MAX_CPU_ISA": "AVX512_CORE"}
-    r = subprocess.run([sys.executable, "-c", EMULATED_BF16_STEPS], env=env, capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", EMULATED_BF16_STEPS],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]
 
 
 def test_training_probe_leaves_model_and_rng_alone():
     from learning import build_model
+
     model = build_model("appearance")
     before = {k: v.clone() for k, v in model.state_dict().items()}
     state = torch.get_rng_state()
     events = []
 
-    def record(module, inputs, out):      # travels into the probe's copy with the model
+    def record(module, inputs, out):  # travels into the probe's copy with the model
         events.append("bf16" if torch.is_autocast_enabled("cpu") else "fp32")
         out.register_hook(lambda grad: events.append("backward"))
+
     model.register_forward_hook(record)
     t0 = time.perf_counter()
     t32, t16 = P.training_probe(model, (3, 24, 32), None, "cpu", batch=2)()

@@ -1,4 +1,5 @@
 """The sparse structure inference equals the dense network."""
+
 import pytest
 import torch
 
@@ -6,8 +7,10 @@ from learning import build_model
 from learning.sparse import SparseStructure
 
 
-@pytest.mark.parametrize("shape,layers", [((13, 10, 7), 1), ((13, 10, 7), 2), ((32, 32, 16), 2),
-                                          ((32, 32, 16), 4), ((3, 1, 2), 2)])
+@pytest.mark.parametrize(
+    "shape,layers",
+    [((13, 10, 7), 1), ((13, 10, 7), 2), ((32, 32, 16), 2), ((32, 32, 16), 4), ((3, 1, 2), 2)],
+)
 def test_sparse_equals_dense(shape, layers):
     torch.manual_seed(0)
     net = build_model("structure").structure.eval()
@@ -15,7 +18,7 @@ def test_sparse_equals_dense(shape, layers):
         for conv in net.convs:
             conv.bias.uniform_(-0.1, 0.1)
     grids = (torch.rand(3, *shape) < 0.05).float() * torch.rand(3, *shape) * 3  # like ptc / so
-    grids[1] = 0                     # an empty grid
+    grids[1] = 0  # an empty grid
     with torch.no_grad():
         ref = net(grids)
     got = SparseStructure(net, layers)(grids)

@@ -1,5 +1,6 @@
 """Training on in-memory toy places: a tiny model overfits, resume continues identically, a NaN
 loss stops training and keeps the last good checkpoint, bad splits are refused."""
+
 import numpy as np
 import pytest
 import torch
@@ -9,18 +10,23 @@ from learning.config import StageConfig, TrainConfig
 from learning.data import MemorySamples
 from learning.losses import pair_loss, triplet_loss
 from learning.mining import MiningConfig
+from learning.pairs import PairIndex
 from learning.toy import toy_samples
 from learning.train import TrainingDiverged, describe_samples, train_samples
-from learning.pairs import PairIndex
 from structvpr.errors import DataError, StructVPRError
 
 
-
 def small_config(**kw):
-    base = dict(optimizer="adam", log_every=5, val_every=10, checkpoint_every=10,
-                mining=MiningConfig(k_start=16, k_max=32, n_start=16),
-                appearance=StageConfig(20, 12, 2e-3), structure=StageConfig(20, 12, 2e-3),
-                composite=StageConfig(20, 12, 1e-3))
+    base = dict(
+        optimizer="adam",
+        log_every=5,
+        val_every=10,
+        checkpoint_every=10,
+        mining=MiningConfig(k_start=16, k_max=32, n_start=16),
+        appearance=StageConfig(20, 12, 2e-3),
+        structure=StageConfig(20, 12, 2e-3),
+        composite=StageConfig(20, 12, 1e-3),
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -41,7 +47,9 @@ def all_pairs_loss(model, samples, kind="margin"):
         loss = triplet_loss(d[a, p], d[a, q], 1.0).mean().item()
     else:
         i, j = np.nonzero(np.triu(labels != 0))
-        loss = pair_loss(kind, d[i, j], torch.from_numpy(labels[i, j]).float(), 0.3, 1.0).mean().item()
+        loss = (
+            pair_loss(kind, d[i, j], torch.from_numpy(labels[i, j]).float(), 0.3, 1.0).mean().item()
+        )
     return loss, d[labels == 1].mean().item(), d[labels == -1].mean().item()
 
 
@@ -55,7 +63,10 @@ def test_tiny_model_overfits_tiny_set(tmp_path):
     after, d_pos, d_neg = all_pairs_loss(model, train)
     assert after < 0.5 * before
     assert d_pos < 0.5 * d_neg
-    assert path.name == "model.pt" and (tmp_path / "run" / "composite" / "curves.png").stat().st_size > 0
+    assert (
+        path.name == "model.pt"
+        and (tmp_path / "run" / "composite" / "curves.png").stat().st_size > 0
+    )
     assert any((tmp_path / "run" / "tb").rglob("events.*"))
 
 
@@ -66,13 +77,18 @@ class Interrupt(Exception):
 def test_resume_continues_identically(tmp_path):
     train = toy_samples(traversals=2, length_m=40, seed=0)
     val = toy_samples(traversals=2, length_m=25, seed=1)
-    cfg = small_config(modality="structure", structure=StageConfig(30, 12, 2e-3), val_every=10,
-                       mining=MiningConfig(k_start=12, k_max=40, n_start=7, k_growth=1.3))
+    cfg = small_config(
+        modality="structure",
+        structure=StageConfig(30, 12, 2e-3),
+        val_every=10,
+        mining=MiningConfig(k_start=12, k_max=40, n_start=7, k_growth=1.3),
+    )
     train_samples(cfg, train, val, tmp_path / "a", log=quiet)
 
     def stop_at_25(msg):
         if "it 25/" in msg:
             raise Interrupt()
+
     with pytest.raises(Interrupt):
         train_samples(cfg, train, val, tmp_path / "b", log=stop_at_25)
     assert checkpoint.load(tmp_path / "b" / "structure" / "last.pt")["state"]["it"] == 20
@@ -104,8 +120,11 @@ class NaNAfter(MemorySamples):
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     base = toy_samples(traversals=2, length_m=40, seed=0)
-    cfg = small_config(modality="appearance", mining=MiningConfig(enabled=False),
-                       appearance=StageConfig(50, 12, 1e-3))
+    cfg = small_config(
+        modality="appearance",
+        mining=MiningConfig(enabled=False),
+        appearance=StageConfig(50, 12, 1e-3),
+    )
     with pytest.raises(TrainingDiverged, match=r"iteration 15;.*last.pt \(iteration 10\)"):
         train_samples(cfg, NaNAfter(base, 14), None, tmp_path / "run", log=quiet)
     ck = checkpoint.load(tmp_path / "run" / "appearance" / "last.pt")
@@ -131,28 +150,52 @@ def test_other_losses_train(tmp_path, loss):
     assert hist[-1]["k"] is not None  # mined with this loss
     model, _ = load_model(tmp_path / "run")
     after, d_pos, d_neg = all_pairs_loss(model, train, loss)
-    assert after < 0.5 * before and d_pos < 0.5 * d_neg     # overfits the tiny set, as the margin loss does
+    assert (
+        after < 0.5 * before and d_pos < 0.5 * d_neg
+    )  # overfits the tiny set, as the margin loss does
 
 
 def test_fine_tuning_starts_from_the_other_runs_weights(tmp_path):
     cfg = small_config(modality="structure", structure=StageConfig(10, 12, 2e-3))
-    train_samples(cfg, toy_samples(traversals=2, length_m=40, seed=0), None, tmp_path / "pre", log=quiet)
+    train_samples(
+        cfg, toy_samples(traversals=2, length_m=40, seed=0), None, tmp_path / "pre", log=quiet
+    )
     pre = checkpoint.load(tmp_path / "pre" / "structure" / "best.pt")["model"]
-    other = toy_samples(traversals=2, length_m=40, seed=5)          # the "real" data
-    zero = small_config(modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(0, 12, 2e-3))
+    other = toy_samples(traversals=2, length_m=40, seed=5)  # the "real" data
+    zero = small_config(
+        modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(0, 12, 2e-3)
+    )
     train_samples(zero, other, None, tmp_path / "zero", log=quiet)
-    assert all(torch.equal(pre[k], v) for k, v in checkpoint.load(tmp_path / "zero" / "model.pt")["model"].items())
-    tuned = small_config(modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(4, 12, 2e-3))
+    assert all(
+        torch.equal(pre[k], v)
+        for k, v in checkpoint.load(tmp_path / "zero" / "model.pt")["model"].items()
+    )
+    tuned = small_config(
+        modality="structure", init_run=str(tmp_path / "pre"), structure=StageConfig(4, 12, 2e-3)
+    )
     train_samples(tuned, other, None, tmp_path / "tuned", log=quiet)
     scratch = small_config(modality="structure", structure=StageConfig(4, 12, 2e-3))
     train_samples(scratch, other, None, tmp_path / "scratch", log=quiet)
-    w = {r: checkpoint.load(tmp_path / r / "model.pt")["model"]["structure.convs.0.weight"] for r in ("tuned", "scratch")}
+    w = {
+        r: checkpoint.load(tmp_path / r / "model.pt")["model"]["structure.convs.0.weight"]
+        for r in ("tuned", "scratch")
+    }
     # trained on from the pre-trained weights: neither those nor what the same steps give from scratch
     assert not torch.equal(w["tuned"], pre["structure.convs.0.weight"])
     assert not torch.equal(w["tuned"], w["scratch"])
     with pytest.raises(DataError, match="appearance/best.pt: no appearance checkpoint"):
-        train_samples(small_config(modality="appearance", init_run=str(tmp_path / "pre")), other, None,
-                      tmp_path / "bad", log=quiet)
+        train_samples(
+            small_config(modality="appearance", init_run=str(tmp_path / "pre")),
+            other,
+            None,
+            tmp_path / "bad",
+            log=quiet,
+        )
     with pytest.raises(DataError, match="structure/best.pt: a .* network; this run builds"):
-        train_samples(small_config(modality="structure", depth_s=6, init_run=str(tmp_path / "pre")), other,
-                      None, tmp_path / "bad2", log=quiet)
+        train_samples(
+            small_config(modality="structure", depth_s=6, init_run=str(tmp_path / "pre")),
+            other,
+            None,
+            tmp_path / "bad2",
+            log=quiet,
+        )

@@ -1,17 +1,18 @@
 """Descriptor whitening (learning.whitening) and runs that reuse another run's branches."""
+
 import dataclasses
 import json
 
 import numpy as np
 import pytest
 import torch
+from test_learning_files import config, write_dataset
 
 from learning import checkpoint, describe, load_model, train_main
 from learning.data import TraversalSamples
 from learning.whitening import apply
 from simworld.traversal import Traversal
 from structvpr.errors import DataError
-from test_learning_files import config, write_dataset
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +45,19 @@ def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp
     # lambda / (lambda + floor) <= 1
     split = json.loads((tmp_path / "run" / "split.json").read_text())["traversals"]
     travs = [Traversal.open(p) for p in sorted(data.iterdir()) if p.name in split]
-    frames = [np.flatnonzero(np.isin(t.timestamps, [ts for ts, part in zip(split[t.name]["timestamps"],
-                                                                          split[t.name]["part"]) if part == "train"]))
-              for t in travs]
+    frames = [
+        np.flatnonzero(
+            np.isin(
+                t.timestamps,
+                [
+                    ts
+                    for ts, part in zip(split[t.name]["timestamps"], split[t.name]["part"])
+                    if part == "train"
+                ],
+            )
+        )
+        for t in travs
+    ]
     train = TraversalSamples(travs, frames, small().data)
     with torch.no_grad():
         x = model(*train.load(np.arange(len(train)))).numpy().astype(np.float64)
@@ -54,13 +65,17 @@ def test_whitened_descriptors_are_decorrelated_and_applied_by_describe(data, tmp
     assert w["samples"] == len(train)
     cov = np.cov(((x - w["mean"].numpy()) @ w["W"].numpy()).T, bias=True)
     assert np.abs(cov - np.diag(np.diag(cov))).max() < 1e-3 and np.diag(cov).max() < 1 + 1e-3
-    assert np.abs(np.cov(x.T) - np.diag(np.diag(np.cov(x.T)))).max() > 1e-2     # the raw ones are not
-    _, d2 = describe(tmp_path / "run", trav, stage="structure", precision="fp32", log=lambda *a: None)
+    assert np.abs(np.cov(x.T) - np.diag(np.diag(np.cov(x.T)))).max() > 1e-2  # the raw ones are not
+    _, d2 = describe(
+        tmp_path / "run", trav, stage="structure", precision="fp32", log=lambda *a: None
+    )
     assert np.allclose(np.linalg.norm(d2, axis=1), 1, atol=1e-5) and d2.shape[1] == 8
 
 
 def test_whiten_off_gives_the_raw_descriptors(data, tmp_path):
-    train_main(small(whiten=False, modality="structure"), data, tmp_path / "run", log=lambda *a: None)
+    train_main(
+        small(whiten=False, modality="structure"), data, tmp_path / "run", log=lambda *a: None
+    )
     model, ck = load_model(tmp_path / "run")
     assert not ck["whitening"]
     trav = sorted(data.iterdir())[1]
@@ -75,9 +90,19 @@ def test_branches_from_reuses_branches_trained_alike(data, tmp_path):
     lines = []
     base = tmp_path / "concat"
     train_main(small(), data, base, log=lambda *a: None)
-    train_main(small(fusion="weighted", branches_from=str(base)), data, tmp_path / "weighted", log=lines.append)
-    assert not (tmp_path / "weighted" / "appearance").exists() and not (tmp_path / "weighted" / "structure").exists()
-    assert any("[appearance] taken from" in m for m in lines) and any("[structure] taken from" in m for m in lines)
+    train_main(
+        small(fusion="weighted", branches_from=str(base)),
+        data,
+        tmp_path / "weighted",
+        log=lines.append,
+    )
+    assert (
+        not (tmp_path / "weighted" / "appearance").exists()
+        and not (tmp_path / "weighted" / "structure").exists()
+    )
+    assert any("[appearance] taken from" in m for m in lines) and any(
+        "[structure] taken from" in m for m in lines
+    )
     # the same network as when the weighted run trains its own branches
     train_main(small(fusion="weighted"), data, tmp_path / "whole", log=lambda *a: None)
     w = checkpoint.load(tmp_path / "weighted" / "model.pt")
@@ -87,8 +112,16 @@ def test_branches_from_reuses_branches_trained_alike(data, tmp_path):
     # the same dataset by another path (a link) splits alike
     lines.clear()
     (tmp_path / "link").symlink_to(data, target_is_directory=True)
-    train_main(small(fusion="mlp", branches_from=str(base)), tmp_path / "link", tmp_path / "mlp", log=lines.append)
-    assert any("[appearance] taken from" in m for m in lines) and not (tmp_path / "mlp" / "appearance").exists()
+    train_main(
+        small(fusion="mlp", branches_from=str(base)),
+        tmp_path / "link",
+        tmp_path / "mlp",
+        log=lines.append,
+    )
+    assert (
+        any("[appearance] taken from" in m for m in lines)
+        and not (tmp_path / "mlp" / "appearance").exists()
+    )
     # another seed trains its own branches
     lines.clear()
     train_main(small(seed=5, branches_from=str(base)), data, tmp_path / "other", log=lines.append)
@@ -101,5 +134,9 @@ def test_branches_from_an_unfinished_run_is_an_error(data, tmp_path):
     train_main(small(modality="appearance"), data, base, log=lambda *a: None)
     (base / "appearance" / "last.pt").unlink()
     with pytest.raises(DataError, match="not finished"):
-        train_main(small(fusion="weighted", branches_from=str(base)), data, tmp_path / "w",
-                   log=lambda *a: None)
+        train_main(
+            small(fusion="weighted", branches_from=str(base)),
+            data,
+            tmp_path / "w",
+            log=lambda *a: None,
+        )

@@ -2,6 +2,7 @@
 bad input (too few frames, a missing image, black frames, an absent or crashing DSO binary);
 resuming; voxelizing the result and the ground-truth structure; stereo-dso's tracker on its own
 (pyramid coordinates, the step it estimates from points with noisy depths)."""
+
 import dataclasses
 import shutil
 import sys
@@ -18,8 +19,18 @@ from recon.cloud import Reconstruction
 from recon.depth_refine import inverse_depth_prior
 from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
 from recon.reconstruct import output_dir
-from recon.stereo_dso import (StereoDSO, StereoDSOConfig, Tracker, _references, _to_level, horizontal_median,
-                              horizontal_opening, streak_fraction, tracking_gain, tracking_pyramid)
+from recon.stereo_dso import (
+    StereoDSO,
+    StereoDSOConfig,
+    Tracker,
+    _references,
+    _to_level,
+    horizontal_median,
+    horizontal_opening,
+    streak_fraction,
+    tracking_gain,
+    tracking_pyramid,
+)
 from recon.window_ba import adjust_window
 from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
@@ -29,7 +40,9 @@ from structvpr.errors import ConfigError, DataError
 
 def _by_condition(dataset, name):
     for d in sorted(dataset.iterdir()):
-        if (d / "sim" / "meta.json").exists() and Traversal.open(d).sim_meta["condition"]["name"] == name:
+        if (d / "sim" / "meta.json").exists() and Traversal.open(d).sim_meta["condition"][
+            "name"
+        ] == name:
             return d
     raise LookupError(name)
 
@@ -113,7 +126,10 @@ def test_night_is_tracked_or_reported(tiny_dataset, tmp_path):
     traj = report["trajectory"]
     # never garbage: what is marked tracked stays close to the truth, the rest is reported
     assert traj["ate_aligned_m"] < 1.0
-    assert report["tracked_frames"] + len([e for e in report["events"] if e["event"] == "unusable"]) >= 20
+    assert (
+        report["tracked_frames"] + len([e for e in report["events"] if e["event"] == "unusable"])
+        >= 20
+    )
 
 
 def test_night_keeps_tracking(tiny_dataset, tmp_path):
@@ -142,8 +158,9 @@ def test_black_frames_are_reported_by_frame_and_give_empty_grids(tiny_dataset, t
     assert {e["frame"] for e in report["events"] if e["event"] == "unusable"} >= {8, 9, 10}
     assert any(e["event"] == "reinitialised" and e["frame"] >= 11 for e in report["events"])
     assert off_rotation(rec.poses[rec.valid]) < 1e-12  # re-anchored poses too
-    grids = load_grids(path, voxelize_main(VoxelizeConfig(traversal=str(path), quiet=True,
-                                                          preview=False)).stem)
+    grids = load_grids(
+        path, voxelize_main(VoxelizeConfig(traversal=str(path), quiet=True, preview=False)).stem
+    )
     assert grids.empty[8:11].all()
 
 
@@ -158,6 +175,7 @@ def test_interrupted_stereo_dso_resumes_to_the_same_result(tiny_dataset, tmp_pat
         if i == 9:
             raise KeyboardInterrupt
         original(self, i)
+
     monkeypatch.setattr(StereoDSO, "process", interrupted)
     with pytest.raises(KeyboardInterrupt):
         reconstruct_main(quiet(traversal=str(b), **cfg))
@@ -201,7 +219,7 @@ def test_colmap_sfm_is_aligned_to_the_traversal(tiny_dataset, tmp_path):
     path = copy_traversal(tiny_dataset, "summer-sun", tmp_path)
     report = reconstruct_main(quiet(traversal=str(path), backend="colmap-sfm", frames=12))
     assert report["tracked_frames"] >= 8
-    assert report["trajectory"]["ate_m"] < 0.5   # after the Sim(3) fit: metric and in place
+    assert report["trajectory"]["ate_m"] < 0.5  # after the Sim(3) fit: metric and in place
     # forward motion leaves new points with small triangulation angles: tiny pose errors bias
     # their depth (measured ~20 % here, under 2 % at 640x480 and 0.5 m steps)
     assert report["accuracy"]["median_relative_error_within_20m"] < 0.3
@@ -232,8 +250,14 @@ def test_dso_external_adapter(tiny_dataset, tmp_path, monkeypatch):
     with pytest.raises(DataError, match="DSO_BINARY"):
         reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6))
     with pytest.raises(DataError, match="not found"):
-        reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6,
-                               dso_binary=str(tmp_path / "nowhere")))
+        reconstruct_main(
+            quiet(
+                traversal=str(ok),
+                backend="dso-external",
+                frames=6,
+                dso_binary=str(tmp_path / "nowhere"),
+            )
+        )
     monkeypatch.setenv("DSO_BINARY", str(exe))
     report = reconstruct_main(quiet(traversal=str(ok), backend="dso-external", frames=6))
     rec = Reconstruction.load(output_dir(ok, "dso-external"))
@@ -254,12 +278,36 @@ def test_dso_external_adapter(tiny_dataset, tmp_path, monkeypatch):
 
 def test_voxelize_command_line_options(summer, capsys):
     path, _ = summer
-    assert cli(["voxelize", str(path), "--grid", "so", "--box", "30", "30", "10", "--shape", "48", "48", "16",
-                "--keyframes", "3", "--no-preview", "--quiet"]) == 0
+    assert (
+        cli(
+            [
+                "voxelize",
+                str(path),
+                "--grid",
+                "so",
+                "--box",
+                "30",
+                "30",
+                "10",
+                "--shape",
+                "48",
+                "48",
+                "16",
+                "--keyframes",
+                "3",
+                "--no-preview",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out.strip()
     assert out.endswith("so_b30x30x10_s48x48x16_n3_stereo-dso.npz")
     g = load_grids(path, "so_b30x30x10_s48x48x16_n3_stereo-dso")
-    assert g.dense([20]).shape == (1, 48, 48, 16) and not (path / "grids" / (g.spec.name + ".png")).exists()
+    assert (
+        g.dense([20]).shape == (1, 48, 48, 16)
+        and not (path / "grids" / (g.spec.name + ".png")).exists()
+    )
 
 
 def test_rain_streaks_are_opened_away_and_dark_lines_and_edges_kept():
@@ -270,11 +318,15 @@ def test_rain_streaks_are_opened_away_and_dark_lines_and_edges_kept():
     clean[10:110, 120] = 5.0
     rng = np.random.default_rng(0)
     rainy = clean.copy()
-    for x, y, width in zip(rng.integers(2, 156, 60), rng.integers(0, 100, 60), rng.integers(1, 3, 60)):
-        rainy[y:y + 15:2, x:x + width] += 90.0          # dotted, as the demosaic leaves them
-        rainy[y + 1:y + 15:2, x:x + width] += 70.0
+    for x, y, width in zip(
+        rng.integers(2, 156, 60), rng.integers(0, 100, 60), rng.integers(1, 3, 60)
+    ):
+        rainy[y : y + 15 : 2, x : x + width] += 90.0  # dotted, as the demosaic leaves them
+        rainy[y + 1 : y + 15 : 2, x : x + width] += 70.0
     rainy = np.minimum(rainy, 255.0)
-    assert streak_fraction(rainy, 3) > StereoDSOConfig().streak_fraction > streak_fraction(clean, 3)  # the pole
+    assert (
+        streak_fraction(rainy, 3) > StereoDSOConfig().streak_fraction > streak_fraction(clean, 3)
+    )  # the pole
     opened = horizontal_opening(rainy, 3)
     assert streak_fraction(opened, 3) < streak_fraction(clean, 3) + 0.001
     # where the streaks were it is as if it had not rained (but beside the block's edges)
@@ -302,11 +354,17 @@ def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels(tiny_datase
     lifted = tracking_pyramid(img, cfg)[0] - 128.0
     raw = img - cv2.GaussianBlur(img, (0, 0), cfg.contrast_sigma)
     xi = xy.astype(int)
-    assert np.allclose(lifted[xi[:, 1], xi[:, 0]], raw[xi[:, 1], xi[:, 0]] * [bright, dark], rtol=1e-4)
-    assert np.array_equal(tracking_gain(img, xy, dataclasses.replace(cfg, contrast_sigma=0)), [1.0, 1.0])
+    assert np.allclose(
+        lifted[xi[:, 1], xi[:, 0]], raw[xi[:, 1], xi[:, 0]] * [bright, dark], rtol=1e-4
+    )
+    assert np.array_equal(
+        tracking_gain(img, xy, dataclasses.replace(cfg, contrast_sigma=0)), [1.0, 1.0]
+    )
     # on a drive: every window point's tracking prior carries its gain squared, through the
     # keyframes' depth refinement (which drops points) too
-    cfg = dataclasses.replace(cfg, refine_frames=2, max_points=10 ** 6)  # refined in the window, not thinned
+    cfg = dataclasses.replace(
+        cfg, refine_frames=2, max_points=10**6
+    )  # refined in the window, not thinned
     vo = StereoDSO(Traversal.open(_by_condition(tiny_dataset, "summer-sun")), cfg)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -316,10 +374,13 @@ def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels(tiny_datase
     for kf in vo.keyframes:
         assert np.array_equal(kf.gain, tracking_gain(kf.image, kf.xy, cfg))
     prior = vo._window_points()[0][3]
-    raw = inverse_depth_prior(np.concatenate([kf.sigma for kf in vo.keyframes]), vo.K[0, 0] * vo.baseline,
-                              cfg.photometric_sigma)
+    raw = inverse_depth_prior(
+        np.concatenate([kf.sigma for kf in vo.keyframes]),
+        vo.K[0, 0] * vo.baseline,
+        cfg.photometric_sigma,
+    )
     gain = np.concatenate([kf.gain for kf in vo.keyframes])
-    assert len(prior) == len(raw) and np.allclose(prior, raw * gain ** 2)
+    assert len(prior) == len(raw) and np.allclose(prior, raw * gain**2)
     assert gain.min() < 1 < gain.max()
 
 
@@ -329,13 +390,22 @@ def test_pyramid_levels_share_index_coordinates():
     h, w = 240, 320
     ramp = (np.arange(w)[None, :] + 2.0 * np.arange(h)[:, None]).astype(np.float32)
     pyr = pyramid(ramp, 4)
-    xy = np.stack(np.meshgrid(np.arange(40.0, 280.0, 7), np.arange(40.0, 200.0, 7)), -1).reshape(-1, 2)
+    xy = np.stack(np.meshgrid(np.arange(40.0, 280.0, 7), np.arange(40.0, 200.0, 7)), -1).reshape(
+        -1, 2
+    )
     K = np.array([[250.0, 0, 160.0], [0, 250.0, 120.0], [0, 0, 1]])
     X = backproject(index_intrinsics(K), xy, np.full(len(xy), 7.0))
     for level, img in enumerate(pyr):
-        assert np.abs(sample(img, _to_level(xy, level)) - ramp[xy[:, 1].astype(int), xy[:, 0].astype(int)]).max() < 1e-3
+        assert (
+            np.abs(
+                sample(img, _to_level(xy, level)) - ramp[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+            ).max()
+            < 1e-3
+        )
         Kl = index_intrinsics(K, level)
-        uv = np.stack([Kl[0, 0] * X[:, 0] / X[:, 2] + Kl[0, 2], Kl[1, 1] * X[:, 1] / X[:, 2] + Kl[1, 2]], 1)
+        uv = np.stack(
+            [Kl[0, 0] * X[:, 0] / X[:, 2] + Kl[0, 2], Kl[1, 1] * X[:, 1] / X[:, 2] + Kl[1, 2]], 1
+        )
         assert np.abs(uv - _to_level(xy, level)).max() < 1e-9
 
 
@@ -357,11 +427,16 @@ def _forward_errors(t, cfg, sigma_px, noise_px, seed=0):
         xy, z = xy[keep], fb / disparity[keep]
         pose = t.poses[k]
         rays = backproject(index_intrinsics(K), xy, np.ones(len(xy))) @ pose[:3, :3].T
-        points = (np.broadcast_to(pose[:3, 3], rays.shape), rays, 1.0 / z,
-                  np.full(len(z), inverse_depth_prior(sigma_px, fb, cfg.photometric_sigma)))
+        points = (
+            np.broadcast_to(pose[:3, 3], rays.shape),
+            rays,
+            1.0 / z,
+            np.full(len(z), inverse_depth_prior(sigma_px, fb, cfg.photometric_sigma)),
+        )
         refs = _references(tracking_pyramid(left, cfg), xy)
-        T, _, _ = Tracker(K, cfg).align(tracking_pyramid(vo._grey(k + 1), cfg), points, refs,
-                                        [invert_se3(t.poses[k + 1])])
+        T, _, _ = Tracker(K, cfg).align(
+            tracking_pyramid(vo._grey(k + 1), cfg), points, refs, [invert_se3(t.poses[k + 1])]
+        )
         true = invert_se3(pose) @ t.poses[k + 1]
         est = invert_se3(pose) @ invert_se3(T)
         step = true[:3, 3] / np.linalg.norm(true[:3, 3])
@@ -380,7 +455,9 @@ def test_noisy_depths_do_not_shorten_the_estimated_step(tiny_dataset):
     exact = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.7).mean()
     joint = _forward_errors(t, cfg, sigma_px=0.7, noise_px=0.7).mean()
     clean = _forward_errors(t, cfg, sigma_px=1e-3, noise_px=0.0).mean()
-    print(f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m")
+    print(
+        f"mean forward error: exact {exact:+.3f} m, joint {joint:+.3f} m, no noise {clean:+.3f} m"
+    )
     assert exact < clean - 0.01
     assert clean - 0.003 < joint < clean + 0.025
 
@@ -392,7 +469,9 @@ def test_a_turn_the_traversal_did_not_make_is_a_loss(tiny_dataset):
     vo = StereoDSO(t)
     for i in range(3):
         vo.process(i)
-    truth = vo.poses[2] @ invert_se3(t.poses[2]) @ t.poses[3]   # the traversal's motion, from our frame 2
+    truth = (
+        vo.poses[2] @ invert_se3(t.poses[2]) @ t.poses[3]
+    )  # the traversal's motion, from our frame 2
     good = dict(visible=1000, visible_fraction=1.0, inliers=1.0, rmse=1.0)
     guess = invert_se3(truth)
     assert vo._failure(3, truth, guess, (1.0, 0.0), good) is None
@@ -409,15 +488,29 @@ def _true_keyframes(t, vo, count):
         xi = kf.xy.astype(int)
         depth = t.depth(i)[xi[:, 1], xi[:, 0]].astype(np.float64)
         ok = depth > 0
-        kf.xy, kf.depth, kf.refs, kf.gain = kf.xy[ok], depth[ok], [r[ok] for r in kf.refs], kf.gain[ok]
+        kf.xy, kf.depth, kf.refs, kf.gain = (
+            kf.xy[ok],
+            depth[ok],
+            [r[ok] for r in kf.refs],
+            kf.gain[ok],
+        )
         kf.sigma = np.full(len(kf.xy), 0.05)
         kfs.append(kf)
     return kfs
 
 
 def _pose_errors(t, kfs, poses):
-    return (np.array([np.linalg.norm(p[:3, 3] - t.poses[kf.index][:3, 3]) for p, kf in zip(poses, kfs)]),
-            np.array([rotation_angle_deg(p[:3, :3].T @ t.poses[kf.index][:3, :3]) for p, kf in zip(poses, kfs)]))
+    return (
+        np.array(
+            [np.linalg.norm(p[:3, 3] - t.poses[kf.index][:3, 3]) for p, kf in zip(poses, kfs)]
+        ),
+        np.array(
+            [
+                rotation_angle_deg(p[:3, :3].T @ t.poses[kf.index][:3, :3])
+                for p, kf in zip(poses, kfs)
+            ]
+        ),
+    )
 
 
 def test_window_adjustment_pulls_perturbed_keyframes_back(tiny_dataset):
@@ -442,4 +535,3 @@ def test_window_adjustment_pulls_perturbed_keyframes_back(tiny_dataset):
     print(f"from 2 cm and 0.2 degrees off: {np.round(moved, 4)} m, {np.round(turned, 3)} degrees")
     assert turned.max() < 0.1
     assert moved.mean() < 0.0125
-

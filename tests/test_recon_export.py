@@ -1,6 +1,7 @@
 """Export (PLY, TUM, KITTI, COLMAP models) read back by the target format's own readers (trimesh for
 PLY, evo for TUM and KITTI, pycolmap for COLMAP models), and colmap-import of a COLMAP model made
 with pycolmap from a traversal, with the errors of a model that does not match the traversal."""
+
 import shutil
 from pathlib import Path
 
@@ -9,16 +10,16 @@ import numpy as np
 import pycolmap
 import pytest
 import trimesh
-from scipy.spatial import cKDTree
 from evo.core import metrics, sync
 from evo.tools import file_interface
+from scipy.spatial import cKDTree
 
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
 from recon.export import ExportConfig, project
 from recon.export import main as export_main
-from recon.gt import gt_reconstruction
 from recon.grids import submap_windows
+from recon.gt import gt_reconstruction
 from recon.reconstruct import output_dir
 from recon.voxelize import voxelize_sparse
 from simworld.frames import euler_to_so3, invert_se3
@@ -32,8 +33,11 @@ N = 12
 def _copy(tiny_dataset, dest, which=-1):
     """A writable copy of a traversal (sorted by date: autumn-sun, night, summer-sun)."""
     src = sorted(p for p in tiny_dataset.iterdir() if (p / "stereo.timestamps").is_file())[which]
-    return Path(shutil.copytree(src, dest / src.name, ignore=shutil.ignore_patterns("recon", "grids", "export")))
-
+    return Path(
+        shutil.copytree(
+            src, dest / src.name, ignore=shutil.ignore_patterns("recon", "grids", "export")
+        )
+    )
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +105,9 @@ def test_trajectories_read_by_evo(summer):
     g, e = sync.associate_trajectories(g, e)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((g, e))
-    assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(report["trajectory"]["ate_m"], abs=1e-6)
+    assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(
+        report["trajectory"]["ate_m"], abs=1e-6
+    )
 
     est, gt = _export(path, what="trajectory", format="kitti")
     e, g = file_interface.read_kitti_poses_file(est), file_interface.read_kitti_poses_file(gt)
@@ -110,22 +116,27 @@ def test_trajectories_read_by_evo(summer):
 
 
 def _has_colour(img, rgb, tol=12):
-    return bool((np.abs(img.astype(int) - rgb[::-1]).max(axis=2) <= tol).sum() > 20)   # BGR
+    return bool((np.abs(img.astype(int) - rgb[::-1]).max(axis=2) <= tol).sum() > 20)  # BGR
 
 
 def test_reconstruct_draws_its_trajectory(summer, tmp_path):
     from recon.figure import save_trajectory_png
+
     path, report, rec = summer
     img = cv2.imread(str(output_dir(path, "stereo-dso") / "trajectory.png"))
     assert img is not None and img.shape[0] >= 300 and img.shape[1] >= 700
-    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20          # not a blank canvas
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20  # not a blank canvas
     tab_blue, tab_red = (31, 119, 180), (214, 39, 40)
-    assert _has_colour(img, tab_blue) and not _has_colour(img, tab_red)   # the estimate; nothing lost
+    assert _has_colour(img, tab_blue) and not _has_colour(
+        img, tab_red
+    )  # the estimate; nothing lost
     valid = rec.valid.copy()
     valid[5:8] = False
     lost = Reconstruction(rec.xyz, rec.keyframe, rec.timestamps, rec.poses, valid, rec.keyframes)
-    img = cv2.imread(str(save_trajectory_png(Traversal.open(path), lost, report, tmp_path / "t.png")))
-    assert _has_colour(img, tab_red)                                       # lost frames marked
+    img = cv2.imread(
+        str(save_trajectory_png(Traversal.open(path), lost, report, tmp_path / "t.png"))
+    )
+    assert _has_colour(img, tab_red)  # lost frames marked
 
 
 @pytest.mark.parametrize("fmt", ["bin", "txt"])
@@ -152,13 +163,23 @@ def test_colmap_model_round_trip(summer, fmt):
 
     # and back: colmap-import of the exported model is the same reconstruction, fitted by a
     # Sim(3) to the traversal's poses (which stereo-dso's drift from a little)
-    report = reconstruct_main(ReconstructConfig(traversal=str(path), frames=N, backend="colmap-import",
-                                                model=str(out), overwrite=True, quiet=True))
+    report = reconstruct_main(
+        ReconstructConfig(
+            traversal=str(path),
+            frames=N,
+            backend="colmap-import",
+            model=str(out),
+            overwrite=True,
+            quiet=True,
+        )
+    )
     back = Reconstruction.load(output_dir(path, "colmap-import"))
     a = report["alignment"]
     sR, tr = a["scale"] * np.array(a["rotation"]), np.array(a["translation"])
     assert abs(a["scale"] - 1) < 0.05 and a["residual_rms_m"] < 0.1
-    assert np.allclose(back.poses[keyframes][:, :3, 3], rec.poses[keyframes][:, :3, 3] @ sR.T + tr, atol=1e-6)
+    assert np.allclose(
+        back.poses[keyframes][:, :3, 3], rec.poses[keyframes][:, :3, 3] @ sR.T + tr, atol=1e-6
+    )
     _matching(back.xyz, rec.xyz @ sR.T + tr, 1e-6)
 
 
@@ -207,8 +228,15 @@ def make_model(t, n, folder, name):
     K = t.intrinsics("left")
     w, h = t.image_size
     model = pycolmap.Reconstruction()
-    model.add_camera_with_trivial_rig(pycolmap.Camera(
-        model="PINHOLE", width=w, height=h, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+    model.add_camera_with_trivial_rig(
+        pycolmap.Camera(
+            model="PINHOLE",
+            width=w,
+            height=h,
+            params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
+            camera_id=1,
+        )
+    )
     tracks = [pycolmap.Track() for _ in gt.xyz]
     for i in range(n):
         ids = np.flatnonzero((gt.keyframe == i) | (gt.keyframe == i - 1))
@@ -216,9 +244,10 @@ def make_model(t, n, folder, name):
         keep = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=1)
         pose = S @ t.poses[i]
         pose[:3, :3] /= S0_SCALE
-        model.add_image_with_trivial_frame(pycolmap.Image(name=name(i), keypoints=uv[keep], camera_id=1,
-                                                          image_id=i + 1),
-                                           pycolmap.Rigid3d(invert_se3(pose)[:3, :4]))
+        model.add_image_with_trivial_frame(
+            pycolmap.Image(name=name(i), keypoints=uv[keep], camera_id=1, image_id=i + 1),
+            pycolmap.Rigid3d(invert_se3(pose)[:3, :4]),
+        )
         for j, p in enumerate(ids[keep]):
             tracks[p].add_element(i + 1, j)
     for X, track in zip(gt.xyz @ S[:3, :3].T + S[:3, 3], tracks):
@@ -233,13 +262,33 @@ def make_model(t, n, folder, name):
 def test_colmap_import_brings_a_model_into_the_traversal_frame(tiny_dataset, tmp_path, naming):
     path = _copy(tiny_dataset, tmp_path)
     t = Traversal.open(path)
-    name = ((lambda i: f"seq/left/{t.timestamps[i]}.png") if naming == "timestamp"
-            else (lambda i: f"{i:06d}.png"))
+    name = (
+        (lambda i: f"seq/left/{t.timestamps[i]}.png")
+        if naming == "timestamp"
+        else (lambda i: f"{i:06d}.png")
+    )
     model, gt = make_model(t, N, tmp_path / "model", name)
-    assert cli(["reconstruct", str(path), "--backend", "colmap-import", "--model", str(model),
-                "--frames", str(N), "--quiet"]) == 0
-    report = reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import",
-                                                model=str(model), frames=N, quiet=True))
+    assert (
+        cli(
+            [
+                "reconstruct",
+                str(path),
+                "--backend",
+                "colmap-import",
+                "--model",
+                str(model),
+                "--frames",
+                str(N),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    report = reconstruct_main(
+        ReconstructConfig(
+            traversal=str(path), backend="colmap-import", model=str(model), frames=N, quiet=True
+        )
+    )
     a = report["alignment"]
     assert a["matched_images"] == N and a["unmatched_images"] == 0 and a["registered_frames"] == N
     assert a["scale"] == pytest.approx(1 / S0_SCALE, rel=1e-9) and a["residual_rms_m"] < 1e-6
@@ -248,7 +297,9 @@ def test_colmap_import_brings_a_model_into_the_traversal_frame(tiny_dataset, tmp
     # every point back where it was, owned by the keyframe that saw it first
     match = _matching(rec.xyz, gt.xyz, 1e-6)
     assert np.array_equal(rec.keyframe, gt.keyframe[match])
-    voxelize_main(VoxelizeConfig(traversal=str(path), source="colmap-import", preview=False, quiet=True))
+    voxelize_main(
+        VoxelizeConfig(traversal=str(path), source="colmap-import", preview=False, quiet=True)
+    )
     grids = load_grids(path, "bo_b40x40x20_s96x96x48_n10_colmap-import")
     assert len(grids) == N and not grids.empty.any()
 
@@ -256,26 +307,55 @@ def test_colmap_import_brings_a_model_into_the_traversal_frame(tiny_dataset, tmp
 def test_colmap_import_refuses_a_model_of_other_images(tiny_dataset, tmp_path, capsys):
     path = _copy(tiny_dataset, tmp_path / "summer")
     other = Traversal.open(_copy(tiny_dataset, tmp_path / "night", which=1))
-    model, _ = make_model(other, N, tmp_path / "night-model", lambda i: f"{other.timestamps[i]}.png")
-    with pytest.raises(DataError, match=r"0 of its 12 images .* 12 match no frame, e.g. \d+\.png") as e:
-        reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import", model=str(model),
-                                           frames=N, quiet=True))
+    model, _ = make_model(
+        other, N, tmp_path / "night-model", lambda i: f"{other.timestamps[i]}.png"
+    )
+    with pytest.raises(
+        DataError, match=r"0 of its 12 images .* 12 match no frame, e.g. \d+\.png"
+    ) as e:
+        reconstruct_main(
+            ReconstructConfig(
+                traversal=str(path), backend="colmap-import", model=str(model), frames=N, quiet=True
+            )
+        )
     assert e.value.path == str(model)
     assert not (output_dir(path, "colmap-import") / "report.json").exists()
     assert cli(["reconstruct", str(path), "--backend", "colmap-import", "--quiet"]) == 2
     assert "--model" in capsys.readouterr().err
-    assert cli(["reconstruct", str(path), "--backend", "colmap-import", "--model", str(tmp_path / "none"),
-                "--quiet"]) == 2
+    assert (
+        cli(
+            [
+                "reconstruct",
+                str(path),
+                "--backend",
+                "colmap-import",
+                "--model",
+                str(tmp_path / "none"),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "not a readable COLMAP model" in capsys.readouterr().err
     # a model with some images of no frame: those are left out, with a warning
     t = Traversal.open(path)
-    mixed, _ = make_model(t, N, tmp_path / "mixed", lambda i: f"{t.timestamps[i]}.png" if i < 8 else f"x{i}.png")
+    mixed, _ = make_model(
+        t, N, tmp_path / "mixed", lambda i: f"{t.timestamps[i]}.png" if i < 8 else f"x{i}.png"
+    )
     with pytest.warns(UserWarning, match="4 image"):
-        report = reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import",
-                                                    model=str(mixed), frames=N, quiet=True))
+        report = reconstruct_main(
+            ReconstructConfig(
+                traversal=str(path), backend="colmap-import", model=str(mixed), frames=N, quiet=True
+            )
+        )
     assert report["alignment"]["unmatched_images"] == 4 and report["tracked_frames"] == 8
     # two images of one frame
-    twice, _ = make_model(t, N, tmp_path / "twice", lambda i: f"{t.timestamps[i]}.png" if i else "000001.png")
+    twice, _ = make_model(
+        t, N, tmp_path / "twice", lambda i: f"{t.timestamps[i]}.png" if i else "000001.png"
+    )
     with pytest.raises(DataError, match=r"images '.*\.png' and '.*\.png' both name frame 1"):
-        reconstruct_main(ReconstructConfig(traversal=str(path), backend="colmap-import", model=str(twice),
-                                           frames=N, quiet=True))
+        reconstruct_main(
+            ReconstructConfig(
+                traversal=str(path), backend="colmap-import", model=str(twice), frames=N, quiet=True
+            )
+        )

@@ -1,9 +1,10 @@
 """Submap windows, sparse grid storage and the loader, on hand-made reconstructions."""
+
 import numpy as np
 import pytest
 
 from recon.cloud import Reconstruction
-from recon.grids import GridSpec, build_grids, load_grids, save_grids, grid_path, submap_windows
+from recon.grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
 from recon.voxelize import voxelize
 from simworld.frames import T_VEHICLE_CAMERA, build_se3
 from structvpr.errors import DataError
@@ -27,10 +28,10 @@ def test_spec_name_is_stable_and_round_trips():
 
 def test_submap_windows_take_the_last_n_keyframes_up_to_the_frame():
     w = submap_windows([2, 5, 9], 11, 2)
-    assert w[0] is None and w[1] is None          # before the first keyframe
+    assert w[0] is None and w[1] is None  # before the first keyframe
     assert w[2] == (2, 2) and w[4] == (2, 2)
     assert w[5] == (2, 5) and w[8] == (2, 5)
-    assert w[9] == (5, 9) and w[10] == (5, 9)     # keyframe 2 has left the window
+    assert w[9] == (5, 9) and w[10] == (5, 9)  # keyframe 2 has left the window
 
 
 def _rec(valid=None):
@@ -38,8 +39,14 @@ def _rec(valid=None):
     n = 10
     poses = np.stack([camera() for _ in range(n)])
     pts = np.array([[3.0, 0, -1.5], [6.0, 0, -1.5], [9.0, 0, -1.5]])
-    return Reconstruction(pts, [0, 3, 7], np.arange(n) * 1000, poses,
-                          np.ones(n, bool) if valid is None else valid, [0, 3, 7]), pts
+    return Reconstruction(
+        pts,
+        [0, 3, 7],
+        np.arange(n) * 1000,
+        poses,
+        np.ones(n, bool) if valid is None else valid,
+        [0, 3, 7],
+    ), pts
 
 
 def test_grids_hold_the_points_of_the_keyframe_window():
@@ -47,8 +54,9 @@ def test_grids_hold_the_points_of_the_keyframe_window():
     spec = GridSpec("ptc", keyframes=2)
     offsets, index, _, empty = build_grids(rec, spec)
     cell = lambda p: np.ravel_multi_index(
-        tuple(np.argwhere(voxelize(p[None], camera(), "ptc"))[0]), spec.shape)
-    grid_of = lambda i: set(index[offsets[i]:offsets[i + 1]].tolist())
+        tuple(np.argwhere(voxelize(p[None], camera(), "ptc"))[0]), spec.shape
+    )
+    grid_of = lambda i: set(index[offsets[i] : offsets[i + 1]].tolist())
     assert grid_of(0) == {cell(pts[0])}
     assert grid_of(5) == {cell(pts[0]), cell(pts[1])}
     assert grid_of(8) == {cell(pts[1]), cell(pts[2])}  # keyframe 0 dropped with N = 2
@@ -70,7 +78,9 @@ def test_saved_grids_load_back_dense(tmp_path):
     poses = np.stack([camera(x=2.0 * i, yaw=0.1 * i) for i in range(n)])
     pts = rng.uniform([-5, -15, -8], [40, 15, 1], (3000, 3))
     owner = rng.integers(0, n, 3000)
-    rec = Reconstruction(pts, owner, 10**15 + np.arange(n) * 62500, poses, np.ones(n, bool), np.arange(n))
+    rec = Reconstruction(
+        pts, owner, 10**15 + np.arange(n) * 62500, poses, np.ones(n, bool), np.arange(n)
+    )
     spec = GridSpec("so", keyframes=3, source="unit")
     save_grids(grid_path(tmp_path, spec), spec, rec.timestamps, *build_grids(rec, spec))
     g = load_grids(tmp_path, spec.name)

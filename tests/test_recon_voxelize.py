@@ -1,4 +1,5 @@
 """recon.voxelize against hand-computed grids: box frame, each grid kind, yaw and gravity alignment."""
+
 import math
 
 import numpy as np
@@ -37,8 +38,12 @@ def test_soft_occupancy_between_centres_is_trilinear():
     # on the centre plane in z
     p = CAM + centre(50, 10, 30) + np.array([0.5, 0.25, 0.0]) * DX
     g = voxelize(p[None], camera(), "so", BOX, SHAPE)
-    expected = {(50, 10, 30): 0.5 * 0.75, (51, 10, 30): 0.5 * 0.75,
-                (50, 11, 30): 0.5 * 0.25, (51, 11, 30): 0.5 * 0.25}
+    expected = {
+        (50, 10, 30): 0.5 * 0.75,
+        (51, 10, 30): 0.5 * 0.75,
+        (50, 11, 30): 0.5 * 0.25,
+        (51, 11, 30): 0.5 * 0.25,
+    }
     for ijk, w in expected.items():
         assert g[ijk] == pytest.approx(w, abs=1e-5)
     assert np.count_nonzero(g > 1e-6) == 4
@@ -67,16 +72,18 @@ def test_points_outside_the_box_are_dropped():
 
 
 def test_box_follows_the_heading_and_gravity_not_pitch_or_roll():
-    east = CAM + np.array([0.0, 5.0, 0.0])    # 5 m east of the camera
-    north = CAM + np.array([3.0, 0.0, 0.0])   # 3 m north
-    up = CAM + np.array([0.0, 0.0, -2.0])     # 2 m above (z is down)
+    east = CAM + np.array([0.0, 5.0, 0.0])  # 5 m east of the camera
+    north = CAM + np.array([3.0, 0.0, 0.0])  # 3 m north
+    up = CAM + np.array([0.0, 0.0, -2.0])  # 2 m above (z is down)
     g = voxelize(np.vstack([east, north, up]), camera(yaw=math.pi / 2), "ptc", BOX, SHAPE)
     ijk = lambda x, y, z: (int((x + 20) / DX), int((y + 20) / DX), int((z + 10) / DX))
     # facing east: east is ahead (+x), north is to the left (-y), up is -z
     for cell in (ijk(5, 0, 0), ijk(0, -3, 0), ijk(0, 0, -2)):
         assert g[cell] == 1
     # pitching and rolling the camera does not tilt the box
-    tilted = voxelize(np.vstack([east, north, up]), camera(math.pi / 2, pitch=0.2, roll=-0.1), "ptc")
+    tilted = voxelize(
+        np.vstack([east, north, up]), camera(math.pi / 2, pitch=0.2, roll=-0.1), "ptc"
+    )
     assert np.array_equal(g, tilted)
 
 

@@ -1,4 +1,5 @@
 """The shared tiny dataset as every later stage reads it."""
+
 import numpy as np
 
 from simworld.traversal import open_dataset
@@ -7,7 +8,9 @@ from simworld.traversal import open_dataset
 def test_tiny_dataset_layout(tiny_dataset):
     trs = open_dataset(tiny_dataset)
     assert [t.sim_meta["condition"]["name"] for t in trs] == ["autumn-sun", "night", "summer-sun"]
-    assert (tiny_dataset / "world.toml").is_file() and (tiny_dataset / "contact_sheet.png").is_file()
+    assert (tiny_dataset / "world.toml").is_file() and (
+        tiny_dataset / "contact_sheet.png"
+    ).is_file()
     for t in trs:
         assert len(t) == 40 and t.image_size == (320, 240) and t.has_sim
         assert abs(t.baseline - 0.24) < 1e-9
@@ -26,6 +29,7 @@ def test_tiny_dataset_poses_on_the_road_and_masks(tiny_dataset):
     from simworld import recipe
     from simworld import world as W
     from simworld.frames import T_VEHICLE_CAMERA, invert_se3, se3_to_xyzrpy
+
     world = W.build(recipe.load(tiny_dataset / "world.toml"))
     route = world.route()
     for t in open_dataset(tiny_dataset):

@@ -1,6 +1,7 @@
 """The gymnasium environment: gymnasium's checker (render included), driving and seeing, many
 environments per process in any order, vector environments (in-process and worker processes),
 the same bytes from the same seed and actions wherever the environment runs, the GT voxel grid."""
+
 import functools
 import gc
 import multiprocessing
@@ -48,7 +49,9 @@ def test_street_drive_env():
         total += reward
     assert not terminated and total > 3.0  # drove forward along the route
     assert np.linalg.norm(info["pose"][:3, 3] - p0) > 3.0
-    assert info["K"].shape == (3, 3) and np.allclose(info["pose"][:3, :3] @ info["pose"][:3, :3].T, np.eye(3))
+    assert info["K"].shape == (3, 3) and np.allclose(
+        info["pose"][:3, :3] @ info["pose"][:3, :3].T, np.eye(3)
+    )
     obs, info = env.reset(seed=3, options={"condition": "summer-sun", "start": 10.0})
     assert obs["left"].mean() > dark + 20  # daylight is brighter than night at the same place
     env.close()

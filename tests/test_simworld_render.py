@@ -1,5 +1,6 @@
 """The renderer on the tiny world: determinism, what each condition does to the images, the
 permanent world under every condition, stereo geometry."""
+
 import dataclasses
 
 import cv2
@@ -27,6 +28,7 @@ def pose_at(world, s, offset=0.0):
 
 def render(world, condition, poses, seed=0, size=SIZE):
     from simworld.render import StereoRenderer
+
     cond = C.get(condition) if isinstance(condition, str) else condition
     r = StereoRenderer(world, cond, *size, seed=seed)
     try:
@@ -35,7 +37,9 @@ def render(world, condition, poses, seed=0, size=SIZE):
         r.close()
 
 
-@pytest.mark.parametrize("condition", ["summer-overcast", "summer-sun"])  # sun: meshes count as transparent
+@pytest.mark.parametrize(
+    "condition", ["summer-overcast", "summer-sun"]
+)  # sun: meshes count as transparent
 def test_draw_order_is_the_order_of_adding(tiny, condition):
     """Merged meshes all sit at the origin, so pyrender's far-to-near sort ties on every one; the
     tie must follow the order of adding, not a set's memory-address order, or coplanar surfaces
@@ -43,13 +47,19 @@ def test_draw_order_is_the_order_of_adding(tiny, condition):
     import pyrender.renderer as pr
 
     from simworld.render import StereoRenderer
+
     r = StereoRenderer(tiny, C.get(condition), *SIZE)
     try:
         order = [n.name for n in pr.Renderer._sorted_mesh_nodes(r.renderer._renderer, r.scene)]
         added = sorted(n.name for n in r.scene.mesh_nodes)
         assert len(order) == len(added) > 5
-        assert order == sorted(order, key=lambda name: (
-            next(n for n in r.scene.mesh_nodes if n.name == name).mesh.is_transparent, name))
+        assert order == sorted(
+            order,
+            key=lambda name: (
+                next(n for n in r.scene.mesh_nodes if n.name == name).mesh.is_transparent,
+                name,
+            ),
+        )
     finally:
         r.close()
 
@@ -66,12 +76,26 @@ def test_same_seed_same_pixels_other_seed_other_noise(tiny):
 
 def test_conditions_change_images_in_the_expected_direction(tiny):
     T = [pose_at(tiny, 12.0), pose_at(tiny, 70.0)]
-    names = ["summer-sun", "night", "winter-snow", "autumn-sun", "rain", "summer-overcast", "fog",
-             "summer-overcast+overexposed", "summer-overcast+underexposed", "winter"]
+    names = [
+        "summer-sun",
+        "night",
+        "winter-snow",
+        "autumn-sun",
+        "rain",
+        "summer-overcast",
+        "fog",
+        "summer-overcast+overexposed",
+        "summer-overcast+underexposed",
+        "winter",
+    ]
     out = {n: render(tiny, n, T) for n in names}
     mean = lambda n, k="left": np.mean([o[k].astype(float).mean() for o in out[n]])
     assert mean("night") < 0.5 * mean("summer-sun")
-    assert mean("summer-overcast+underexposed") < 0.7 * mean("summer-overcast") < 0.7 * mean("summer-overcast+overexposed")
+    assert (
+        mean("summer-overcast+underexposed")
+        < 0.7 * mean("summer-overcast")
+        < 0.7 * mean("summer-overcast+overexposed")
+    )
     flakes = np.mean([o["mask_left"].mean() for o in out["winter-snow"]])
     assert flakes > 0.005  # falling snow (and the bare trees) are masked as transient
     H, W = SIZE[1], SIZE[0]
@@ -110,6 +134,7 @@ def test_permanent_world_is_the_same_under_every_condition(tiny):
 
 def test_right_depth_agrees_with_left_through_the_baseline(tiny):
     from simworld.render import T_left_right, intrinsics
+
     o = render(tiny, "summer-overcast", [pose_at(tiny, 40.0)])[0]
     K = intrinsics(*SIZE)
     dl, dr = o["depth_left"], o["depth_right"]
@@ -131,6 +156,7 @@ def test_right_depth_agrees_with_left_through_the_baseline(tiny):
 
 def test_vehicle_poses_continuous_and_on_the_road(tiny):
     from simworld.vehicle import Vehicle
+
     route = tiny.route(0.3)
     v = Vehicle(route, 0.0, speed=9.0, stops=[(100.0, 2.0)])
     try:
@@ -140,7 +166,9 @@ def test_vehicle_poses_continuous_and_on_the_road(tiny):
     P = np.array([o[1][:3, 3] for o in out])
     step = np.linalg.norm(np.diff(P, axis=0), axis=1)
     assert 1.5 < step.min() and step.max() < 2.6
-    yaw = np.unwrap([frames.se3_to_xyzrpy(o[1] @ frames.invert_se3(frames.T_VEHICLE_CAMERA))[5] for o in out])
+    yaw = np.unwrap(
+        [frames.se3_to_xyzrpy(o[1] @ frames.invert_se3(frames.T_VEHICLE_CAMERA))[5] for o in out]
+    )
     # a corner turns the car by up to ~27 degrees between two frames 2 m apart (pybullet's contacts,
     # and so the exact line through a corner, differ between CPUs); a flip or a jump would turn it
     # by more, and would disagree with the yaw rate the physics reports between the frames
@@ -150,7 +178,9 @@ def test_vehicle_poses_continuous_and_on_the_road(tiny):
     assert np.median(np.abs(dyaw - 0.5 * (w[1:] + w[:-1]) * np.diff(t))) < np.radians(1)
     assert 1.4 * np.pi < abs(yaw[-1] - yaw[0]) < 2.1 * np.pi  # most of a lap: four right turns
     lat = np.array([o[4] for o in out])
-    assert np.abs(lat).max() < tiny.recipe.roads.lane_width  # stays on the road, roughly in its lane
+    assert (
+        np.abs(lat).max() < tiny.recipe.roads.lane_width
+    )  # stays on the road, roughly in its lane
     assert np.median(np.abs(lat)) < 0.3
     assert np.ptp(P[:, 2]) < 0.05
     assert np.all(np.diff(t) > 0) and t[-1] > route.length / 9.0 + 2.0  # the stop took time

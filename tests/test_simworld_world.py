@@ -1,4 +1,5 @@
 """The permanent world from a recipe: seeded, merged per material, aliasing under control."""
+
 import dataclasses
 
 import numpy as np
@@ -29,7 +30,19 @@ def test_world_is_a_handful_of_materials_with_every_kind_of_thing():
     world = W.build(recipe.load("tiny"))
     m = merged(world)
     assert len(m) <= 13  # one draw call per material
-    for name in ("asphalt", "paving", "facade", "foliage", "bark", "paint", "metal", "lamp", "car", "glass", "roof"):
+    for name in (
+        "asphalt",
+        "paving",
+        "facade",
+        "foliage",
+        "bark",
+        "paint",
+        "metal",
+        "lamp",
+        "car",
+        "glass",
+        "roof",
+    ):
         assert name in m and len(m[name][4]) > 0
     kinds = {p.key.split(":")[0] for p in world.parts}
     assert kinds == {"static", "building", "car", "leaves"}
@@ -38,13 +51,17 @@ def test_world_is_a_handful_of_materials_with_every_kind_of_thing():
     h = [b["storeys"] for b in world.buildings]
     assert min(h) < max(h)  # varied heights
     for mat in m.values():  # texture coordinates and normals are sane
-        assert np.isfinite(mat[0]).all() and np.allclose(np.linalg.norm(mat[1], axis=1), 1, atol=1e-3)
+        assert np.isfinite(mat[0]).all() and np.allclose(
+            np.linalg.norm(mat[1], axis=1), 1, atol=1e-3
+        )
 
 
 def test_facade_designs_dial_aliasing():
     r = recipe.load("tiny")
     same = dataclasses.replace(r, buildings=dataclasses.replace(r.buildings, facade_designs=1))
-    varied = dataclasses.replace(r, buildings=dataclasses.replace(r.buildings, facade_designs=24, repeat_probability=0))
+    varied = dataclasses.replace(
+        r, buildings=dataclasses.replace(r.buildings, facade_designs=24, repeat_probability=0)
+    )
     assert {b["design"] for b in W.build(same).buildings} == {0}
     assert len({b["design"] for b in W.build(varied).buildings}) > 12
 
@@ -54,7 +71,9 @@ def test_default_route_is_long_and_tiny_is_short():
         r = recipe.load(name)
         xs = [i * r.roads.block_size[0] for i in range(r.roads.blocks[0] + 1)]
         ys = [j * r.roads.block_size[1] for j in range(r.roads.blocks[1] + 1)]
-        route = Route([(xs[a], ys[b]) for a, b in r.roads.route], r.roads.lane_width / 2, r.roads.turn_radius)
+        route = Route(
+            [(xs[a], ys[b]) for a, b in r.roads.route], r.roads.lane_width / 2, r.roads.turn_radius
+        )
         assert lo < route.length < hi
 
 
@@ -66,4 +85,7 @@ def test_conditions_compose_and_carry_the_sun():
     assert np.degrees(el) > 55 and 150 < np.degrees(az) < 210  # Oxford in June at noon: high, south
     az, el = C.get("dawn").sun()
     assert 0 < np.degrees(el) < 12 and 45 < np.degrees(az) < 135  # low in the east
-    assert C.folder_name(noon) == "2015-06-16-12-30-00" and C.folder_name(noon, 1) == "2015-06-23-12-30-00"
+    assert (
+        C.folder_name(noon) == "2015-06-16-12-30-00"
+        and C.folder_name(noon, 1) == "2015-06-23-12-30-00"
+    )

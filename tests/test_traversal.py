@@ -1,4 +1,5 @@
 """The traversal format: write/read round trips, real-RobotCar reading, resume, bad input."""
+
 import shutil
 import subprocess
 import sys
@@ -24,20 +25,36 @@ def smooth_image(rng, h=120, w=160):
 
 def drive_poses(n):
     """A gently curving drive: vehicle poses turned into left-camera poses."""
-    return [frames.build_se3([100 + 2.0 * i, 50 + 0.1 * i * i, -1.5, 0.01 * i, -0.02, 0.3 + 0.05 * i])
-            @ frames.T_VEHICLE_CAMERA for i in range(n)]
+    return [
+        frames.build_se3([100 + 2.0 * i, 50 + 0.1 * i * i, -1.5, 0.01 * i, -0.02, 0.3 + 0.05 * i])
+        @ frames.T_VEHICLE_CAMERA
+        for i in range(n)
+    ]
 
 
 def write(path, n=5, seed=0, **kw):
     rng = np.random.default_rng(seed)
-    w = Traversal.create(path, K=K, image_size=(160, 120), origin=ORIGIN, sim_meta={"seed": seed},
-                         tags=["sun", "summer"], **kw)
+    w = Traversal.create(
+        path,
+        K=K,
+        image_size=(160, 120),
+        origin=ORIGIN,
+        sim_meta={"seed": seed},
+        tags=["sun", "summer"],
+        **kw,
+    )
     images = []
     for i, P in enumerate(drive_poses(n)):
         img = smooth_image(rng)
         depth = np.full((120, 160), 5.0 + i, np.float32)
-        w.append(T0 + i * 62_500, P, img, img[:, ::-1].copy(), depth=(depth, depth * 2),
-                 masks={"transient": (depth > 5.5, depth > 100)})
+        w.append(
+            T0 + i * 62_500,
+            P,
+            img,
+            img[:, ::-1].copy(),
+            depth=(depth, depth * 2),
+            masks={"transient": (depth > 5.5, depth > 100)},
+        )
         images.append(img)
     return w, images
 
@@ -79,8 +96,14 @@ def test_written_bytes_are_deterministic(tmp_path):
     a, _ = write(tmp_path / "a" / "2014-12-09-13-21-02")
     b, _ = write(tmp_path / "b" / "2014-12-09-13-21-02")
     a, b = a.close(), b.close()
-    for rel in ["gps/ins.csv", "vo/vo.csv", "stereo.timestamps", f"stereo/left/{T0}.png",
-                f"sim/depth/left/{T0}.png", "models/stereo_wide_right.txt"]:
+    for rel in [
+        "gps/ins.csv",
+        "vo/vo.csv",
+        "stereo.timestamps",
+        f"stereo/left/{T0}.png",
+        f"sim/depth/left/{T0}.png",
+        "models/stereo_wide_right.txt",
+    ]:
         assert (a.path / rel).read_bytes() == (b.path / rel).read_bytes(), rel
 
 
@@ -117,17 +140,35 @@ def test_resume_after_interruption_gives_the_same_traversal(tmp_path):
         Traversal.open(path)
     with pytest.raises(DataError, match="already exists"):
         Traversal.create(path, K=K, image_size=(160, 120), origin=ORIGIN, sim_meta={"seed": 0})
-    w = Traversal.create(path, K=K, image_size=(160, 120), origin=ORIGIN, sim_meta={"seed": 0},
-                         tags=["sun", "summer"], resume=True)
+    w = Traversal.create(
+        path,
+        K=K,
+        image_size=(160, 120),
+        origin=ORIGIN,
+        sim_meta={"seed": 0},
+        tags=["sun", "summer"],
+        resume=True,
+    )
     assert w.num_frames == 3
     rng = np.random.default_rng(0)
     imgs = [smooth_image(rng) for _ in range(5)]
     for i, P in list(enumerate(drive_poses(5)))[3:]:
         depth = np.full((120, 160), 5.0 + i, np.float32)
-        w.append(T0 + i * 62_500, P, imgs[i], imgs[i][:, ::-1].copy(), depth=(depth, depth * 2),
-                 masks={"transient": (depth > 5.5, depth > 100)})
+        w.append(
+            T0 + i * 62_500,
+            P,
+            imgs[i],
+            imgs[i][:, ::-1].copy(),
+            depth=(depth, depth * 2),
+            masks={"transient": (depth > 5.5, depth > 100)},
+        )
     t = w.close()
-    for rel in ["gps/ins.csv", "vo/vo.csv", "stereo.timestamps", f"stereo/left/{T0 + 4 * 62_500}.png"]:
+    for rel in [
+        "gps/ins.csv",
+        "vo/vo.csv",
+        "stereo.timestamps",
+        f"stereo/left/{T0 + 4 * 62_500}.png",
+    ]:
         assert (t.path / rel).read_bytes() == (whole.path / rel).read_bytes(), rel
     with pytest.raises(DataError, match="different left camera"):
         Traversal.create(path, K=K * 2, image_size=(160, 120), origin=ORIGIN, resume=True)
@@ -182,18 +223,24 @@ def real(tmp_path):
             cv2.imwrite(str(trav / "stereo" / cam / f"{ts}.png"), mosaic_gbrg(img))
     (trav / "stereo.timestamps").write_text("".join(f"{ts} 1\n" for ts in image_ts))
     (trav / "gps").mkdir()
-    lines = ["timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
-             "velocity_north,velocity_east,velocity_down,roll,pitch,yaw"]
+    lines = [
+        "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,"
+        "velocity_north,velocity_east,velocity_down,roll,pitch,yaw"
+    ]
     for k in range(6):  # 50 Hz; yaw turns 0.1 rad and the car moves 1 m north per sample
-        lines.append(f"{T0 + k * 20_000},INS_SOLUTION_GOOD,51.7,-1.25,110.0,{5735100.0 + k},"
-                     f"620050.0,-110.0,30U,50,0,0,0.0,0.0,{0.1 * k}")
+        lines.append(
+            f"{T0 + k * 20_000},INS_SOLUTION_GOOD,51.7,-1.25,110.0,{5735100.0 + k},"
+            f"620050.0,-110.0,30U,50,0,0,0.0,0.0,{0.1 * k}"
+        )
     (trav / "gps" / "ins.csv").write_text("\n".join(lines) + "\n")
     return trav, sdk, img
 
 
 def expected_camera_pose(ts):
     f = (ts - T0) / 20_000  # real fraction, not the SDK's integer division
-    G_world_ins = frames.build_se3([35_100.0 + f, 20_050.0, -110.0, 0, 0, 0.1 * f])  # 100 km-square origin
+    G_world_ins = frames.build_se3(
+        [35_100.0 + f, 20_050.0, -110.0, 0, 0, 0.1 * f]
+    )  # 100 km-square origin
     G_vehicle_ins = frames.build_se3([float(v) for v in INS_EXTRINSIC.split()])
     return G_world_ins @ np.linalg.inv(G_vehicle_ins) @ frames.T_VEHICLE_CAMERA
 
@@ -210,17 +257,23 @@ def test_real_robotcar_reading(real):
         np.testing.assert_allclose(t.poses[i], expected_camera_pose(ts), atol=1e-9)
     assert t.baseline == pytest.approx(0.24)  # SDK models share an origin: XB3 wide baseline
     assert np.abs(t.image(0).astype(int) - img)[2:-2, 2:-2].mean() < 4
-    np.testing.assert_allclose(t.poses, Traversal.open(trav, models=sdk / "models", origin=t.origin).poses)
+    np.testing.assert_allclose(
+        t.poses, Traversal.open(trav, models=sdk / "models", origin=t.origin).poses
+    )
 
 
 def test_real_robotcar_rtk_poses(real):
     trav, sdk, _ = real
     # rtk.csv: 14 named columns (no ins_status) and 9 more; NED in 4:7, RPY in 11:14
-    lines = ["timestamp,latitude,longitude,altitude,northing,easting,down,utm_zone,v_n,v_e,v_d,"
-             "roll,pitch,yaw," + ",".join(f"x{k}" for k in range(9))]
+    lines = [
+        "timestamp,latitude,longitude,altitude,northing,easting,down,utm_zone,v_n,v_e,v_d,"
+        "roll,pitch,yaw," + ",".join(f"x{k}" for k in range(9))
+    ]
     for k in range(6):
-        lines.append(f"{T0 + k * 20_000},51.7,-1.25,110.0,{5735100.0 + k},620050.0,-110.0,30U,50,0,0,"
-                     f"0.0,0.0,{0.1 * k}," + ",".join("0" for _ in range(9)))
+        lines.append(
+            f"{T0 + k * 20_000},51.7,-1.25,110.0,{5735100.0 + k},620050.0,-110.0,30U,50,0,0,"
+            f"0.0,0.0,{0.1 * k}," + ",".join("0" for _ in range(9))
+        )
     (trav / "rtk.csv").write_text("\n".join(lines) + "\n")
     rtk = Traversal.open(trav, models=sdk / "models", pose_source="rtk")
     ins = Traversal.open(trav, models=sdk / "models")
@@ -244,7 +297,9 @@ def test_real_robotcar_outside_ins_range(real):
     trav, sdk, _ = real
     (trav / "stereo.timestamps").write_text(f"{T0 + 30_000} 1\n{T0 + 500_000} 1\n")
     for cam in ("left", "right"):
-        shutil.copy(next((trav / "stereo" / cam).iterdir()), trav / "stereo" / cam / f"{T0 + 500_000}.png")
+        shutil.copy(
+            next((trav / "stereo" / cam).iterdir()), trav / "stereo" / cam / f"{T0 + 500_000}.png"
+        )
     with pytest.raises(DataError, match=r"ins.csv: .*outside the recorded range"):
         Traversal.open(trav, models=sdk / "models")
     t = Traversal.open(trav, models=sdk / "models", outside="clamp")
@@ -252,6 +307,7 @@ def test_real_robotcar_outside_ins_range(real):
 
 
 # --- bad input: each a DataError naming the file and (where there is one) the line ------------------
+
 
 def corrupt(t, what):
     p = t.path
@@ -292,8 +348,16 @@ def corrupt(t, what):
     raise AssertionError(what)
 
 
-BAD = ["missing image", "timestamps disagree", "truncated csv", "malformed csv", "nan pose",
-       "unknown camera model", "missing models", "bad timestamps line"]
+BAD = [
+    "missing image",
+    "timestamps disagree",
+    "truncated csv",
+    "malformed csv",
+    "nan pose",
+    "unknown camera model",
+    "missing models",
+    "bad timestamps line",
+]
 
 
 @pytest.mark.parametrize("what", BAD)
@@ -314,24 +378,31 @@ def test_corrupt_image_names_the_file(traversal):
 
 def test_cli_reports_bad_input_and_exits_non_zero(traversal):
     t, _ = traversal
-    ok = subprocess.run([sys.executable, "-m", "structvpr", "info", str(t.path), "--check-images"],
-                        capture_output=True, text=True)
+    ok = subprocess.run(
+        [sys.executable, "-m", "structvpr", "info", str(t.path), "--check-images"],
+        capture_output=True,
+        text=True,
+    )
     assert ok.returncode == 0 and "frames: 5" in ok.stdout
     corrupt(t, "nan pose")
-    bad = subprocess.run([sys.executable, "-m", "structvpr", "info", str(t.path)],
-                         capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "structvpr", "info", str(t.path)], capture_output=True, text=True
+    )
     assert bad.returncode == 2
     assert "ins.csv:5" in bad.stderr and "NaN" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_every_command_has_help(capsys):
     from structvpr.cli import build_parser
+
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     for name in ["generate", "reconstruct", "voxelize", "train", "evaluate", "demo", "info"]:
-        with pytest.raises(SystemExit) as exit_:       # in this process: a new one each takes seconds
+        with pytest.raises(SystemExit) as exit_:  # in this process: a new one each takes seconds
             build_parser().parse_args([name, "--help"])
         assert exit_.value.code == 0 and "usage: structvpr " + name in capsys.readouterr().out, name
         assert name in sub.choices
     # and once as a user runs it: `python -m structvpr`
-    r = subprocess.run([sys.executable, "-m", "structvpr", "train", "--help"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "structvpr", "train", "--help"], capture_output=True, text=True
+    )
     assert r.returncode == 0 and "usage: structvpr train" in r.stdout

@@ -6,6 +6,7 @@
 
 Images are sequences of HxWx3 uint8 RGB arrays in drive order (the sequence methods use it).
 """
+
 import importlib
 
 from structvpr.errors import ConfigError
@@ -35,5 +36,6 @@ def check_params(name, params, source):
     """ConfigError naming `source` unless `params` are valid settings of baseline `name` (keys,
     types and ranges, as building it would check): a bad setting stops evaluate at load."""
     from structvpr.config import from_dict
+
     module, _, config = _REGISTRY[name]
     from_dict(getattr(importlib.import_module(f"{__name__}.{module}"), config), params, source)

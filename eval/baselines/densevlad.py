@@ -14,6 +14,7 @@ An image whose shorter side (after the 640 px cap) is below `min_side`, the size
 largest bin still gives one descriptor, is resized up to it (aspect kept; bicubic, MATLAB
 imresize's default) instead of being refused: a thumbnail in a set no longer stops the set.
 """
+
 from dataclasses import dataclass
 
 import cv2
@@ -33,7 +34,7 @@ class DenseVLADConfig:
     max_side: int = ranged(640, 16, 8192)  # resize to at most this, then halve (vl_imdown)
     halve: bool = True
     bin_sizes: tuple[int, ...] = ranged((4, 6, 8, 10), 1, 64)
-    step: int = ranged(2, 1, 256)        # grid spacing in px (after halving)
+    step: int = ranged(2, 1, 256)  # grid spacing in px (after halving)
     vocabulary: int = ranged(128, 1, 4096)  # the VLAD has 128 x this many dimensions
     pca_dim: int | None = ranged(256, 1, 65536)  # None: the raw 16384-D VLAD
     kmeans_descriptors: int = ranged(200_000, 1, COUNT_MAX)  # the paper used 25 M on a GPU cluster
@@ -67,13 +68,15 @@ class DenseVLAD:
     metric = "l2"
 
     def __init__(self, **params):
-        self.config = from_dict(DenseVLADConfig, params, "densevlad")  # unknown keys, wrong types: ConfigError
+        self.config = from_dict(
+            DenseVLADConfig, params, "densevlad"
+        )  # unknown keys, wrong types: ConfigError
         if not self.config.bin_sizes:
             raise ConfigError("densevlad.bin_sizes: give at least one bin size")
         self.sift = cv2.SIFT_create()
         self.centres = self.pca = None
 
-    def __getstate__(self):      # OpenCV's SIFT does not pickle: the fitted state without it
+    def __getstate__(self):  # OpenCV's SIFT does not pickle: the fitted state without it
         return {k: v for k, v in self.__dict__.items() if k != "sift"}
 
     def __setstate__(self, state):
@@ -104,31 +107,41 @@ class DenseVLAD:
         h, w = self._capped(g.shape)
         if (h, w) != g.shape:
             g = cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA)
-        if min(h, w) < self.min_side:       # as resized_up
+        if min(h, w) < self.min_side:  # as resized_up
             s = self.min_side / min(h, w)
-            g = cv2.resize(g, (max(self.min_side, round(w * s)), max(self.min_side, round(h * s))),
-                           interpolation=cv2.INTER_CUBIC)
+            g = cv2.resize(
+                g,
+                (max(self.min_side, round(w * s)), max(self.min_side, round(h * s))),
+                interpolation=cv2.INTER_CUBIC,
+            )
         if c.halve:
             g = cv2.resize(g, (g.shape[1] // 2, g.shape[0] // 2), interpolation=cv2.INTER_AREA)
         kps = []
         for b in c.bin_sizes:
-            m = 2 * b     # half the 4 x 4-bin window: keep descriptors inside the image
+            m = 2 * b  # half the 4 x 4-bin window: keep descriptors inside the image
             for y in range(m, g.shape[0] - m, c.step):
-                kps += [cv2.KeyPoint(float(x), float(y), b / 1.5, 0) for x in range(m, g.shape[1] - m, c.step)]
+                kps += [
+                    cv2.KeyPoint(float(x), float(y), b / 1.5, 0)
+                    for x in range(m, g.shape[1] - m, c.step)
+                ]
         _, desc = self.sift.compute(g, kps)
         return rootsift(desc)
 
     def raw_descriptors(self, images):
         if self.centres is None:
             raise EvalError("densevlad: fit() first (the vocabulary is learned on training images)")
-        return np.stack([vlad(self.local_descriptors(im), self.centres) for im in check_images(images)])
+        return np.stack(
+            [vlad(self.local_descriptors(im), self.centres) for im in check_images(images)]
+        )
 
     def descriptors(self, images):
         raw = self.raw_descriptors(images)
         return raw if self.pca is None else self.pca.transform(raw)
 
     def distances(self, query_images, database_images):
-        return pairwise_distances(self.descriptors(query_images), self.descriptors(database_images), "l2")
+        return pairwise_distances(
+            self.descriptors(query_images), self.descriptors(database_images), "l2"
+        )
 
     def fit(self, train_images, poses=None):
         """Vocabulary by k-means on a sample of the training RootSIFTs, then PCA whitening
@@ -143,7 +156,9 @@ class DenseVLAD:
             local.append(d[rng.choice(len(d), min(per_image, len(d)), replace=False)])
         local = np.ascontiguousarray(np.concatenate(local), np.float32)
         if len(local) < c.vocabulary:
-            raise EvalError(f"densevlad: {len(local)} training descriptors for {c.vocabulary} words")
+            raise EvalError(
+                f"densevlad: {len(local)} training descriptors for {c.vocabulary} words"
+            )
         km = faiss.Kmeans(128, c.vocabulary, niter=50, seed=c.seed, min_points_per_centroid=1)
         km.train(local)
         self.centres = km.centroids / np.linalg.norm(km.centroids, axis=1, keepdims=True)

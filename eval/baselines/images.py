@@ -1,5 +1,6 @@
 """Input handling shared by the baselines: every baseline takes sequences of HxWx3 uint8 RGB
 images in drive order; `fit` takes one such sequence or a list of them (one per traversal)."""
+
 import cv2
 import numpy as np
 
@@ -14,7 +15,9 @@ def check_images(images, name="images"):
     for i, im in enumerate(images):
         im = np.asarray(im)
         if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
-            raise EvalError(f"{name}[{i}]: expected an HxWx3 uint8 RGB image, got {im.dtype} {im.shape}")
+            raise EvalError(
+                f"{name}[{i}]: expected an HxWx3 uint8 RGB image, got {im.dtype} {im.shape}"
+            )
     return images
 
 

@@ -11,6 +11,7 @@ pytorch-NetVlad checkpoint (`checkpoint.pth.tar`, Pitts30k format: state_dict ke
 `WPCA.0.weight/bias`, used when its output size equals `pca_dim`) the layers are loaded and
 only conv5 is fine-tuned, as in the paper.
 """
+
 import argparse
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,15 +37,17 @@ class NetVLADConfig:
     image_size: tuple[int, int] = ranged((240, 320), 32, 4096)  # (h, w) the network sees
     num_clusters: int = ranged(64, 1, 1024)
     pca_dim: int | None = ranged(256, 1, 65536)  # None: the raw K*512 descriptor
-    weights: str | None = None                   # pytorch-NetVlad checkpoint.pth.tar
+    weights: str | None = None  # pytorch-NetVlad checkpoint.pth.tar
     trainable: str = choice("auto", "auto", "conv5", "all", "none")
     iterations: int = ranged(200, 0, COUNT_MAX)  # training triplets batches (0: k-means + PCA only)
-    batch_size: int = ranged(4, 1, 1024)         # triplets per step
-    num_negatives: int = ranged(4, 1, 1000)      # negatives per triplet (hardest one used)
+    batch_size: int = ranged(4, 1, 1024)  # triplets per step
+    num_negatives: int = ranged(4, 1, 1000)  # negatives per triplet (hardest one used)
     lr: float = ranged(1e-4, 0.0, 10.0, open_lo=True)
-    margin: float = ranged(0.1 ** 0.5, 0.0, 100.0, open_lo=True)  # pytorch-NetVlad's TripletMarginLoss margin
+    margin: float = ranged(
+        0.1**0.5, 0.0, 100.0, open_lo=True
+    )  # pytorch-NetVlad's TripletMarginLoss margin
     kmeans_descriptors: int = ranged(50_000, 1, COUNT_MAX)  # conv5 descriptors for the centroids
-    batch: int = ranged(8, 1, 4096)              # images per forward pass when describing
+    batch: int = ranged(8, 1, 4096)  # images per forward pass when describing
     seed: int = ranged(0, 0, SEED_MAX)
     precision: str = choice("auto", *PRECISIONS)  # learning.precision
 
@@ -69,7 +72,7 @@ class NetVLADLayer(nn.Module):
     def forward(self, x):
         n, d = x.shape[:2]
         x = F.normalize(x, p=2, dim=1)
-        a = F.softmax(self.conv(x).view(n, -1, x.shape[2] * x.shape[3]), dim=1)   # N x K x P
+        a = F.softmax(self.conv(x).view(n, -1, x.shape[2] * x.shape[3]), dim=1)  # N x K x P
         x = x.view(n, d, -1)
         # V_k = sum_i a_k(x_i) x_i - c_k sum_i a_k(x_i)
         v = torch.bmm(a, x.transpose(1, 2)) - a.sum(2, keepdim=True) * self.centroids[None]
@@ -98,8 +101,12 @@ def load_checkpoint(path):
     except Exception as e:
         raise DataError(path, f"not a readable torch checkpoint: {e}") from None
     state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else None
-    if not isinstance(state, dict) or "pool.centroids" not in {k.removeprefix("module.") for k in state}:
-        raise DataError(path, "not a pytorch-NetVlad checkpoint (no state_dict with pool.centroids)")
+    if not isinstance(state, dict) or "pool.centroids" not in {
+        k.removeprefix("module.") for k in state
+    }:
+        raise DataError(
+            path, "not a pytorch-NetVlad checkpoint (no state_dict with pool.centroids)"
+        )
     return {k.removeprefix("module."): v for k, v in state.items()}
 
 
@@ -109,7 +116,9 @@ class NetVLAD:
     metric = "l2"
 
     def __init__(self, **params):
-        self.config = from_dict(NetVLADConfig, params, "netvlad")  # unknown keys, wrong types: ConfigError
+        self.config = from_dict(
+            NetVLADConfig, params, "netvlad"
+        )  # unknown keys, wrong types: ConfigError
         c = self.config
         torch.manual_seed(c.seed)
         self.net = NetVLADNet(c.num_clusters)
@@ -121,10 +130,13 @@ class NetVLAD:
             wpca = {k: state.pop(k) for k in list(state) if k.startswith("WPCA.")}
             missing, unexpected = self.net.load_state_dict(state, strict=False)
             if missing or unexpected:
-                raise DataError(c.weights, f"state_dict does not fit VGG16+NetVLAD: missing {missing}, "
-                                           f"unexpected {unexpected}")
+                raise DataError(
+                    c.weights,
+                    f"state_dict does not fit VGG16+NetVLAD: missing {missing}, "
+                    f"unexpected {unexpected}",
+                )
             self.pretrained = True
-            if wpca:    # Patch-NetVLAD's PCA-whitening conv: y = W x + b, then L2
+            if wpca:  # Patch-NetVLAD's PCA-whitening conv: y = W x + b, then L2
                 self._wpca = _ConvPCA(wpca["WPCA.0.weight"], wpca["WPCA.0.bias"])
 
     # -- descriptors -------------------------------------------------------------------------
@@ -140,8 +152,12 @@ class NetVLAD:
     def _forward(self, images, fn):
         self.net.eval()
         p = self.choice.precision
-        out = [forward(fn, to_tensor(images[i:i + self.config.batch], self.config.image_size), p).numpy()
-               for i in range(0, len(images), self.config.batch)]
+        out = [
+            forward(
+                fn, to_tensor(images[i : i + self.config.batch], self.config.image_size), p
+            ).numpy()
+            for i in range(0, len(images), self.config.batch)
+        ]
         return np.concatenate(out).astype(np.float32)
 
     def raw_descriptors(self, images):
@@ -158,7 +174,9 @@ class NetVLAD:
         return self.pca.transform(raw)
 
     def distances(self, query_images, database_images):
-        return pairwise_distances(self.descriptors(query_images), self.descriptors(database_images), "l2")
+        return pairwise_distances(
+            self.descriptors(query_images), self.descriptors(database_images), "l2"
+        )
 
     # -- training ----------------------------------------------------------------------------
     def fit(self, train_images, poses=None):
@@ -172,9 +190,9 @@ class NetVLAD:
             self._init_centroids(images, rng)
         if c.iterations > 0 and all(P is not None for _, P in seqs):
             self._train(seqs, rng)
-        self.train_raw = self.raw_descriptors(images)     # kept for PCA at other dimensions
+        self.train_raw = self.raw_descriptors(images)  # kept for PCA at other dimensions
         if self._wpca is not None and self._wpca.dim == c.pca_dim:
-            self.pca = self._wpca                 # the checkpoint's own whitening
+            self.pca = self._wpca  # the checkpoint's own whitening
         elif c.pca_dim is not None:
             self.pca = PCA(c.pca_dim, whiten=True).fit(self.train_raw)
         return self
@@ -184,19 +202,24 @@ class NetVLAD:
         feats = self._forward(images, lambda x: F.normalize(self.net.encoder(x), dim=1))
         per_image = max(1, c.kmeans_descriptors // len(images))
         desc = []
-        for f in feats:                                   # D x h x w -> sample locations
+        for f in feats:  # D x h x w -> sample locations
             f = f.reshape(f.shape[0], -1).T
             desc.append(f[rng.choice(len(f), min(per_image, len(f)), replace=False)])
         desc = np.ascontiguousarray(np.concatenate(desc), np.float32)
         if len(desc) < c.num_clusters:
-            raise EvalError(f"netvlad: {len(desc)} conv5 descriptors for {c.num_clusters} clusters; "
-                            "use more or larger training images")
-        km = faiss.Kmeans(desc.shape[1], c.num_clusters, niter=100, seed=c.seed, min_points_per_centroid=1)
+            raise EvalError(
+                f"netvlad: {len(desc)} conv5 descriptors for {c.num_clusters} clusters; "
+                "use more or larger training images"
+            )
+        km = faiss.Kmeans(
+            desc.shape[1], c.num_clusters, niter=100, seed=c.seed, min_points_per_centroid=1
+        )
         km.train(desc)
         self.net.pool.init_params(km.centroids, desc)
 
     def _train(self, seqs, rng):
-        from learning.pairs import PairIndex       # the same ground-truth pairs as our descriptors
+        from learning.pairs import PairIndex  # the same ground-truth pairs as our descriptors
+
         c = self.config
         images = [im for ims, _ in seqs for im in ims]
         poses = np.concatenate([P for _, P in seqs])
@@ -204,9 +227,14 @@ class NetVLAD:
         pairs = PairIndex(poses, groups)
         if len(pairs.anchors) == 0:
             raise EvalError("netvlad: no positive pair (< 5 m, < 30 deg) in the training images")
-        trainable = c.trainable if c.trainable != "auto" else ("conv5" if self.pretrained else "all")
-        params = {"conv5": conv5_parameters(self.net.encoder) + list(self.net.pool.parameters()),
-                  "all": list(self.net.parameters()), "none": list(self.net.pool.parameters())}[trainable]
+        trainable = (
+            c.trainable if c.trainable != "auto" else ("conv5" if self.pretrained else "all")
+        )
+        params = {
+            "conv5": conv5_parameters(self.net.encoder) + list(self.net.pool.parameters()),
+            "all": list(self.net.parameters()),
+            "none": list(self.net.pool.parameters()),
+        }[trainable]
         for p in self.net.parameters():
             p.requires_grad_(False)
         for p in params:
@@ -218,10 +246,12 @@ class NetVLAD:
             ap, neg = self._triplets(pairs, rng, c.batch_size, c.num_negatives)
             ids = np.concatenate([ap.ravel(), neg.ravel()])
             uniq, inv = np.unique(ids, return_inverse=True)
-            desc = forward(self.net, to_tensor([images[i] for i in uniq], c.image_size), self.choice.precision)
+            desc = forward(
+                self.net, to_tensor([images[i] for i in uniq], c.image_size), self.choice.precision
+            )
             d = desc[torch.from_numpy(inv)]
-            a, p = d[0:2 * c.batch_size:2], d[1:2 * c.batch_size:2]
-            n = d[2 * c.batch_size:].view(c.batch_size, c.num_negatives, -1)
+            a, p = d[0 : 2 * c.batch_size : 2], d[1 : 2 * c.batch_size : 2]
+            n = d[2 * c.batch_size :].view(c.batch_size, c.num_negatives, -1)
             # hardest of the sampled negatives per triplet (pytorch-NetVlad mines them likewise)
             hardest = (a[:, None] - n).norm(dim=2).argmin(1)
             loss = loss_fn(a, p, n[torch.arange(c.batch_size), hardest])

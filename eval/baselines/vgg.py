@@ -1,6 +1,7 @@
 """VGG16 convolutional layers (Simonyan & Zisserman 2015), written out because torchvision is
 unavailable here. Module indices equal torchvision's `vgg16().features`, so that state dicts of
 pytorch-NetVlad (`encoder.<i>.weight`, its `features[:-2]`) load unchanged."""
+
 import copy
 
 import cv2
@@ -27,7 +28,7 @@ def vgg16_features(conv5_relu=False):
             nn.init.zeros_(conv.bias)
             layers += [conv, nn.ReLU(inplace=True)]
             c = v
-    return nn.Sequential(*layers[:30 if conv5_relu else 29])
+    return nn.Sequential(*layers[: 30 if conv5_relu else 29])
 
 
 def conv5_parameters(features):
@@ -39,7 +40,9 @@ def to_tensor(images, size):
     """Batch (N x 3 x h x w) float tensor of RGB uint8 images resized to `size` (h, w),
     ImageNet-normalised."""
     h, w = size
-    arr = np.stack([cv2.resize(np.asarray(im), (w, h), interpolation=cv2.INTER_AREA) for im in images])
+    arr = np.stack(
+        [cv2.resize(np.asarray(im), (w, h), interpolation=cv2.INTER_AREA) for im in images]
+    )
     x = torch.from_numpy(arr).permute(0, 3, 1, 2).float() / 255.0
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
@@ -50,12 +53,16 @@ def set_precision(requested, net, size, batch, name):
     """learning.precision's Choice for running `net` on (batch, 3, h, w) images of `size` (h, w)
     (auto times both precisions on this network where bf16 is native); `net` is laid out for it."""
     from learning import precision as P
+
     x = torch.rand(batch, 3, *size, generator=torch.Generator().manual_seed(0))
 
     def timed(p):
         m = in_precision(copy.deepcopy(net), p)
         return lambda: _no_grad_forward(m, x, p)
-    choice = P.choose(requested, "cpu", key=(name, tuple(size), batch), probe=lambda: P.time_both(timed))
+
+    choice = P.choose(
+        requested, "cpu", key=(name, tuple(size), batch), probe=lambda: P.time_both(timed)
+    )
     in_precision(net, choice.precision)
     return choice
 
