@@ -23,6 +23,7 @@ def _best(fn, repeats=3):
 
 
 def metrics_rows(n, dims):
+    from core.frames import T_VEHICLE_CAMERA, build_se3
     from eval.metrics import (
         average_precision,
         ground_truth,
@@ -30,7 +31,6 @@ def metrics_rows(n, dims):
         pairwise_distances,
         recall_at_n,
     )
-    from simworld.frames import T_VEHICLE_CAMERA, build_se3
 
     rng = np.random.default_rng(0)
     # two drives along the same 1 km road, 0.5 m apart: realistic should / should-not masks

@@ -1,5 +1,5 @@
 """Throughput against the number of workers: generate and reconstruct in local processes and on
-a local Ray cluster (structvpr.parallel), and training in torchrun processes (gloo), as tables.
+a local Ray cluster (core.parallel), and training in torchrun processes (gloo), as tables.
 
     .venv/bin/python bench/bench_parallel.py [--traversals 4] [--frames 24] [--workers 1,2] [--out DIR]
 
@@ -21,11 +21,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from core.parallel import run_jobs  # noqa: E402
 from recon import ReconstructConfig, reconstruct_main  # noqa: E402
 from recon.cli import for_each  # noqa: E402
 from simworld.generate import GenerateConfig  # noqa: E402
 from simworld.generate import main as generate  # noqa: E402
-from structvpr.parallel import run_jobs  # noqa: E402
 
 TRAIN_ITERATIONS = 20
 
@@ -128,7 +128,7 @@ def main():
         shutil.copytree(first, work)
         jobs, labels = for_each(ReconstructConfig(quiet=True), [work])
         t = time.perf_counter()
-        run_jobs(reconstruct_main, jobs, workers=w, labels=labels, log=quiet, ray=ray or None)
+        run_jobs(reconstruct_main, jobs, workers=w, labels=labels, ray=ray or None)
         rec_s = time.perf_counter() - t
         n = args.traversals * args.frames
         rows.append((name, w, gen_s, n / gen_s, rec_s, n / rec_s))

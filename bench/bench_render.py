@@ -16,8 +16,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from core import frames, recipe  # noqa: E402
 from simworld import conditions as C  # noqa: E402
-from simworld import frames, recipe  # noqa: E402
 from simworld import world as W  # noqa: E402
 
 

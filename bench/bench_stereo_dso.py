@@ -30,9 +30,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from core.frames import invert_se3  # noqa: E402
 from recon.quality import trajectory_errors  # noqa: E402
 from recon.stereo_dso import StereoDSO, StereoDSOConfig  # noqa: E402
-from simworld.frames import invert_se3  # noqa: E402
 from simworld.traversal import Traversal  # noqa: E402
 
 

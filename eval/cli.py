@@ -194,7 +194,7 @@ def _register_export_set(sub):
 
 
 def _export_set(args):
-    from structvpr.config import load
+    from core.config import load
 
     from .export_set import ExportSetConfig, main
 

@@ -44,12 +44,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from core.config import SEED_MAX, choice, ranged, validate, within
+from core.errors import ConfigError, DataError
+from core.files import write_bytes, write_json, write_text
+from core.frames import invert_se3, so3_to_quaternion, world_to_utm
 from recon.voxelize import BOX_RANGE, DEFAULT_BOX, KEYFRAMES_RANGE
-from simworld.frames import invert_se3, so3_to_quaternion, world_to_utm
 from simworld.traversal import open_dataset
-from structvpr.config import SEED_MAX, choice, ranged, validate, within
-from structvpr.errors import ConfigError, DataError
-from structvpr.files import write_bytes, write_json, write_text
 
 FORMATS = ("vprbench", "vpr-methods", "hloc", "pointnetvlad")
 PARTS = ("train", "val", "test", "all")

@@ -28,8 +28,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structvpr.config import from_dict, validate
-from structvpr.errors import ConfigError, DataError
+from core.config import from_dict, validate
+from core.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
 from . import study as study_mod

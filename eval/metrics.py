@@ -13,8 +13,8 @@ from collections import namedtuple
 import faiss
 import numpy as np
 
-from simworld.frames import heading_differences_deg, position_distances
-from structvpr.errors import StructVPRError
+from core.errors import StructVPRError
+from core.frames import heading_differences_deg, position_distances
 
 
 class EvalError(StructVPRError, ValueError):

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from core.config import COUNT_MAX, WORKERS_MAX, choice, from_dict, load, ranged, validate
+from core.errors import ConfigError, DataError
 from learning.precision import PRECISIONS
 from learning.split import PARTS
-from structvpr.config import COUNT_MAX, WORKERS_MAX, choice, from_dict, load, ranged, validate
-from structvpr.errors import ConfigError, DataError
 
 from . import baselines as baseline_registry
 from .metrics import (
@@ -63,7 +63,7 @@ class EvalConfig:
     describe_batch: int = ranged(16, 1, 4096)
     workers: int = ranged(
         1, 0, WORKERS_MAX
-    )  # traversals described at once (structvpr.parallel; 0: one per core)
+    )  # traversals described at once (core.parallel; 0: one per core)
     ray: str = ""  # or as tasks on this Ray cluster ("auto": a local one of `workers` CPUs)
     precision: str = choice("auto", *PRECISIONS)  # for our networks and the CNN baselines
     # an image set in the VPR-Bench layout instead of `data` (eval.images, eval.vprbench)
@@ -287,14 +287,13 @@ def run_sources(runs, traversals, config, test, train, log=print):
                 labels += [f"{run.name}{suffix} {t.name}" for t in missing]
             planned.append((src, paths, needed))
     if jobs:
-        from structvpr.parallel import run_jobs
+        from core.parallel import run_jobs
 
         run_jobs(
             _describe_job,
             jobs,
             workers=config.workers,
             labels=labels,
-            log=log,
             ray=config.ray or None,
         )
     for src, paths, needed in planned:
@@ -315,7 +314,7 @@ def run_sources(runs, traversals, config, test, train, log=print):
 
 
 def _describe_job(job):
-    """RUN/descriptors/<traversal>.npz of one traversal (a structvpr.parallel job)."""
+    """RUN/descriptors/<traversal>.npz of one traversal (a core.parallel job)."""
     import sys
 
     from learning import describe
@@ -449,13 +448,13 @@ def _distributed(config):
 
 def _describe_baseline(config, name, b, described, log):
     """What a fitted baseline computes on the frames of each traversal of `described` [(traversal,
-    frames)] (_baseline_job), one job per traversal, through structvpr.parallel.run_jobs in
+    frames)] (_baseline_job), one job per traversal, through core.parallel.run_jobs in
     config.workers processes or on config.ray: the baseline sent once to each worker, without
     what only fitting used (NetVLAD's training vectors), its precision decided here first so
     that every job runs the same one."""
     import copy
 
-    from structvpr.parallel import run_jobs
+    from core.parallel import run_jobs
 
     if not described:
         return []
@@ -470,14 +469,13 @@ def _describe_baseline(config, name, b, described, log):
         [(name, t, f) for t, f in described],
         workers=config.workers,
         labels=[f"{name} {t.name}" for t, _ in described],
-        log=log,
         ray=config.ray or None,
         shared=b,
     )
 
 
 def _baseline_job(b, job):
-    """(structvpr.parallel job) a fitted baseline on the frames of one traversal: NetVLAD's raw
+    """(core.parallel job) a fitted baseline on the frames of one traversal: NetVLAD's raw
     vectors (the protocol keeps them for the dimension study), DenseVLAD's final descriptors, MPF's
     features of its four processes."""
     name, t, frames = job
@@ -706,10 +704,10 @@ def study_random_init_runs(runs, roles, folder, log=print):
     import dataclasses
     import shutil
 
+    from core.config import dumps_toml
+    from core.files import write_text
     from learning import checkpoint
     from learning.config import load_config as load_train_config
-    from structvpr.config import dumps_toml
-    from structvpr.files import write_text
 
     from . import study as study_mod
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr import plots
-from structvpr.files import write_text
+from core import plots
+from core.files import write_text
 
 NOTES = """\
 Definitions. mAP: exhaustive pairwise matching of every query frame against every database

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr.errors import ConfigError
+from core.errors import ConfigError
 
 from . import statistics as S
 

@@ -35,8 +35,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structvpr.errors import DataError
-from structvpr.files import write_text
+from core.errors import DataError
+from core.files import write_text
 
 EXTENSIONS = (".jpg", ".jpeg", ".png")
 GROUND_TRUTH = "ground_truth_new.npy"

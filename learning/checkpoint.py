@@ -17,8 +17,8 @@ import pickle
 import re
 from pathlib import Path
 
-from structvpr.errors import DataError
-from structvpr.files import write_bytes
+from core.errors import DataError
+from core.files import write_bytes
 
 # per thread and task; worker processes get the choice in their jobs (trusted())
 _trusted = contextvars.ContextVar("trusted_runs", default=False)

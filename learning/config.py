@@ -3,7 +3,7 @@
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from structvpr.config import COUNT_MAX, SEED_MAX, WORKERS_MAX, choice, load, ranged
+from core.config import COUNT_MAX, SEED_MAX, WORKERS_MAX, choice, load, ranged
 
 from .losses import LOSSES
 from .mining import MiningConfig

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from structvpr import plots
+from core import plots
 
 
 def plot(path, history, title):

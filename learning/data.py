@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from structvpr.errors import ConfigError, DataError
+from core.errors import ConfigError, DataError
 
 
 def prepare_image(rgb, crop_bottom, size):

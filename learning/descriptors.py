@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from structvpr.config import from_dict
-from structvpr.errors import DataError
-from structvpr.files import read_npz, write_npz
+from core.config import from_dict
+from core.errors import DataError
+from core.files import read_npz, write_npz
 
 from . import checkpoint, whitening
 from . import precision as P

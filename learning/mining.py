@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from structvpr.config import ranged
+from core.config import ranged
 
 from .losses import pair_loss, triplet_loss
 

@@ -1,14 +1,14 @@
 """Ground-truth place relations between samples (Section IV of the paper, DESIGN.md):
 should match if < 5 m apart and < 30 deg of heading apart, should not match if > 20 m apart;
-pairs in between are ignored. Distances and headings come from simworld.frames."""
+pairs in between are ignored. Distances and headings come from core.frames."""
 
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from simworld import frames
-from structvpr.config import ranged
+from core import frames
+from core.config import ranged
 
 
 @dataclass

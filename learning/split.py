@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from structvpr.config import from_dict
-from structvpr.errors import ConfigError, DataError
+from core.config import from_dict
+from core.errors import ConfigError, DataError
 
 from .config import SplitConfig
 

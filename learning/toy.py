@@ -5,7 +5,7 @@ structure does not change with appearance)."""
 
 import numpy as np
 
-from simworld import frames
+from core import frames
 
 from .data import MemorySamples
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from simworld import frames
-from structvpr.config import dumps_toml, validate
-from structvpr.errors import ConfigError, DataError, StructVPRError
-from structvpr.files import write_json, write_text
+from core import frames
+from core.config import dumps_toml, validate
+from core.errors import ConfigError, DataError, StructVPRError
+from core.files import write_json, write_text
 
 from . import checkpoint, curves, precision
 from .config import TrainConfig, load_config, requested_precision

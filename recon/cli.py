@@ -3,8 +3,8 @@
 import dataclasses
 from pathlib import Path
 
-from structvpr.config import load
-from structvpr.errors import DataError
+from core.config import load
+from core.errors import DataError
 
 from .export import FORMATS, ExportConfig
 from .export import main as export_main
@@ -211,7 +211,7 @@ def for_each(config, paths):
 
 
 def _reconstruct(args):
-    from structvpr.parallel import run_jobs
+    from core.parallel import run_jobs
 
     cfg = load(
         ReconstructConfig,

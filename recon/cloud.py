@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr.errors import DataError
-from structvpr.files import read_npz, write_json, write_npz
+from core.errors import DataError
+from core.files import read_npz, write_json, write_npz
 
 
 @dataclasses.dataclass

@@ -20,10 +20,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simworld.frames import invert_se3
-from structvpr.config import WORKERS_MAX, ranged
-from structvpr.errors import DataError, WriteError
-from structvpr.files import write_text
+from core.config import WORKERS_MAX, ranged
+from core.errors import DataError, WriteError
+from core.files import write_text
+from core.frames import invert_se3
 
 from .cloud import Reconstruction
 

@@ -17,7 +17,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from structvpr.errors import DataError
+from core.errors import DataError
 
 from .colmap import align, collect
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structvpr.errors import DataError, WriteError
+from core.errors import DataError, WriteError
 
 from .cloud import Reconstruction
 

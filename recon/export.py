@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from simworld.frames import US_PER_S, invert_se3, so3_to_quaternion
+from core.config import COUNT_MAX, choice, ranged, validate, within
+from core.errors import ConfigError
+from core.files import write_bytes, write_text
+from core.frames import US_PER_S, invert_se3, so3_to_quaternion
 from simworld.traversal import Traversal
-from structvpr.config import COUNT_MAX, choice, ranged, validate, within
-from structvpr.errors import ConfigError
-from structvpr.files import write_bytes, write_text
 
 from .cloud import Reconstruction
 from .grids import GridSpec, load_grids, submap_windows

@@ -3,7 +3,7 @@ its grid), and the trajectory against the reference poses with its drift."""
 
 import numpy as np
 
-from structvpr import plots
+from core import plots
 
 
 def pick_frames(grids, count=4):

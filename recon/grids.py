@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr.errors import DataError
-from structvpr.files import read_npz, write_npz
+from core.errors import DataError
+from core.files import read_npz, write_npz
 
 from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE, KINDS, voxelize_sparse
 

@@ -5,8 +5,8 @@ transient objects (masks/transient) left out. The upper bound for sim-to-real st
 
 import numpy as np
 
-from simworld.frames import rotation_angle_deg
-from structvpr.errors import DataError
+from core.errors import DataError
+from core.frames import rotation_angle_deg
 
 from .cloud import Reconstruction
 from .pixels import backproject, index_intrinsics

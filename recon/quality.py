@@ -11,7 +11,7 @@
 
 import numpy as np
 
-from simworld.frames import invert_se3
+from core.frames import invert_se3
 
 from .pixels import index_intrinsics
 

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from core.config import COUNT_MAX, choice, ranged, validate
+from core.errors import ConfigError, DataError
+from core.files import atomic_path, read_npz, remove_temporaries
 from simworld.traversal import Traversal
-from structvpr.config import COUNT_MAX, choice, ranged, validate
-from structvpr.errors import ConfigError, DataError
-from structvpr.files import atomic_path, read_npz, remove_temporaries
 
 from .cloud import Reconstruction, load_report
 from .colmap import ColmapConfig, run_colmap

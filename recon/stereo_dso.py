@@ -39,9 +39,9 @@ import warnings
 import cv2
 import numpy as np
 
-from simworld.frames import exp_se3, invert_se3, make_rigid, rotation_angle_deg
+from core.config import choice, ranged, validate
+from core.frames import exp_se3, invert_se3, make_rigid, rotation_angle_deg
 from simworld.traversal import DEMOSAIC
-from structvpr.config import choice, ranged, validate
 
 from .cloud import Reconstruction
 from .depth_refine import inverse_depth_prior, refine_keyframe

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from core.config import COUNT_MAX, choice, ranged, within
+from core.errors import ConfigError, DataError
+from core.files import read_npz
 from simworld.traversal import Traversal
-from structvpr.config import COUNT_MAX, choice, ranged, within
-from structvpr.errors import ConfigError, DataError
-from structvpr.files import read_npz
 
 from .cloud import Reconstruction
 from .grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
@@ -284,15 +284,15 @@ def join_segments(config, ranges):
 
 
 def _job(job):
-    """One structvpr.parallel job: (config,) a whole traversal, (config, first, end) a segment."""
+    """One core.parallel job: (config,) a whole traversal, (config, first, end) a segment."""
     return main(job[0]) if len(job) == 1 else voxelize_segment(*job)
 
 
 def voxelize_all(configs, workers=0, labels=None, ray=None, log=None):
-    """main over many traversals (structvpr.parallel.run_jobs: worker processes or Ray tasks),
+    """main over many traversals (core.parallel.run_jobs: worker processes or Ray tasks),
     those longer than their config's segment_frames in segments, a job each, joined into the one
     grid file; returns the grid paths in the order of `configs`."""
-    from structvpr.parallel import run_jobs
+    from core.parallel import run_jobs
 
     configs = list(configs)
     labels = list(labels) if labels is not None else [Path(c.traversal).name for c in configs]
@@ -307,7 +307,7 @@ def voxelize_all(configs, workers=0, labels=None, ray=None, log=None):
             jobs.append((c,))
             job_labels.append(label)
     try:
-        results = run_jobs(_job, jobs, workers=workers, labels=job_labels, log=log, ray=ray)
+        results = run_jobs(_job, jobs, workers=workers, labels=job_labels, ray=ray)
     finally:  # the traversals whose parts are all there, even when another job failed
         for k, ranges in split.items():
             t, spec, _, source_file = _open(configs[k])

@@ -1,6 +1,6 @@
 """Voxel grids of a point cloud in a box at a camera: binary occupancy, soft occupancy, point count.
 
-The box is centred at the camera centre in the gravity-aligned frame of `simworld.frames.yaw_frame`
+The box is centred at the camera centre in the gravity-aligned frame of `core.frames.yaw_frame`
 (x along the camera's heading, y to its right, z down along gravity). Grid index (i, j, k) covers
 box-frame coordinates [-X/2 + i*dx, -X/2 + (i+1)*dx) and likewise for y and z: i grows forward,
 j to the right, k downward (k = 0 is the top of the box).
@@ -8,8 +8,8 @@ j to the right, k downward (k = 0 is the top of the box).
 
 import numpy as np
 
-from simworld.frames import yaw_frame
-from structvpr.config import Range
+from core.config import Range
+from core.frames import yaw_frame
 
 KINDS = ("bo", "so", "ptc")
 DEFAULT_BOX = (40.0, 40.0, 20.0)

@@ -10,7 +10,7 @@ counted twice."""
 
 import numpy as np
 
-from simworld.frames import exp_se3, invert_se3, make_rigid
+from core.frames import exp_se3, invert_se3, make_rigid
 
 from .pixels import backproject, sample
 

@@ -2,7 +2,7 @@
 
 import argparse
 
-from structvpr.errors import ConfigError
+from core.errors import ConfigError
 
 
 def _resolution(text):

@@ -14,8 +14,8 @@ import math
 import tomllib
 import typing
 
-from structvpr import config as _config
-from structvpr.errors import ConfigError
+from core import config as _config
+from core.errors import ConfigError
 
 from .recipe import REPO
 

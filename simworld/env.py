@@ -37,8 +37,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from structvpr.config import Range, range_of
-from structvpr.errors import ConfigError
+from core.config import Range, range_of
+from core.errors import ConfigError
 
 from . import conditions as C
 from . import randomize as Rz
@@ -215,7 +215,7 @@ class StreetDriveEnv(gym.Env):
         return obs, float(self._vehicle.s - s0), bool(terminated), False, info
 
     def _observe(self, lat):
-        from . import frames
+        from core import frames
 
         V, v, w = self._vehicle.state()
         T = V @ frames.T_VEHICLE_CAMERA

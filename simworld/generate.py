@@ -8,7 +8,7 @@
 Each traversal is one drive of the route (or `distance` metres of it) by the simulated
 vehicle, its lane offset, speed and stops drawn from the traversal's seed, rendered in stereo
 and written through `simworld.traversal` in the RobotCar layout. Traversals render in
-parallel processes or as Ray tasks (structvpr.parallel; one EGL renderer each); a killed run,
+parallel processes or as Ray tasks (core.parallel; one EGL renderer each); a killed run,
 or a killed worker whose task Ray retries, resumes where it stopped. A traversal longer than
 `segment_frames` renders in segments, a job each, joined into the same files (render_segment,
 join_segments).
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from structvpr import config as _config
-from structvpr.errors import ConfigError, DataError, WriteError
-from structvpr.files import write_text
+from core import config as _config
+from core.errors import ConfigError, DataError, WriteError
+from core.files import write_text
 
 from . import __version__
 from . import conditions as C
@@ -167,7 +167,8 @@ def _render_frames(world, cfg, job, cond, dp, w, first, end, progress, label):
     """Drives the traversal from its start and renders frames [first + what `w` holds, end) into
     `w`: the drive before them is simulated without rendering (it is deterministic, and cheap
     beside rendering), so a frame's pose is the same whichever segment renders it."""
-    from . import frames
+    from core import frames
+
     from .render import StereoRenderer
     from .vehicle import Vehicle
 
@@ -322,7 +323,7 @@ def _cached_world(recipe_path):
 
 
 def _render_job(job):
-    """One traversal, or one segment of it, as structvpr.parallel.run_jobs runs it (in this
+    """One traversal, or one segment of it, as core.parallel.run_jobs runs it (in this
     process, a worker process or a Ray task): job = (recipe path, GenerateConfig, Job) or
     (recipe path, GenerateConfig, Job, first, end)."""
     recipe_path, cfg, j, *segment = job
@@ -363,7 +364,7 @@ def main(config=None, **overrides):
     log = (lambda *a: None) if cfg.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     log(f"generate: world {recipe.name} ({recipe_path}), {len(jobs)} traversals -> {out}")
     t0 = time.time()
-    from structvpr.parallel import run_jobs
+    from core.parallel import run_jobs
 
     from .traversal import JOURNAL
 
@@ -399,7 +400,6 @@ def main(config=None, **overrides):
             tasks,
             workers=max(1, cfg.workers),
             labels=labels,
-            log=log,
             ray=cfg.ray or None,
         )
     finally:  # the traversals whose segments are all rendered, even when another job failed
@@ -538,7 +538,7 @@ def contact_sheet(out, names, places=6, thumb_width=240):
         rows.append(np.concatenate([label] + cells, 1))
     sheet = np.concatenate(rows, 0)
     path = Path(out) / "contact_sheet.png"
-    from structvpr.files import atomic_path
+    from core.files import atomic_path
 
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):  # it raises nothing

@@ -13,8 +13,8 @@ import dataclasses
 import datetime as dt
 from pathlib import Path
 
-from structvpr import config as _config
-from structvpr.errors import ConfigError
+from core import config as _config
+from core.errors import ConfigError
 
 from . import conditions as C
 from . import recipe as Rc

@@ -1,10 +1,10 @@
-"""World recipes: `scenes/worlds/*.toml`, loaded into dataclasses with defaults (structvpr.config)."""
+"""World recipes: `scenes/worlds/*.toml`, loaded into dataclasses with defaults (core.config)."""
 
 import dataclasses
 from pathlib import Path
 
-from structvpr import config as _config
-from structvpr.config import ranged
+from core import config as _config
+from core.config import ranged
 
 REPO = Path(__file__).resolve().parent.parent
 WORLDS = REPO / "scenes" / "worlds"
@@ -93,7 +93,7 @@ def resolve(world):
 
 def load(world, overrides=None):
     """WorldRecipe from a TOML file (or a name in scenes/worlds); validated."""
-    from structvpr.errors import ConfigError
+    from core.errors import ConfigError
 
     path = resolve(world)
     r = _config.load(WorldRecipe, path, overrides)

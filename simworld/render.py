@@ -20,7 +20,7 @@ if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses np.infty (gone in Num
 import pyrender  # noqa: E402
 import pyrender.renderer as _pr  # noqa: E402
 
-from structvpr.errors import StructVPRError  # noqa: E402
+from core.errors import StructVPRError  # noqa: E402
 
 from . import scene as S  # noqa: E402
 

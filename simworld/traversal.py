@@ -26,10 +26,9 @@ import cv2
 import numpy as np
 import yaml
 
-from structvpr.errors import DataError, WriteError
-from structvpr.files import remove_temporaries, write_bytes, write_json, write_text
-
-from . import frames
+from core import frames
+from core.errors import DataError, WriteError
+from core.files import remove_temporaries, write_bytes, write_json, write_text
 
 CAMERAS = ("left", "right")
 # The SDK's camera model for each stereo folder (python/camera_model.py).

@@ -9,9 +9,8 @@ import numpy as np
 import pybullet
 import pybullet_data
 
-from structvpr.errors import StructVPRError
-
-from . import frames
+from core import frames
+from core.errors import StructVPRError
 
 SCALE = 4.0  # racecar.urdf is 1:10; x4 gives a 1.3 m wheelbase
 WHEEL_RADIUS = 0.05 * SCALE

@@ -1,6 +1,8 @@
-"""structvpr: the command line, and what every stage shares (errors, configs, files).
+"""structvpr: the top floor, the command line and the pipelines that chain the stages
+(demo, benchmark, info).
 
-The pipeline itself lives in the four stage packages: simworld -> recon -> learning -> eval.
+Below it: the four stages simworld -> recon -> learning -> eval, and core at the bottom
+(docs/architecture.md).
 """
 
 __version__ = "0.1.0"

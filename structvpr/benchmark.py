@@ -29,16 +29,16 @@ import sys
 import time
 from pathlib import Path
 
+from core import config as _config
+from core.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
+from core.errors import ConfigError, DataError
+from core.files import write_json, write_text
 from learning.cli import add_trust_run
 from learning.config import SplitConfig, TrainConfig
 from learning.networks import FUSIONS, MODALITIES
 from recon.reconstruct import BACKENDS
 from recon.voxelize import BOX_RANGE, KEYFRAMES_RANGE, SHAPE_RANGE
 from simworld.generate import GenerateConfig
-from structvpr import config as _config
-from structvpr.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
-from structvpr.errors import ConfigError, DataError
-from structvpr.files import write_json, write_text
 
 RECIPES = Path(__file__).resolve().parent.parent / "scenes" / "benchmarks"
 GRID_KINDS = ("bo", "so", "ptc")
@@ -302,7 +302,7 @@ def _run_inputs(cfg, data):
 
 
 def _train_job(job):
-    """One training run (a structvpr.parallel job): resumes a cut one, skips a finished one, and
+    """One training run (a core.parallel job): resumes a cut one, skips a finished one, and
     trains again from the start one whose grids or reused branches changed since (run/inputs.json;
     a run without that record is of an older benchmark and is trained again too)."""
     from learning import train_main
@@ -362,11 +362,11 @@ def rebuild_report(recipe, out, log=None, overrides=None):
 def main(recipe, out, log=None, overrides=None, trust_run=False):
     """Runs (or resumes) the benchmark; returns the path of DIR/report/report.md. trust_run=True
     also reads runs whose files hold pickled objects (an older structvpr's; learning.checkpoint)."""
+    from core.parallel import cores, run_jobs
     from eval import evaluate_main
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
-    from structvpr.parallel import cores, run_jobs
 
     r = recipe if isinstance(recipe, BenchmarkRecipe) else load_recipe(recipe, overrides)
     log = log or _log
@@ -426,7 +426,6 @@ def main(recipe, out, log=None, overrides=None, trust_run=False):
             ],
             workers=workers,
             labels=labels,
-            log=log,
             ray=r.ray or None,
         ),
     )
@@ -485,7 +484,6 @@ def main(recipe, out, log=None, overrides=None, trust_run=False):
                 jobs,
                 workers=r.train_workers or workers,
                 labels=[_world_label(cases[k][0], Path(j[2]).name) for k, j in zip(order, jobs)],
-                log=log,
                 ray=r.ray or None,
             )
 

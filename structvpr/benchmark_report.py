@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.files import write_text
 from eval import statistics as S
 from structvpr.benchmark import shape_text, worlds
-from structvpr.files import write_text
 
 # Table III's columns, then the upper bound; rows not listed (other runs) follow
 COLUMNS = [

@@ -15,7 +15,8 @@ from importlib.metadata import version
 # slower (BENCHMARKS.md). Set before torch loads OpenMP; a value the user set wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .errors import NotBuiltYet, StructVPRError, WriteError, one_line_warnings
+from core import log
+from core.errors import NotBuiltYet, StructVPRError, WriteError, one_line_warnings
 
 # In pipeline order; each module has register(subparsers).
 STAGE_CLIS = [
@@ -46,6 +47,7 @@ def build_parser():
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
+    log.configure(quiet=getattr(args, "quiet", False))
     try:
         with one_line_warnings():
             return args.func(args) or 0
@@ -60,9 +62,7 @@ def main(argv=None):
         )
         print(f"structvpr {args.command}: error: {e}; once there is room, {again}", file=sys.stderr)
         return 1
-    except (
-        OSError
-    ) as e:  # the system refused something outside structvpr.files (a library's own file)
+    except OSError as e:  # the system refused something outside core.files (a library's own file)
         print(f"structvpr {args.command}: error: {e}", file=sys.stderr)
         return 1
     except StructVPRError as e:

@@ -10,12 +10,12 @@ import sys
 import time
 from pathlib import Path
 
+from core import config as _config
+from core.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
 from learning.cli import add_trust_run
 from recon.reconstruct import BACKENDS
 from recon.voxelize import KEYFRAMES_RANGE, KINDS, SHAPE_RANGE
 from simworld.generate import GenerateConfig
-from structvpr import config as _config
-from structvpr.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
 
 
 @dataclasses.dataclass
@@ -75,6 +75,7 @@ def register(sub):
 def main(config=None, log=None, trust_run=False):
     """Runs the demo; returns the path of the report. trust_run=True also reads a run of an
     older structvpr in the folder (learning.checkpoint)."""
+    from core.parallel import cores, run_jobs
     from eval import evaluate_main
     from eval.protocol import load_config as load_eval_config
     from learning import train_main
@@ -82,7 +83,6 @@ def main(config=None, log=None, trust_run=False):
     from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
     from simworld import generate
     from simworld.traversal import open_dataset
-    from structvpr.parallel import cores, run_jobs
 
     cfg = config if isinstance(config, DemoConfig) else _config.load(DemoConfig, config)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))

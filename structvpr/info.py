@@ -3,7 +3,7 @@ a quick check that a download or a generated drive is complete and readable."""
 
 import numpy as np
 
-from simworld import frames
+from core import frames
 from simworld.traversal import Traversal
 
 

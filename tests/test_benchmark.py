@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.config import dumps_toml
+from core.errors import ConfigError, DataError
+from core.files import write_npz
 from structvpr import benchmark
 from structvpr.cli import main as cli
-from structvpr.config import dumps_toml
-from structvpr.errors import ConfigError, DataError
-from structvpr.files import write_npz
 
 
 def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, capfd):

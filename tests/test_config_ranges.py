@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from core.config import from_dict, load, validate
+from core.errors import ConfigError
 from eval.baselines.densevlad import DenseVLADConfig
 from eval.baselines.mpf import MPFConfig
 from eval.baselines.netvlad import NetVLADConfig
@@ -28,9 +30,7 @@ from simworld.randomize import Randomization
 from simworld.recipe import WorldRecipe
 from structvpr.benchmark import BenchmarkRecipe
 from structvpr.cli import main as cli
-from structvpr.config import from_dict, load, validate
 from structvpr.demo import DemoConfig
-from structvpr.errors import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
 # what loads from TOML or the command line; the nested tables are reached from these

@@ -11,14 +11,14 @@ import pycolmap
 import pytest
 from sklearn.neighbors import NearestNeighbors
 
+from core.errors import ConfigError
+from core.frames import invert_se3, quaternion_to_so3
 from eval.export_set import ExportSetConfig, downsample, main, normalise, remove_ground
 from eval.vprbench import open_image_set
 from learning.config import SplitConfig
 from learning.split import dataset_parts
-from simworld.frames import invert_se3, quaternion_to_so3
 from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
-from structvpr.errors import ConfigError
 
 
 def _export(tiny_dataset, out, **kw):

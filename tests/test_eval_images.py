@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from core.errors import ConfigError, DataError
+from core.frames import position_distances
 from eval.images import (
     ORDER_RATIO,
     Images,
@@ -25,10 +27,8 @@ from eval.vprbench import known_set, open_image_set, write_image_set
 from learning import load_model, train_main
 from learning.config import DataConfig, SplitConfig, StageConfig, TrainConfig
 from learning.mining import MiningConfig
-from simworld.frames import position_distances
 from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
-from structvpr.errors import ConfigError, DataError
 
 QUIET = dict(log=lambda *a: None)
 BASELINES = {

@@ -111,7 +111,7 @@ def test_distances_bad_input():
 
 
 def test_ground_truth_from_poses():
-    from simworld.frames import T_VEHICLE_CAMERA, build_se3
+    from core.frames import T_VEHICLE_CAMERA, build_se3
 
     def cam(x, y, yaw):  # camera of a vehicle at (x north, y east) with heading yaw
         return build_se3([x, y, 0, 0, 0, yaw]) @ T_VEHICLE_CAMERA

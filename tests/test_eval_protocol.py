@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
+from core.config import dumps_toml
+from core.errors import DataError
+from core.frames import T_VEHICLE_CAMERA, build_se3
 from eval.metrics import ground_truth, pairwise_distances
 from eval.protocol import evaluate_main, pair_metrics, part_frames, read_split, spaced, unique_pairs
 from learning.config import DataConfig, TrainConfig
-from simworld.frames import T_VEHICLE_CAMERA, build_se3
 from simworld.traversal import Traversal, open_dataset
-from structvpr.config import dumps_toml
-from structvpr.errors import DataError
 
 W, H = 64, 48
 

@@ -13,13 +13,13 @@ import pytest
 import torch
 from test_learning_files import config, write_dataset
 
+from core.config import dumps_toml
+from core.errors import DataError
 from eval.vprbench import GROUND_TRUTH, open_image_set, write_image_set
 from learning import checkpoint, train_main
 from learning.config import StageConfig
 from learning.mining import MiningConfig
 from structvpr.cli import main as cli
-from structvpr.config import dumps_toml
-from structvpr.errors import DataError
 
 
 class Payload:

@@ -1,11 +1,11 @@
-"""The frame conventions of simworld.frames against hand-computed cases, both ways."""
+"""The frame conventions of core.frames against hand-computed cases, both ways."""
 
 import math
 
 import numpy as np
 import pytest
 
-from simworld import frames
+from core import frames
 
 H = math.pi / 2
 

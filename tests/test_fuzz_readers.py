@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 import torch
 
+from core.frames import position_distances
 from eval.vprbench import write_image_set
 from learning import read_descriptors
 from recon.cloud import Reconstruction
 from recon.grids import GridSet
-from simworld.frames import position_distances
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
 

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from core.config import dumps_toml
+from core.errors import DataError
 from learning import describe, load_model, read_descriptors, train_main
 from learning.config import DataConfig, StageConfig, TrainConfig
 from learning.data import TraversalSamples
@@ -17,8 +19,6 @@ from learning.toy import toy_samples
 from recon.grids import GridSpec, grid_path, save_grids
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
-from structvpr.config import dumps_toml
-from structvpr.errors import DataError
 
 SPEC = GridSpec(kind="bo", box=(40.0, 40.0, 20.0), shape=(16, 16, 8), keyframes=10, source="toy")
 

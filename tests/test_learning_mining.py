@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from core import frames
 from learning.config import SplitConfig
 from learning.losses import pair_loss
 from learning.mining import HardMiner, MiningConfig, compose_batch
 from learning.pairs import PairIndex
 from learning.split import assign
-from simworld import frames
 
 
 def road(xs, yaw_deg=0.0, traversal=0):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from core.errors import DataError, StructVPRError
 from learning import build_model, checkpoint, load_model
 from learning.config import StageConfig, TrainConfig
 from learning.data import MemorySamples
@@ -13,7 +14,6 @@ from learning.mining import MiningConfig
 from learning.pairs import PairIndex
 from learning.toy import toy_samples
 from learning.train import TrainingDiverged, describe_samples, train_samples
-from structvpr.errors import DataError, StructVPRError
 
 
 def small_config(**kw):

@@ -8,11 +8,11 @@ import pytest
 import torch
 from test_learning_files import config, write_dataset
 
+from core.errors import DataError
 from learning import checkpoint, describe, load_model, train_main
 from learning.data import TraversalSamples
 from learning.whitening import apply
 from simworld.traversal import Traversal
-from structvpr.errors import DataError
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Ray as the second executor of structvpr.parallel: on a local cluster of two worker processes,
+"""Ray as the second executor of core.parallel: on a local cluster of two worker processes,
 generate, reconstruct and voxelize write the same files, byte for byte, as one local process; a
 worker killed mid-traversal is retried and the dataset still comes out whole and identical; a
 failing job reports its own error."""
@@ -16,9 +16,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
+from core.parallel import RAY_OBJECT_STORE  # noqa: E402
 from simworld.traversal import JOURNAL  # noqa: E402
 from structvpr.cli import main as cli  # noqa: E402
-from structvpr.parallel import RAY_OBJECT_STORE  # noqa: E402
 
 GEN = [
     "generate",

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation
 
+from core.errors import ConfigError, DataError
+from core.frames import exp_se3, invert_se3, rotation_angle_deg
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
 from recon.depth_refine import inverse_depth_prior
@@ -32,10 +34,8 @@ from recon.stereo_dso import (
     tracking_pyramid,
 )
 from recon.window_ba import adjust_window
-from simworld.frames import exp_se3, invert_se3, rotation_angle_deg
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
-from structvpr.errors import ConfigError, DataError
 
 
 def _by_condition(dataset, name):

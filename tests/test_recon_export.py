@@ -14,6 +14,8 @@ from evo.core import metrics, sync
 from evo.tools import file_interface
 from scipy.spatial import cKDTree
 
+from core.errors import DataError
+from core.frames import euler_to_so3, invert_se3
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
 from recon.export import ExportConfig, project
@@ -22,10 +24,8 @@ from recon.grids import submap_windows
 from recon.gt import gt_reconstruction
 from recon.reconstruct import output_dir
 from recon.voxelize import voxelize_sparse
-from simworld.frames import euler_to_so3, invert_se3
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
-from structvpr.errors import DataError
 
 N = 12
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from core.errors import DataError
+from core.frames import T_VEHICLE_CAMERA, build_se3
 from recon.cloud import Reconstruction
 from recon.grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
 from recon.voxelize import voxelize
-from simworld.frames import T_VEHICLE_CAMERA, build_se3
-from structvpr.errors import DataError
 
 
 def camera(x=0.0, yaw=0.0):

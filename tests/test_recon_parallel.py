@@ -6,8 +6,8 @@ import shutil
 
 import numpy as np
 
+from core.files import write_npz
 from structvpr.cli import main as cli
-from structvpr.files import write_npz
 
 
 def _copy(tiny_dataset, dest):

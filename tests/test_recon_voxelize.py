@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from core.frames import T_VEHICLE_CAMERA, build_se3
 from recon.voxelize import voxelize, voxelize_sparse
-from simworld.frames import T_VEHICLE_CAMERA, build_se3
 
 BOX = (40.0, 40.0, 20.0)
 SHAPE = (96, 96, 48)

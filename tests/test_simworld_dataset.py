@@ -26,9 +26,9 @@ def test_tiny_dataset_layout(tiny_dataset):
 
 
 def test_tiny_dataset_poses_on_the_road_and_masks(tiny_dataset):
+    from core.frames import T_VEHICLE_CAMERA, invert_se3, se3_to_xyzrpy
     from simworld import recipe
     from simworld import world as W
-    from simworld.frames import T_VEHICLE_CAMERA, invert_se3, se3_to_xyzrpy
 
     world = W.build(recipe.load(tiny_dataset / "world.toml"))
     route = world.route()

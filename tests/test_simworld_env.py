@@ -13,9 +13,9 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
 import simworld  # noqa: F401  (registers simworld/StreetDrive-v0)
+from core.errors import ConfigError, StructVPRError
 from simworld import render
 from simworld.env import StreetDriveEnv
-from structvpr.errors import ConfigError, StructVPRError
 
 # gymnasium's checks (check_env, and the passive checker gym.make wraps every environment in)
 # only warn about an observation outside its space, a wrong dtype or shape: here they fail

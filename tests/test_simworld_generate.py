@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from core.errors import ConfigError, DataError
 from simworld import generate as G
 from simworld.traversal import open_dataset
-from structvpr.errors import ConfigError, DataError
 
 SMALL = dict(world="tiny", frames=4, distance=12.0, resolution=(96, 72), quiet=True)
 

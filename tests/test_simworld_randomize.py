@@ -13,11 +13,11 @@ import pytest
 from gymnasium.vector import SyncVectorEnv
 
 import simworld  # noqa: F401  (registers simworld/StreetDrive-v0)
+from core.errors import ConfigError
 from simworld import conditions as C
 from simworld import generate as G
 from simworld import randomize as Rz
 from simworld.traversal import open_dataset
-from structvpr.errors import ConfigError
 
 make = functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", resolution=(64, 48))
 

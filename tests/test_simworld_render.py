@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
+from core import frames, recipe
 from simworld import conditions as C
-from simworld import frames, recipe
 from simworld import world as W
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

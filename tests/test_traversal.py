@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from simworld import frames
+from core import frames
+from core.errors import DataError
 from simworld.traversal import Traversal, demosaic_gbrg, mosaic_gbrg, open_dataset
-from structvpr.errors import DataError
 
 K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
 T0 = 1_418_131_262_000_000  # 2014-12-09 13:21:02 UTC

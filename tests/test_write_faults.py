@@ -21,9 +21,9 @@ import cv2
 import numpy as np
 import pytest
 
+from core.config import dumps_toml
 from structvpr import benchmark
 from structvpr.cli import main as cli
-from structvpr.config import dumps_toml
 
 SUMMER, NIGHT = "data/2015-06-16-12-30-00", "data/2014-12-10-22-30-00"
 RUN = "runs/appearance-s0"

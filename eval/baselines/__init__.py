@@ -9,7 +9,7 @@ Images are sequences of HxWx3 uint8 RGB arrays in drive order (the sequence meth
 
 import importlib
 
-from structvpr.errors import ConfigError
+from core.errors import ConfigError
 
 # name -> (module, class, its config class); imported lazily so that e.g. SeqSLAM does not load torch.
 _REGISTRY = {
@@ -35,7 +35,7 @@ def get(name, **params):
 def check_params(name, params, source):
     """ConfigError naming `source` unless `params` are valid settings of baseline `name` (keys,
     types and ranges, as building it would check): a bad setting stops evaluate at load."""
-    from structvpr.config import from_dict
+    from core.config import from_dict
 
     module, _, config = _REGISTRY[name]
     from_dict(getattr(importlib.import_module(f"{__name__}.{module}"), config), params, source)

@@ -21,8 +21,8 @@ import cv2
 import faiss
 import numpy as np
 
-from structvpr.config import COUNT_MAX, SEED_MAX, from_dict, ranged
-from structvpr.errors import ConfigError
+from core.config import COUNT_MAX, SEED_MAX, from_dict, ranged
+from core.errors import ConfigError
 
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA

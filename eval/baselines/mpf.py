@@ -23,9 +23,9 @@ import cv2
 import numpy as np
 import torch
 
+from core.config import SEED_MAX, choice, from_dict, ranged
+from core.errors import ConfigError
 from learning.precision import PRECISIONS
-from structvpr.config import SEED_MAX, choice, from_dict, ranged
-from structvpr.errors import ConfigError
 
 from ..metrics import EvalError
 from .images import check_images, gray

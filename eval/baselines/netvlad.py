@@ -22,9 +22,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from core.config import COUNT_MAX, SEED_MAX, choice, from_dict, ranged
+from core.errors import DataError
 from learning.precision import PRECISIONS
-from structvpr.config import COUNT_MAX, SEED_MAX, choice, from_dict, ranged
-from structvpr.errors import DataError
 
 from ..metrics import EvalError, pairwise_distances
 from ..pca import PCA

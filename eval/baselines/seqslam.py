@@ -17,8 +17,8 @@ import cv2
 import faiss
 import numpy as np
 
-from structvpr.config import from_dict, ranged
-from structvpr.errors import ConfigError
+from core.config import from_dict, ranged
+from core.errors import ConfigError
 
 from .images import check_images, gray
 

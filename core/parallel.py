@@ -16,12 +16,16 @@ finish; then the first failure is raised.
 
 import concurrent.futures
 import contextlib
+import logging
 import multiprocessing
 import os
 import socket
 import sys
 
+from . import log
 from .errors import ConfigError, StructVPRError
+
+logger = logging.getLogger(__name__)
 
 # OpenMP/BLAS, and Mesa's llvmpipe rasteriser (read when a renderer's EGL context is created)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
@@ -37,7 +41,7 @@ def cores():
         return os.cpu_count() or 1
 
 
-def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None, shared=None):
+def run_jobs(fn, jobs, workers=0, labels=None, ray=None, shared=None):
     """[fn(job) for job in jobs], run by `workers` processes (0: cores(); 1 or a single job: in
     this process), or with `ray` (a cluster address, or "auto": a local cluster of `workers`
     CPUs) as Ray tasks. `fn` must be importable by name (a module-level function). With
@@ -45,33 +49,32 @@ def run_jobs(fn, jobs, workers=0, labels=None, log=None, ray=None, shared=None):
     sent once to each worker process, or put once in Ray's object store, not once per job."""
     jobs = list(jobs)
     labels = list(labels) if labels is not None else [str(i) for i in range(len(jobs))]
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     extra = () if shared is None else (shared,)
     if ray:
-        outcomes = _run_ray(fn, jobs, labels, log, ray, workers, extra)
+        outcomes = _run_ray(fn, jobs, labels, ray, workers, extra)
     else:
-        outcomes = _run_local(fn, jobs, labels, log, workers, extra)
+        outcomes = _run_local(fn, jobs, labels, workers, extra)
     errors = [(k, e) for k, (ok, e) in enumerate(outcomes) if not ok]
     if errors:
         raise errors[0][1]
     return [r for _, r in outcomes]
 
 
-def _done(log, labels, k, count, n, error=None):
-    log(
+def _done(labels, k, count, n, error=None):
+    logger.info(
         f"[{labels[k]}] "
         + (f"failed: {error}" if error is not None else "done")
         + f" ({count}/{n} jobs)"
     )
 
 
-def _run_local(fn, jobs, labels, log, workers, extra=()):
+def _run_local(fn, jobs, labels, workers, extra=()):
     """[(True, result) or (False, exception)] per job, in worker processes."""
     workers = min(workers or cores(), len(jobs))
     if workers <= 1:
         return [(True, fn(*extra, job)) for job in jobs]
     threads = max(1, cores() // workers)
-    log(f"{len(jobs)} jobs in {workers} worker processes, {threads} thread(s) each")
+    logger.info(f"{len(jobs)} jobs in {workers} worker processes, {threads} thread(s) each")
     outcomes = [None] * len(jobs)
     with (
         _thread_env(threads),
@@ -90,14 +93,14 @@ def _run_local(fn, jobs, labels, log, workers, extra=()):
             k = futures[done]
             try:
                 outcomes[k] = (True, done.result())
-                _done(log, labels, k, count, len(jobs))
+                _done(labels, k, count, len(jobs))
             except Exception as e:  # the others go on; reported by run_jobs
                 outcomes[k] = (False, e)
-                _done(log, labels, k, count, len(jobs), e)
+                _done(labels, k, count, len(jobs), e)
     return outcomes
 
 
-def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
+def _run_ray(fn, jobs, labels, address, workers, extra=()):
     """[(True, result) or (False, exception)] per job, as Ray tasks."""
     os.environ.setdefault(
         "RAY_DEDUP_LOGS", "0"
@@ -132,7 +135,9 @@ def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
             ) from None
     try:
         cpus = int(ray.cluster_resources().get("CPU", 1))
-        log(f"{len(jobs)} jobs on the Ray cluster at {address} ({cpus} CPUs, one thread per job)")
+        logger.info(
+            f"{len(jobs)} jobs on the Ray cluster at {address} ({cpus} CPUs, one thread per job)"
+        )
         task = ray.remote(_ray_job).options(
             num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False
         )
@@ -149,15 +154,15 @@ def _run_ray(fn, jobs, labels, log, address, workers, extra=()):
             k = refs[ready[0]]
             try:
                 outcomes[k] = (True, ray.get(ready[0]))
-                _done(log, labels, k, len(jobs) - len(pending), len(jobs))
+                _done(labels, k, len(jobs) - len(pending), len(jobs))
             except ray.exceptions.RayTaskError as e:  # the job raised: its own error
                 cause = e.cause if isinstance(e.cause, Exception) else StructVPRError(str(e))
                 outcomes[k] = (False, cause)
-                _done(log, labels, k, len(jobs) - len(pending), len(jobs), cause)
+                _done(labels, k, len(jobs) - len(pending), len(jobs), cause)
             except ray.exceptions.RayError as e:  # its worker or node died every time
                 err = StructVPRError(f"[{labels[k]}] lost after {RAY_RETRIES} retries: {e}")
                 outcomes[k] = (False, err)
-                _done(log, labels, k, len(jobs) - len(pending), len(jobs), err)
+                _done(labels, k, len(jobs) - len(pending), len(jobs), err)
         return outcomes
     finally:
         if started:
@@ -244,6 +249,7 @@ def _labelled(fn, job, label, extra=()):
 
     stderr = sys.stderr
     sys.stderr = _Prefixed(stderr, label)
+    log.in_worker()
     try:
         with one_line_warnings():
             return fn(*extra, job)

@@ -25,7 +25,7 @@ class DataError(StructVPRError):
 
 class WriteError(StructVPRError):
     """A file could not be written (disk full, a file-size limit, no permission). Writers go
-    through structvpr.files, which leaves nothing half-written at the file's name, so the same
+    through core.files, which leaves nothing half-written at the file's name, so the same
     command run again once there is room resumes."""
 
     def __init__(self, path, problem):
