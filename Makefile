@@ -1,5 +1,5 @@
 # The two commands of the README: `make demo` and `make test`. Both set up what is missing first.
-.PHONY: setup demo test bench
+.PHONY: setup demo test lint bench
 setup:
 	bash scripts/setup.sh
 demo: setup
@@ -7,3 +7,8 @@ demo: setup
 test:
 	bash scripts/setup.sh test
 	.venv/bin/python -m pytest -n 2 tests
+# ruff's lint and format check (pyproject.toml [tool.ruff]); CI runs it before the tests
+lint:
+	bash scripts/setup.sh test
+	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .

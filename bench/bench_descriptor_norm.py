@@ -39,10 +39,12 @@ def main():
     ap.add_argument("--train-frames", type=int, default=60)
     args = ap.parse_args()
 
+    from eval.config import load_config
     from eval.metrics import ground_truth, pairwise_distances
-    from eval.pca import PCA
-    from eval.protocol import fitting_frames, load_config, pair_metrics, part_frames, read_split
+    from eval.runs import fitting_frames, part_frames, read_split
+    from eval.scoring import pair_metrics
     from learning import describe
+    from learning.pca import PCA
     from learning.whitening import SHRINK
     from simworld.traversal import open_dataset
 
@@ -65,7 +67,6 @@ def main():
             out=tmp / f"{t.name}.npz",
             frames=frames,
             whiten=False,
-            log=lambda *a: None,
         )
         pos = {int(f): i for i, f in enumerate(frames)}
         desc[t.name] = d[[pos[int(f)] for f in fq]]

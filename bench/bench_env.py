@@ -2,7 +2,8 @@
 render, camera effects) on the tiny world, at a few resolutions, with and without the depth
 and GT voxel observations, alone and as a SyncVectorEnv of two.
 
-    .venv/bin/python bench/bench_env.py [--steps 60] [--resolutions 160x120,320x240] [--condition summer-sun]
+    .venv/bin/python bench/bench_env.py [--steps 60] [--resolutions 160x120,320x240] \
+        [--condition summer-sun]
 
 Prints a table: resolution, observations, environments, reset seconds, median ms per step,
 steps per second (summed over the vector's environments).
@@ -65,7 +66,8 @@ def main(argv=None):
         3,
     )
     print(
-        f"{'resolution':>10} {'observations':<20} {'envs':>4} {'reset s':>7} {'ms/step':>8} {'steps/s':>7}"
+        f"{'resolution':>10} {'observations':<20} {'envs':>4} {'reset s':>7} "
+        f"{'ms/step':>8} {'steps/s':>7}"
     )
     for res in args.resolutions.split(","):
         w, h = (int(v) for v in res.split("x"))

@@ -136,7 +136,8 @@ def main():
     import torch
 
     print(
-        f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, numpy {np.__version__}"
+        f"machine: {platform.machine()}, {torch.get_num_threads()} torch threads, "
+        f"numpy {np.__version__}"
     )
     n = 500 if args.quick else 2000
     print("\n| metric step | seconds |\n|---|---|")

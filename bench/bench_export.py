@@ -1,6 +1,7 @@
 """Time of each `structvpr export` (and of colmap-import of the exported COLMAP model) on a demo
 traversal: the tiny world's whole route under summer-sun, 1 m between frames, 320x240, as `make
-demo` renders it, reconstructed by stereo-dso and voxelized with the demo's grids; printed as a table.
+demo` renders it, reconstructed by stereo-dso and voxelized with the demo's grids; printed as a
+table.
 
     .venv/bin/python bench/bench_export.py [--traversal T] [--out DIR] [--repeats 3]
 
@@ -79,7 +80,8 @@ def main():
     rec = Reconstruction.load(output_dir(path, DEMO.backend))
     middle = len(rec.timestamps) // 2
     print(
-        f"{path}: {len(rec.timestamps)} frames, {len(rec.keyframes)} keyframes, {len(rec.xyz)} points"
+        f"{path}: {len(rec.timestamps)} frames, {len(rec.keyframes)} keyframes, "
+        f"{len(rec.xyz)} points"
     )
     cases = [
         ("points (all)", dict(what="points")),

@@ -8,8 +8,8 @@ Our networks run through learning.descriptor_fn, what `structvpr describe` runs:
 (bfloat16 autocast + channels-last layouts; oneDNN uses AMX where the CPU has it), each dense or
 "sparse" (learning.sparse: the structure branch's first two layers on the occupied voxels only,
 exact); --compile adds torch.compile'd bf16 variants of both. NetVLAD (eval.baselines) runs
-fp32, fp32 channels-last and bf16 channels-last. Every variant runs once per round and the best round
-counts, so load from other jobs hits all alike. Grids are synthetic streets (ground, two
+fp32, fp32 channels-last and bf16 channels-last. Every variant runs once per round and the best
+round counts, so load from other jobs hits all alike. Grids are synthetic streets (ground, two
 facades, poles) unless --grids points at a real recon grid file (its middle non-empty frame is
 used at the paper size); dense convolution time does not depend on the content, sparse does.
 """
@@ -151,7 +151,7 @@ def training_rows(iterations, precision):
     )
     run = Path(tempfile.mkdtemp(prefix="bench_learning_"))
     try:
-        train_samples(cfg, train, None, run, log=lambda *a: None)
+        train_samples(cfg, train, None, run)
         rows = []
         for stage in ("appearance", "structure", "composite"):
             st = checkpoint.load(run / stage / "last.pt")["state"]
@@ -201,7 +201,8 @@ def main():
         example = gs.dense([i])[0]
         print(f"grid from {args.grids} frame {i}: {100 * (example > 0).mean():.2f} % occupied")
     print(
-        f"machine: {platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, "
+        f"machine: {platform.machine()}, {torch.get_num_threads()} threads, "
+        f"torch {torch.__version__}, "
         f"oneDNN {torch.backends.mkldnn.is_available()}; {detect('cpu').why}"
     )
     rows = []
@@ -213,7 +214,7 @@ def main():
             example if size == "paper" else None,
             args.compile,
         )
-    print("\n| size | network | variant | batch 1 (ms) | batch %d (ms/descriptor) |" % args.batch)
+    print(f"\n| size | network | variant | batch 1 (ms) | batch {args.batch} (ms/descriptor) |")
     print("| --- | --- | --- | ---: | ---: |")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} |")

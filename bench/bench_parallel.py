@@ -1,7 +1,8 @@
 """Throughput against the number of workers: generate and reconstruct in local processes and on
 a local Ray cluster (core.parallel), and training in torchrun processes (gloo), as tables.
 
-    .venv/bin/python bench/bench_parallel.py [--traversals 4] [--frames 24] [--workers 1,2] [--out DIR]
+    .venv/bin/python bench/bench_parallel.py [--traversals 4] [--frames 24] [--workers 1,2] \
+        [--out DIR]
 
 Renders --traversals traversals of the tiny world (160x120) with each executor and worker count
 into fresh folders, then reconstructs (stereo-dso) the first dataset's traversals the same ways.
@@ -23,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from core.parallel import run_jobs  # noqa: E402
 from recon import ReconstructConfig, reconstruct_main  # noqa: E402
-from recon.cli import for_each  # noqa: E402
 from simworld.generate import GenerateConfig  # noqa: E402
 from simworld.generate import main as generate  # noqa: E402
+from structvpr.commands.recon import for_each  # noqa: E402
 
 TRAIN_ITERATIONS = 20
 
@@ -59,9 +60,7 @@ def train(run):
         mining=MiningConfig(k_start=32),
         structure=StageConfig(TRAIN_ITERATIONS, 48, 0.1),
     )
-    train_samples(
-        cfg, toy_samples(traversals=3, length_m=60, seed=0), None, run, log=lambda *a: None
-    )
+    train_samples(cfg, toy_samples(traversals=3, length_m=60, seed=0), None, run)
 
 
 def train_seconds_per_iteration(out, processes):
@@ -102,7 +101,6 @@ def main():
     out = Path(args.out or tempfile.mkdtemp(prefix="bench-parallel-"))
     counts = [int(w) for w in args.workers.split(",")]
     runs = [(name, w, ray) for name, ray in (("processes", ""), ("ray", "auto")) for w in counts]
-    quiet = lambda *a: None  # noqa: E731
     rows, first = [], None
     for name, w, ray in runs:
         data = out / f"gen-{name}-{w}"
@@ -141,7 +139,8 @@ def main():
     for name, w, gs, gr, rs, rr in rows:
         print(f"| {name} | {w} | {gs:.1f} | {gr:.1f} | {rs:.1f} | {rr:.1f} |")
     print(
-        f"\ntraining (torchrun, gloo): structure branch, toy places, global batch 48, {TRAIN_ITERATIONS} iterations"
+        "\ntraining (torchrun, gloo): structure branch, toy places, global batch 48, "
+        f"{TRAIN_ITERATIONS} iterations"
     )
     print("| processes | s/iteration | pairs/s |")
     print("| --- | --- | --- |")

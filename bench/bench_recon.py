@@ -19,11 +19,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from core.voxels import voxelize, voxelize_sparse  # noqa: E402
 from recon import ReconstructConfig, reconstruct_main  # noqa: E402
 from recon.cloud import Reconstruction  # noqa: E402
 from recon.grids import submap_windows  # noqa: E402
 from recon.reconstruct import output_dir  # noqa: E402
-from recon.voxelize import voxelize, voxelize_sparse  # noqa: E402
 
 
 def traversal(out, frames):

@@ -1,7 +1,8 @@
 """Stereo pairs per second of the simworld renderer (colour + GT depth for both cameras, and
 the transient-mask pass where a condition has one), on the default world, along its route.
 
-    .venv/bin/python bench/bench_render.py [--world default] [--frames 30] [--conditions summer-sun,autumn,night]
+    .venv/bin/python bench/bench_render.py [--world default] [--frames 30] \
+        [--conditions summer-sun,autumn,night]
 
 Prints a table: condition, resolution, draw calls, triangles, median ms per pair, pairs/s,
 and the share spent in OpenGL (render + read-back) versus the numpy post-processing.
@@ -16,8 +17,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from core import frames, recipe  # noqa: E402
+from core import frames  # noqa: E402
 from simworld import conditions as C  # noqa: E402
+from simworld import recipe  # noqa: E402
 from simworld import world as W  # noqa: E402
 
 
@@ -42,7 +44,8 @@ def main(argv=None):
         xy, h = route.at(15.0 + k * route.length / args.frames)
         poses.append(frames.build_se3([xy[0], xy[1], -1.5, 0, 0, h]) @ frames.T_VEHICLE_CAMERA)
     print(
-        f"{'condition':<14} {'resolution':>10} {'draws':>5} {'triangles':>9} {'ms/pair':>8} {'pairs/s':>7} {'GL %':>5}"
+        f"{'condition':<14} {'resolution':>10} {'draws':>5} {'triangles':>9} {'ms/pair':>8} "
+        f"{'pairs/s':>7} {'GL %':>5}"
     )
     for res in args.resolutions.split(","):
         w, h = (int(v) for v in res.split("x"))
@@ -70,7 +73,8 @@ def main(argv=None):
             r.close()
             med = float(np.median(times))
             print(
-                f"{name:<14} {res:>10} {r.draw_calls:>5} {tris:>9} {med * 1e3:>8.1f} {1 / med:>7.1f} "
+                f"{name:<14} {res:>10} {r.draw_calls:>5} {tris:>9} {med * 1e3:>8.1f} "
+                f"{1 / med:>7.1f} "
                 f"{100 * np.sum(gl_times) / np.sum(times):>5.0f}"
             )
 

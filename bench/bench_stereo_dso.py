@@ -32,7 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from core.frames import invert_se3  # noqa: E402
 from recon.quality import trajectory_errors  # noqa: E402
-from recon.stereo_dso import StereoDSO, StereoDSOConfig  # noqa: E402
+from recon.stereo_dso import StereoDSO  # noqa: E402
+from recon.stereo_dso_config import StereoDSOConfig  # noqa: E402
 from simworld.traversal import Traversal  # noqa: E402
 
 
@@ -115,7 +116,8 @@ def main(argv=None):
         variants += [(label + " + GT depth", kw, True) for label, kw, _ in variants]
     print(f"stereo-dso on frames {first}-{last} of each traversal")
     print(
-        "| traversal | condition | variant | drift over 10 m [%] | over 100 m [%] | step-length error [%] "
+        "| traversal | condition | variant | drift over 10 m [%] | over 100 m [%] "
+        "| step-length error [%] "
         "| ATE aligned [m] | lost | untracked | frames/s |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -128,7 +130,8 @@ def main(argv=None):
             )
             long = "-" if long is None else f"{100 * long:.2f}"
             print(
-                f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | {100 * along:+.2f} | "
+                f"| {folder.name} | {condition} | {label} | {100 * drift:.2f} | {long} | "
+                f"{100 * along:+.2f} | "
                 f"{ate:.2f} | {lost} | {untracked} | {fps:.1f} |",
                 flush=True,
             )

@@ -58,7 +58,8 @@ def main():
             )
             times[name].append(float(out.stdout.strip().splitlines()[-1]))
     print(
-        f"load average {os.getloadavg()[0]:.1f}, ONEDNN_MAX_CPU_ISA={os.environ.get('ONEDNN_MAX_CPU_ISA', '-')}"
+        f"load average {os.getloadavg()[0]:.1f}, "
+        f"ONEDNN_MAX_CPU_ISA={os.environ.get('ONEDNN_MAX_CPU_ISA', '-')}"
     )
     print("| variant | ms / step, each round |")
     print("| --- | --- |")

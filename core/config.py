@@ -86,7 +86,8 @@ def range_of(cls, name):
 
 
 def validate(config, source="config"):
-    """Checks a config built in code (not loaded) against what its fields declare, as loading does."""
+    """Checks a config built in code (not loaded) against what its fields declare, as loading
+    does."""
     for f in dataclasses.fields(config):
         value, where = getattr(config, f.name), f"{source}.{f.name}"
         if dataclasses.is_dataclass(value):

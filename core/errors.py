@@ -41,8 +41,9 @@ class ConfigError(StructVPRError):
     outside the key's declared range."""
 
 
-class NotBuiltYet(StructVPRError):
-    """A command whose stage is not implemented yet (exit 3)."""
+class EvalError(StructVPRError, ValueError):
+    """Inputs to a metric or a fit that cannot give a meaningful number (wrong shapes, NaN, too
+    few samples, ...)."""
 
 
 @contextlib.contextmanager

@@ -1,4 +1,5 @@
-"""Frames, rotations and units: the one module that owns them; every other module calls it.
+"""Frames, rotations, pixel coordinates and units: the one module that owns them; every other
+module calls it.
 
 Conventions (DESIGN.md):
 - world: local north-east-down metres on a UTM grid (x north, y east, z down); a traversal
@@ -6,6 +7,8 @@ Conventions (DESIGN.md):
 - vehicle: RobotCar's (x forward, y right, z down); the stereo camera defines it;
 - camera: OpenCV's (x right, y down, z forward);
 - Euler angles: RobotCar's `build_se3_transform`, R = Rz(yaw) @ Ry(pitch) @ Rx(roll), radians;
+- pixels: the traversal's K has pixel centres at +0.5 (COLMAP's); array-index coordinates
+  (`index_intrinsics`) have them at integers;
 - poses: 4x4 float64 frame-to-world ("camera-to-world"); timestamps: int64 microseconds;
 - quaternions: (w, x, y, z), unit norm, w >= 0.
 """
@@ -201,6 +204,26 @@ def yaw_frame(pose):
     T[:3, :3] = euler_to_so3(0.0, 0.0, psi)
     T[:3, 3] = np.asarray(pose)[:3, 3]
     return T
+
+
+def index_intrinsics(K, level=0):
+    """Intrinsics for array-index pixel coordinates at a pyramid level. The traversal's K puts
+    pixel centres at +0.5 (COLMAP's convention); pyrDown's pixel j sits on pixel 2j of the level
+    below (its kernel is centred there), so index coordinates halve."""
+    s = 2.0**level
+    Kl = np.array(K, dtype=np.float64)
+    Kl[0, 0] /= s
+    Kl[1, 1] /= s
+    Kl[0, 2] = (K[0, 2] - 0.5) / s
+    Kl[1, 2] = (K[1, 2] - 0.5) / s
+    return Kl
+
+
+def backproject(K, xy, depth):
+    """Camera-frame points (N, 3) of pixels (x, y) at depths z."""
+    x = (xy[:, 0] - K[0, 2]) / K[0, 0]
+    y = (xy[:, 1] - K[1, 2]) / K[1, 1]
+    return np.stack([x * depth, y * depth, depth], axis=1)
 
 
 def position_distances(poses_a, poses_b):

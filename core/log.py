@@ -25,6 +25,23 @@ class _QuietFileHandler(logging.FileHandler):
         pass
 
 
+class _Console(logging.StreamHandler):
+    """Writes to whatever sys.stdout (or sys.stderr) is when a record comes, not the stream of
+    the moment it was made: a test harness or a worker replaces them between commands."""
+
+    def __init__(self, name):
+        super().__init__()
+        self._which = name
+
+    @property
+    def stream(self):
+        return getattr(sys, self._which)
+
+    @stream.setter
+    def stream(self, value):  # StreamHandler.__init__ sets it; the property decides
+        pass
+
+
 def _roots():
     return [logging.getLogger(name) for name in ROOTS]
 
@@ -40,11 +57,11 @@ def _replace_console(handler, level):
     handler.setLevel(level)
 
 
-def configure(quiet=False, stream=None):
-    """Progress (INFO) to `stream` (default stdout), or warnings only when quiet. Idempotent:
-    a second call replaces the first's handler."""
+def configure(quiet=False):
+    """Progress (INFO) to stdout, or warnings only when quiet. Idempotent: a second call
+    replaces the first's handler."""
     level = logging.WARNING if quiet else logging.INFO
-    handler = logging.StreamHandler(stream or sys.stdout)
+    handler = _Console("stdout")
     handler.setFormatter(logging.Formatter("%(message)s"))
     _replace_console(handler, level)
     os.environ[_LEVEL_VAR] = logging.getLevelName(level)
@@ -56,25 +73,28 @@ def in_worker():
     level = os.environ.get(_LEVEL_VAR)
     if level is None:
         return
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _Console("stderr")
     handler.setFormatter(logging.Formatter("%(message)s"))
     _replace_console(handler, logging.getLevelName(level))
 
 
 @contextlib.contextmanager
 def log_to(folder, name=LOG_FILE):
-    """Append every record of the block (INFO and above, with time and module) to folder/name.
+    """Append every record of the block (DEBUG and above, with time and module) to folder/name:
+    a quiet step logs its progress at DEBUG, off the console but still in its folder's log.
     A log is appended to, never rewritten: a resumed job adds to the log of the first try."""
     os.makedirs(folder, exist_ok=True)
-    handler = _QuietFileHandler(os.path.join(folder, name), encoding="utf-8")
-    handler.setLevel(logging.INFO)
+    # delay: the file is made at the first record, so that a step refused before it logs
+    # anything (a damaged input) writes nothing
+    handler = _QuietFileHandler(os.path.join(folder, name), encoding="utf-8", delay=True)
+    handler.setLevel(logging.DEBUG)
     handler.setFormatter(
         logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s", "%Y-%m-%d %H:%M:%S")
     )
     for logger in _roots():
         logger.addHandler(handler)
-        if logger.level == logging.NOTSET or logger.level > logging.INFO:
-            logger.setLevel(logging.INFO)
+        if logger.level == logging.NOTSET or logger.level > logging.DEBUG:
+            logger.setLevel(logging.DEBUG)
     try:
         yield handler
     finally:

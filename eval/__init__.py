@@ -1,6 +1,11 @@
 """eval: the paper's evaluation protocol, metrics, baselines and report.
 
-eval.evaluate_main(config) -> metrics dict; writes REPORT/report.md, metrics.json, figures/
+The traversal protocol is eval.evaluate (its steps in eval.runs, eval.sources,
+eval.baseline_sources, eval.scoring, eval.descriptor_studies, eval.timing, eval.report); an image
+set's evaluation is eval.images (eval.image_sequences, eval.image_methods, eval.report_images).
+
+eval.evaluate_main(config) -> metrics dict; writes REPORT/report.md, metrics.json, figures/,
+    log.txt
     config: eval.EvalConfig, a TOML path, or a dict (keys as EvalConfig: runs, data, out, ...)
 eval.load_config(path_or_preset=None, overrides=None) -> EvalConfig; presets in eval/presets/
     ("cpu-small": every baseline, small enough for 2 CPU cores on a tiny dataset); the
@@ -10,7 +15,8 @@ eval.vprbench.open_image_set(path) -> ImageSet (query/, ref/, ground_truth_new.n
     write_image_set(root, queries, refs, ground_truth)
 eval.export_set.main(ExportSetConfig(data=..., format=..., query=..., database=..., out=...)): a
     query x database pair as VPR-Bench, VPR-methods-evaluation, hloc or PointNetVLAD test set
-eval.study: the sim-to-real study (runs by role, ROLE=RUN; random-init rows; spread over seeds)
+eval.sim_to_real: the sim-to-real study (runs by role, ROLE=RUN; random-init rows; spread over
+    seeds)
 eval.metrics: recall_at_n, average_precision, pr_curve, ground_truth, pairwise_distances, nearest,
     best_match_pr / best_match_ap (VPR-Bench's PR and AUC of each query's best match)
 eval.baselines.get(name, **params): netvlad | densevlad | seqslam | mpf, each with
@@ -19,7 +25,7 @@ eval.baselines.get(name, **params): netvlad | densevlad | seqslam | mpf, each wi
 
 import importlib
 
-_WHERE = {"evaluate_main": "protocol", "EvalConfig": "protocol", "load_config": "protocol"}
+_WHERE = {"evaluate_main": "evaluate", "EvalConfig": "config", "load_config": "config"}
 __all__ = list(_WHERE)
 
 

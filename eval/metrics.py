@@ -13,12 +13,8 @@ from collections import namedtuple
 import faiss
 import numpy as np
 
-from core.errors import StructVPRError
+from core.errors import EvalError
 from core.frames import heading_differences_deg, position_distances
-
-
-class EvalError(StructVPRError, ValueError):
-    """Inputs to a metric that cannot give a meaningful number (wrong shapes, NaN, ...)."""
 
 
 class NoTrueMatches(EvalError):
@@ -189,8 +185,9 @@ def best_match_pr(distances, positives):
     distance. Queries without a true match count (always as wrong matches); a query whose row
     is all +inf is never matched. Returns (precision, recall, thresholds) as sklearn's
     precision_recall_curve gives them (recall decreasing to the final point P=1, R=0; the
-    thresholds are distances, the loosest first); recall's denominator is the number of queries whose best match is right.
-    Raises NoTrueMatches when no query's best match is right (recall undefined)."""
+    thresholds are distances, the loosest first); recall's denominator is the number of queries
+    whose best match is right. Raises NoTrueMatches when no query's best match is right (recall
+    undefined)."""
     d, pos = _check_matrix(distances, ("positives", positives))
     best = np.argmin(d, axis=1)  # ties: the smallest index, as np.argmax in VPR-Bench
     dist = d[np.arange(len(d)), best]

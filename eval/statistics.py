@@ -201,7 +201,8 @@ def per_world(score):
 
 def weighted_best_match_ap(dist, label, counts):
     """eval.metrics.best_match_ap with each query counted `counts` times ((n, Q) counts, one row
-    a resample; dist and label: each query's best match's distance and correctness). Returns (n,)."""
+    a resample; dist and label: each query's best match's distance and correctness). Returns
+    (n,)."""
     dist, label = np.asarray(dist, float), np.asarray(label, bool)
     keep = np.isfinite(dist)
     dist, label, counts = dist[keep], label[keep], np.asarray(counts, float)[:, keep]

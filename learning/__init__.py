@@ -33,12 +33,12 @@ to [-0.5, 0.5]; grids are recon.load_grids(...).dense(...) as they are.
 
 import importlib
 
-# Lazy, so that `structvpr --help` (which imports learning.cli) does not load torch.
+# Lazy, so that `import learning` (for its config or one module) does not load torch.
 _WHERE = {
     "build_model": "networks",
     "train_main": "train",
     "train_samples": "train",
-    "TrainingDiverged": "train",
+    "TrainingDiverged": "loop",
     "describe": "descriptors",
     "load_model": "descriptors",
     "read_descriptors": "descriptors",

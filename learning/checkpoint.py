@@ -7,7 +7,8 @@ anything else: a run folder from elsewhere cannot run code when it is read. Runs
 older structvpr hold pickled numpy arrays; those, like any file that names other Python
 objects, are read only on an explicit opt-in (trust=True, `with trusting():`, the commands'
 --trust-run, the functions' trust_run=True), which unpickles them whole and so runs whatever
-code they name: for runs whose source you trust.
+code they name: for runs whose source you trust. What a stage's last.pt and best.pt hold is
+written and restored here too (save_training, resume_training, save_best).
 """
 
 import contextlib
@@ -53,7 +54,8 @@ def save(path, state):
 def load(path, map_location="cpu", trust=None, keys=()):
     """The state saved at `path`: tensors and plain data; trust=True (None: as an enclosing
     trusting() says, else no) also a file holding pickled objects, running what they name.
-    A DataError unless it is a table holding `keys` (a checkpoint's "model", a last.pt's "state")."""
+    A DataError unless it is a table holding `keys` (a checkpoint's "model", a last.pt's
+    "state")."""
     path = Path(path)
     if not path.is_file():
         raise DataError(path, "checkpoint not found")
@@ -79,6 +81,44 @@ def load(path, map_location="cpu", trust=None, keys=()):
     if missing:
         raise DataError(path, f"not a structvpr checkpoint: no {', '.join(missing)} in it")
     return state
+
+
+def save_training(path, model, optimizer, rng, miner, state, model_kwargs):
+    """A stage's last.pt: all that a resume continues from (the weights, the optimizer, the
+    numpy and torch RNG states, the miner and the training loop's `state`)."""
+    import torch
+
+    save(
+        path,
+        {
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "miner": miner.state_dict() if miner else None,
+            "state": state,
+            "model_kwargs": model_kwargs,
+        },
+    )
+
+
+def resume_training(path, model, optimizer, rng, miner):
+    """What save_training wrote, restored into these objects; returns the loop's state."""
+    import torch
+
+    ck = load(path, keys=("model", "state"))
+    model.load_state_dict(ck["model"])
+    optimizer.load_state_dict(ck["optimizer"])
+    rng.bit_generator.state = ck["rng"]
+    torch.set_rng_state(ck["torch_rng"])
+    if miner is not None:
+        miner.load_state_dict(ck["miner"])
+    return ck["state"]
+
+
+def save_best(path, model, val, it, model_kwargs):
+    """A stage's best.pt: the weights at iteration `it`, with their validation (None without)."""
+    save(path, {"model": model.state_dict(), "val": val, "it": it, "model_kwargs": model_kwargs})
 
 
 def _reason(error):

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from core.config import COUNT_MAX, SEED_MAX, WORKERS_MAX, choice, load, ranged
 
+from .augment import AugmentConfig
 from .losses import LOSSES
 from .mining import MiningConfig
 from .networks import FUSIONS, MODALITIES, STRUCTURE_DEPTHS
@@ -88,6 +89,8 @@ class TrainConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
     mining: MiningConfig = field(default_factory=MiningConfig)
+    # photometric and geometric augmentation of the training images (off by default)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 
 def requested_precision(config):
@@ -95,6 +98,30 @@ def requested_precision(config):
     if config.bf16 is not None:
         return "bf16" if config.bf16 else "fp32"
     return config.precision
+
+
+def stages_of(config):
+    """The stages a config trains, in order: each branch alone, then the compound network, for a
+    staged composite model; otherwise its one modality."""
+    if config.modality == "composite" and config.staged:
+        return ["appearance", "structure", "composite"]
+    return [config.modality]
+
+
+def model_kwargs(config, stage):
+    """learning.build_model's arguments for `stage`'s network (checkpoints record them)."""
+    return {
+        "modality": stage,
+        "fusion": config.fusion,
+        "dim_f": (config.dim_f or None) if stage == "composite" else None,
+        "c_f": config.c_f,
+        "depth_s": config.depth_s,
+    }
+
+
+def stage_precision(config, stage):
+    """The precision `stage` trains in: as resolved for it, fp32 when not resolved."""
+    return config.resolved_precision.get(stage, {}).get("precision", "fp32")
 
 
 def preset_path(name):

@@ -6,7 +6,8 @@ from core import plots
 
 
 def plot(path, history, title):
-    """history: list of dicts with 'it' and any of loss, val_recall1, val_loss, k, n, zero_fraction."""
+    """history: list of dicts with 'it' and any of loss, val_recall1, val_loss, k, n,
+    zero_fraction."""
     fig, axes = plots.pyplot().subplots(1, 3, figsize=(13, 3.6))
 
     def series(key):

@@ -16,7 +16,8 @@ from core.errors import ConfigError, DataError
 
 
 def prepare_image(rgb, crop_bottom, size):
-    """H x W x 3 uint8 -> 3 x h x w float32 in [-0.5, 0.5]: hood rows cut, resized to size=(w, h)."""
+    """H x W x 3 uint8 -> 3 x h x w float32 in [-0.5, 0.5]: hood rows cut, resized to
+    size=(w, h)."""
     return _normalise(crop_and_resize(rgb, crop_bottom, size))
 
 
@@ -107,7 +108,7 @@ class TraversalSamples:
     recon.load_grids. Frames without a grid are an error naming the grid file."""
 
     def __init__(self, traversals, frames, config, images=True, grids=True, grid_shape=None):
-        from recon.grids import load_grids
+        from recon.grids import load_grids  # here: importing recon takes over a second
 
         self.config = config
         self.traversals = list(traversals)

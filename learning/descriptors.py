@@ -1,6 +1,7 @@
 """Descriptors of every frame of a traversal from a trained run (what evaluation consumes)."""
 
 import contextlib
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -9,13 +10,17 @@ import torch
 from core.config import from_dict
 from core.errors import DataError
 from core.files import read_npz, write_npz
+from simworld.traversal import Traversal
 
 from . import checkpoint, whitening
 from . import precision as P
 from .config import DataConfig
+from .data import TraversalSamples
+from .inference import padded
 from .networks import build_model
 from .sparse import SparseStructure
-from .train import padded
+
+logger = logging.getLogger(__name__)
 
 STAGES = ("appearance", "structure", "composite")
 
@@ -62,28 +67,23 @@ def describe(
     models=None,
     frames=None,
     whiten=True,
-    log=print,
     trust_run=False,
 ):
     """Descriptors of every frame of `traversal` (a path or a simworld Traversal; `models`: the
-    SDK's models/ folder for a real RobotCar path) with the model
-    of `run`; written atomically to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz,
-    arrays `timestamps` int64 (N,) and `descriptors` float32 (N, D)) and returned as
-    (timestamps, descriptors). precision "bf16" runs the convolutions in bfloat16 with
-    channels-last layouts (AMX through oneDNN on a CPU that has it: about 3x faster; descriptors
-    still float32, within about 1 % of fp32); "auto" (default) takes bf16 only where the device
-    has it natively and it measures faster (learning.precision). sparse=True computes the structure branch's first
-    layers on the occupied voxels only (learning.sparse; exact; faster only for grids well under
-    1 % occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
+    SDK's models/ folder for a real RobotCar path) with the model of `run`; written atomically
+    to `out` (default RUN/descriptors/<traversal name>[.<stage>].npz, arrays `timestamps` int64
+    (N,) and `descriptors` float32 (N, D)) and returned as (timestamps, descriptors). precision
+    "bf16" runs the convolutions in bfloat16 with channels-last layouts (AMX through oneDNN on
+    a CPU that has it: about 3x faster; descriptors still float32, within about 1 % of fp32);
+    "auto" (default) takes bf16 only where the device has it natively and it measures faster
+    (learning.precision). sparse=True computes the structure branch's first layers on the
+    occupied voxels only (learning.sparse; exact; faster only for grids well under 1 %
+    occupied, see BENCHMARKS.md). compile=True torch.compiles the branches (see
     descriptor_fn; batches are padded to one shape so that it compiles once). `frames`: indices
     of the frames to describe (default all; the file then holds only theirs). The descriptors
     are PCA-whitened when the run fitted a whitening (learning.whitening); whiten=False gives
     the network's raw output. trust_run=True also reads a run whose files hold pickled objects
     (an older structvpr's; learning.checkpoint)."""
-    from simworld.traversal import Traversal
-
-    from .data import TraversalSamples
-
     t = traversal if isinstance(traversal, Traversal) else Traversal.open(traversal, models)
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck = load_model(run, stage, device, trust_run)
@@ -101,7 +101,7 @@ def describe(
     )
     n = len(frames)
     choice = inference_precision(model, ck, precision, device, max(1, min(batch, n)), sparse)
-    log(f"describe {t.name}: precision {choice.precision} ({precision}: {choice.reason})")
+    logger.info(f"describe {t.name}: precision {choice.precision} ({precision}: {choice.reason})")
     fn = descriptor_fn(model, device, choice.precision, sparse, compile)
     out_list = []
     for s in range(0, n, batch):
@@ -121,7 +121,7 @@ def describe(
         else Path(run) / "descriptors" / f"{t.name}{'.' + stage if stage else ''}.npz"
     )
     write_npz(out, compressed=False, timestamps=ts, descriptors=desc.astype(np.float32))
-    log(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
+    logger.info(f"wrote {out}: {len(ts)} descriptors of {desc.shape[1]} dimensions")
     return ts, desc.astype(np.float32)
 
 

@@ -85,6 +85,9 @@ class Ranks:
             self.owns_group = False
 
 
+ONE_PROCESS = Ranks()  # no torchrun: every collective a no-op (the functions' default)
+
+
 def is_main_process():
     """Rank 0 (or no torchrun), from the environment: before the process group starts."""
     return int(os.environ.get("RANK", "0")) == 0
@@ -95,7 +98,7 @@ def ranks(device):
     starting the process group when there are several (NCCL on CUDA, gloo on the CPU)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
-        return Ranks()
+        return ONE_PROCESS
     owns = not dist.is_initialized()
     if owns:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")

@@ -29,7 +29,8 @@ def triplet_loss(d_ap, d_an, m):
 
 def item_losses(kind, desc, items, alpha, m):
     """Per-item losses of a batch. `desc` holds the descriptors of the batch's unique samples;
-    `items` (n, 3) int indexes into it: (i, j, y) for pair losses, (anchor, pos, neg) for triplet."""
+    `items` (n, 3) int indexes into it: (i, j, y) for pair losses, (anchor, pos, neg) for
+    triplet."""
     a, b, c = items[:, 0], items[:, 1], items[:, 2]
     if kind == "triplet":
         return triplet_loss(l1_distance(desc[a], desc[b]), l1_distance(desc[a], desc[c]), m)

@@ -25,8 +25,8 @@ class PairIndex:
     """Relations between the samples of one split. `groups` (N,) says which traversal a sample
     comes from. Positives are precomputed (KD-tree); negatives are drawn by rejection."""
 
-    def __init__(self, poses, groups, config=PairConfig()):
-        self.config = config
+    def __init__(self, poses, groups, config=None):
+        config = self.config = config if config is not None else PairConfig()
         poses = np.asarray(poses, dtype=np.float64)
         self.positions = poses[:, :3, 3]
         self.headings = frames.camera_heading(poses)

@@ -10,7 +10,8 @@ unless the capability is native, and then times the network's own layer shapes b
 and per probe key; an explicit "fp32" / "bf16" is always obeyed.
 
     choice = choose("auto", device, probe=lambda: timings(...), key=("appearance", shape))
-    choice.precision, choice.reason   # "bf16", "native bf16 (amx_bf16): measured 11 ms bf16 against 29 ms fp32"
+    choice.precision  # "bf16"
+    choice.reason     # "native bf16 (amx_bf16): measured 11 ms bf16 against 29 ms fp32"
     with autocast(choice, device): ...
 """
 
@@ -108,7 +109,9 @@ def choose(requested, device="cpu", probe=None, key=None, capability=None):
     cap = capability or _capability(device)
     if requested != "auto":
         if requested == "bf16" and not cap.native_bf16:
-            warnings.warn(f"precision bf16 was asked for, but {cap.why}: slower than fp32 here")
+            warnings.warn(
+                f"precision bf16 was asked for, but {cap.why}: slower than fp32 here", stacklevel=2
+            )
         return Choice(requested, "asked for")
     if not cap.native_bf16:
         return Choice("fp32", cap.why)

@@ -77,7 +77,7 @@ def split_table(names, timestamps, labels, source, config):
         "source": source,
         "config": dataclasses.asdict(config),
         "traversals": {
-            n: {"timestamps": np.asarray(t).tolist(), "part": list(map(str, l))}
-            for n, t, l in zip(names, timestamps, labels)
+            n: {"timestamps": np.asarray(t).tolist(), "part": list(map(str, parts))}
+            for n, t, parts in zip(names, timestamps, labels)
         },
     }

@@ -1,5 +1,5 @@
-"""What every backend writes to `<traversal>/recon/<backend>/`: points with their observing keyframe,
-estimated poses per frame, and a quality report.
+"""What every backend writes to `<traversal>/recon/<backend>/`: points with their observing
+keyframe, estimated poses per frame, and a quality report.
 
     points.npz   xyz (P, 3) float64 world metres (float32 would lose millimetres 100 km from
                  the origin); keyframe (P,) int32 frame index of the keyframe that observed

@@ -13,6 +13,7 @@ that observes it; every frame with points is a keyframe.
 import dataclasses
 import functools
 import json
+import logging
 import shutil
 import warnings
 from pathlib import Path
@@ -26,6 +27,8 @@ from core.files import write_text
 from core.frames import invert_se3
 
 from .cloud import Reconstruction
+
+logger = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -56,7 +59,7 @@ def _step(work, name, fn):
         marker.touch()
 
 
-def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
+def run_colmap(t, n, backend, cfg, folder, fresh=False):
     import pycolmap  # imported here: the other backends must not need it
 
     pycolmap.logging.minloglevel = 2
@@ -111,14 +114,14 @@ def run_colmap(t, n, backend, cfg, folder, log, fresh=False):
             device=pycolmap.Device.cpu,
         )
 
-    log(f"{backend}: {n} images -> {work}")
+    logger.info(f"{backend}: {n} images -> {work}")
     _step(work, "images", write_images)
     _step(work, "features", extract)
     _step(work, "matches", match)
     if backend == "colmap-known":
         rec, events = _triangulate(pycolmap, t, n, db, images, work, cfg)
     else:
-        rec, events = _map(pycolmap, t, n, db, images, work, cfg, log)
+        rec, events = _map(pycolmap, t, n, db, images, work, cfg)
     shutil.rmtree(images, ignore_errors=True)
     (work / ".images.done").unlink(missing_ok=True)
     return rec, events
@@ -165,7 +168,7 @@ def _triangulate(pycolmap, t, n, db, images, work, cfg):
     ), []
 
 
-def _map(pycolmap, t, n, db, images, work, cfg, log):
+def _map(pycolmap, t, n, db, images, work, cfg):
     """Incremental mapping, tried with each initial triangulation angle of `cfg.init_tri_angles`
     until the largest model covers most frames and agrees with the traversal's poses after the
     Sim(3) fit (forward motion makes COLMAP's initialisation fragile); the best one is kept."""
@@ -190,9 +193,10 @@ def _map(pycolmap, t, n, db, images, work, cfg, log):
         if attempt is None:
             continue
         residual, valid = attempt[0], attempt[2]
-        log(
-            f"colmap-sfm: init angle {angle:g} deg: {len(models)} model(s), largest {int(valid.sum())}/{n} "
-            f"images, {residual:.3f} m from the traversal's poses after Sim(3)"
+        logger.info(
+            f"colmap-sfm: init angle {angle:g} deg: {len(models)} model(s), largest "
+            f"{int(valid.sum())}/{n} images, {residual:.3f} m from the traversal's poses after "
+            f"Sim(3)"
         )
         score = (
             valid.sum() >= 0.8 * n and residual <= cfg.max_alignment_residual,

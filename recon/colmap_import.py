@@ -10,6 +10,7 @@ report.json with its residual. Every point that a matched image observes is kept
 own tool has filtered them already.
 """
 
+import logging
 import re
 import struct
 import warnings
@@ -20,6 +21,8 @@ import numpy as np
 from core.errors import DataError
 
 from .colmap import align, collect
+
+logger = logging.getLogger(__name__)
 
 MIN_MATCHED = 3  # registered images matched to frames, for a well-posed Sim(3)
 _FRAME_NAME = re.compile(r"\d{6}")
@@ -41,37 +44,12 @@ def match_frames(names, timestamps):
     return frames, unmatched
 
 
-def import_colmap(t, n, model, max_residual, log):
+def import_colmap(t, n, model, max_residual):
     """(Reconstruction, events, alignment report) of the COLMAP model at `model` for the first n
     frames of traversal `t`; a model that matches too few frames is a DataError."""
-    import pycolmap  # imported here: the other backends must not need it
-
-    check_binary_model(model)
-    try:
-        rec = pycolmap.Reconstruction(str(model))
-    except (
-        ValueError,
-        IndexError,
-        RuntimeError,
-        MemoryError,
-    ) as e:  # COLMAP's checks, in its words
-        # which file is at fault COLMAP does not say: they disagree with each other
-        files = sorted(p.name for p in Path(model).glob("*") if p.suffix in (".bin", ".txt"))
-        raise DataError(
-            model,
-            f"not a readable COLMAP model (cameras, images, points3D as .bin or "
-            f".txt; here {', '.join(files) or 'none'}): {e}",
-        ) from None
+    rec = read_model(model)
     names = sorted(im.name for im in rec.images.values())
-    frames, unmatched = match_frames(names, t.timestamps)
-    seen = {}
-    for name, i in frames.items():
-        if i in seen:
-            raise DataError(
-                model, f"images {seen[i]!r} and {name!r} both name frame {i} of {t.path}"
-            )
-        seen[i] = name
-    used = {name: i for name, i in frames.items() if i < n}
+    used, unmatched = _frames_used(model, names, t, n)
     registered = sum(1 for im in rec.images.values() if im.has_pose and im.name in used)
     if registered < MIN_MATCHED:
         raise DataError(
@@ -95,22 +73,60 @@ def import_colmap(t, n, model, max_residual, log):
         translation=S[:3, 3].tolist(),
         residual_rms_m=residual,
     )
-    log(
+    logger.info(
         f"colmap-import: {model}: {len(used)} of {len(names)} images matched to frames, "
         f"{int(valid.sum())}/{n} frames registered; Sim(3) scale {scale:.4g}, {residual:.3f} m RMS "
         f"from the traversal's poses"
     )
+    events = _events(t, model, unmatched, residual, max_residual, valid)
+    return collect(rec, t, n, poses, valid, used.get, S), events, alignment
+
+
+def read_model(model):
+    """The pycolmap.Reconstruction in folder `model`, its binary files checked first; an
+    unreadable one is a DataError."""
+    import pycolmap  # imported here: the other backends must not need it
+
+    check_binary_model(model)
+    try:
+        return pycolmap.Reconstruction(str(model))
+    except (ValueError, IndexError, RuntimeError, MemoryError) as e:  # COLMAP's checks, its words
+        # which file is at fault COLMAP does not say: they disagree with each other
+        files = sorted(p.name for p in Path(model).glob("*") if p.suffix in (".bin", ".txt"))
+        raise DataError(
+            model,
+            f"not a readable COLMAP model (cameras, images, points3D as .bin or "
+            f".txt; here {', '.join(files) or 'none'}): {e}",
+        ) from None
+
+
+def _frames_used(model, names, t, n):
+    """({image name: frame} of the images matched to the first n frames, [unmatched names]); two
+    images of one frame are a DataError."""
+    frames, unmatched = match_frames(names, t.timestamps)
+    seen = {}
+    for name, i in frames.items():
+        if i in seen:
+            raise DataError(
+                model, f"images {seen[i]!r} and {name!r} both name frame {i} of {t.path}"
+            )
+        seen[i] = name
+    return {name: i for name, i in frames.items() if i < n}, unmatched
+
+
+def _events(t, model, unmatched, residual, max_residual, valid):
+    """The report's events of an import (unmatched images and a poor fit also warned about)."""
     events = []
     if unmatched:
         detail = f"{len(unmatched)} image(s) match no frame, left out: {', '.join(unmatched[:5])}"
         events.append(dict(frame=-1, timestamp=-1, event="unmatched images", detail=detail))
-        warnings.warn(f"{model}: {detail}", stacklevel=2)
+        warnings.warn(f"{model}: {detail}", stacklevel=3)
     if residual > max_residual:
         detail = (
             f"the model lies {residual:.2f} m (RMS) from the traversal's poses after the Sim(3) fit"
         )
         events.append(dict(frame=-1, timestamp=-1, event="poor model", detail=detail))
-        warnings.warn(f"{model}: {detail}", stacklevel=2)
+        warnings.warn(f"{model}: {detail}", stacklevel=3)
     for i in np.flatnonzero(~valid):
         events.append(
             dict(
@@ -120,7 +136,7 @@ def import_colmap(t, n, model, max_residual, log):
                 detail="no registered image of this frame in the model",
             )
         )
-    return collect(rec, t, n, poses, valid, used.get, S), events, alignment
+    return events
 
 
 # -- the layout of a binary model ------------------------------------------------------------------

@@ -8,6 +8,7 @@ posterior's. Points whose error stays large (occlusions, mismatches) are dropped
 import cv2
 import numpy as np
 
+from .dso_images import gradients
 from .pixels import sample
 
 
@@ -43,8 +44,9 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     fb = K[0, 0] * baseline
     prior = inverse_depth_prior(kf.sigma, fb, config.photometric_sigma)
     # (image, x gradient, y gradient): smoothed for the first iterations (a wider basin), then sharp
-    smooth = [_with_gradients(cv2.GaussianBlur(img, (5, 5), 1.0)) for img, _ in views]
-    sharp = [_with_gradients(img) for img, _ in views]
+    blurred = [cv2.GaussianBlur(img, (5, 5), 1.0) for img, _ in views]
+    smooth = [(img, *gradients(img)) for img in blurred]
+    sharp = [(img, *gradients(img)) for img, _ in views]
     for it in range(iterations):
         H = prior.copy()
         g = prior * (rho - rho0)
@@ -70,14 +72,6 @@ def refine_keyframe(kf, frames, baseline, config, iterations=4):
     kf.gain = kf.gain[keep]
 
 
-def _with_gradients(img):
-    return (
-        img,
-        cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=1) * 0.5,
-        cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=1) * 0.5,
-    )
-
-
 def _residuals(view, T, K, rays, rho, ref):
     """Mean-free pattern residuals (N, 9), their derivative by inverse depth, and which points
     land inside the image in this view (image, x and y gradient images)."""
@@ -93,10 +87,10 @@ def _residuals(view, T, K, rays, rho, ref):
     u = np.where(ok[:, None], u, 2.0)
     v = np.where(ok[:, None], v, 2.0)
     uv = np.stack([u, v], -1).reshape(-1, 2)
-    I = sample(image, uv).reshape(u.shape)
+    intensity = sample(image, uv).reshape(u.shape)
     gx = sample(grad_x, uv).reshape(u.shape)
     gy = sample(grad_y, uv).reshape(u.shape)
-    r = (I - I.mean(1, keepdims=True)) - ref
+    r = (intensity - intensity.mean(1, keepdims=True)) - ref
     # d X / d rho = -R ray / rho^2; chain through the projection
     dX = -(rays @ R.T) / (rho[:, None, None] ** 2)
     du = K[0, 0] * (dX[..., 0] * zs - X[..., 0] * dX[..., 2]) / zs**2

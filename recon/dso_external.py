@@ -18,6 +18,7 @@ Stock DSO prints rather than saves its points; a small output wrapper writing th
 all the patch it needs. The result is placed at the traversal's first pose.
 """
 
+import logging
 import os
 import shutil
 import subprocess
@@ -29,6 +30,8 @@ import numpy as np
 from core.errors import DataError, WriteError
 
 from .cloud import Reconstruction
+
+logger = logging.getLogger(__name__)
 
 ENV = "DSO_BINARY"
 
@@ -86,7 +89,7 @@ def _read_rows(path, width):
     return rows
 
 
-def run_dso_external(t, n, binary, folder, log, timeout=None):
+def run_dso_external(t, n, binary, folder, timeout=None):
     exe = find_binary(binary)
     work = Path(folder) / "work"
     out = work / "out"
@@ -106,7 +109,7 @@ def run_dso_external(t, n, binary, folder, log, timeout=None):
         "quiet=1",
         f"output={out}",
     ]
-    log(f"dso-external: {' '.join(cmd)}")
+    logger.info(f"dso-external: {' '.join(cmd)}")
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -141,7 +144,7 @@ def run_dso_external(t, n, binary, folder, log, timeout=None):
         for i in np.flatnonzero(~valid)
     ]
     for e in events[:5]:
-        log(f"dso-external: frame {e['frame']} ({e['timestamp']}): no pose from DSO")
+        logger.info(f"dso-external: frame {e['frame']} ({e['timestamp']}): no pose from DSO")
     shutil.rmtree(work / "image_0", ignore_errors=True)
     shutil.rmtree(work / "image_1", ignore_errors=True)
     return Reconstruction(xyz, owner, t.timestamps[:n], poses, valid, np.unique(owner)), events

@@ -30,7 +30,8 @@ def save_submaps_png(traversal, grids, path, frames=None):
         ax[0].set_title(
             f"frame {i}  ({grids.timestamps[i]})" + ("  empty grid" if grids.empty[i] else "")
         )
-        # top view: forward (x) up, right (y) to the right; side view: forward to the right, down (z) down
+        # top view: forward (x) up, right (y) to the right;
+        # side view: forward to the right, down (z) down
         occ = g > 0  # occupied voxels along the view axis: structure, not point density
         ax[1].imshow(
             np.sqrt(occ.sum(axis=2))[::-1],

@@ -7,70 +7,28 @@ frame its points live in. A frame with no points in its box, before the first ke
 tracking was lost gets an empty grid, flagged in `empty`; that is valid, not an error.
 
 File contents: timestamps (F,) int64, empty (F,) bool, offsets (F+1,) int64 into index/value,
-index (M,) int32 flat C-order voxel indices, value (M,) float32, spec (JSON of the GridSpec).
+index (M,) int32 flat C-order voxel indices, value (M,) float32, spec (JSON of the
+core.voxels.GridSpec). A traversal voxelized in segments keeps each segment's grids in
+grids/.parts/<spec>/ until they are joined into its grid file (recon.voxelize_jobs).
 """
 
-import dataclasses
+import contextlib
 import json
-import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from core.errors import DataError
 from core.files import read_npz, write_npz
+from core.voxels import GridSpec, voxelize_sparse
 
-from .voxelize import DEFAULT_BOX, DEFAULT_SHAPE, KINDS, voxelize_sparse
-
-_NAME = re.compile(r"^(bo|so|ptc)_b([\d.]+)x([\d.]+)x([\d.]+)_s(\d+)x(\d+)x(\d+)_n(\d+)_([\w.-]+)$")
-
-
-@dataclasses.dataclass(frozen=True)
-class GridSpec:
-    """What a grid file holds; `name` is its stable file stem, e.g. bo_b40x40x20_s96x96x48_n10_stereo-dso."""
-
-    kind: str = "bo"
-    box: tuple[float, float, float] = DEFAULT_BOX
-    shape: tuple[int, int, int] = DEFAULT_SHAPE
-    keyframes: int = 10
-    source: str = "stereo-dso"
-
-    def __post_init__(self):
-        object.__setattr__(self, "box", tuple(float(b) for b in self.box))
-        object.__setattr__(self, "shape", tuple(int(s) for s in self.shape))
-        if self.kind not in KINDS:
-            raise ValueError(f"grid kind {self.kind!r} is not one of {', '.join(KINDS)}")
-        if len(self.box) != 3 or min(self.box) <= 0 or len(self.shape) != 3 or min(self.shape) < 1:
-            raise ValueError(f"bad box {self.box} or shape {self.shape}")
-        if self.keyframes < 1:
-            raise ValueError(f"keyframes must be >= 1, got {self.keyframes}")
-        if not re.fullmatch(r"[\w.-]+", self.source):
-            raise ValueError(f"source {self.source!r} must be a backend name or 'gt'")
-
-    @property
-    def name(self):
-        b = "x".join(f"{v:g}" for v in self.box)
-        s = "x".join(str(v) for v in self.shape)
-        return f"{self.kind}_b{b}_s{s}_n{self.keyframes}_{self.source}"
-
-    @classmethod
-    def from_name(cls, name):
-        m = _NAME.match(name)
-        if not m:
-            raise ValueError(
-                f"{name!r} is not a grid spec name like bo_b40x40x20_s96x96x48_n10_stereo-dso"
-            )
-        g = m.groups()
-        return cls(
-            g[0], tuple(float(v) for v in g[1:4]), tuple(int(v) for v in g[4:7]), int(g[7]), g[8]
-        )
-
-    def to_json(self):
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+PARTS = ".parts"  # grids/.parts/<spec>/<first>-<end>.npz: a segment's grids, until joined
 
 
 def submap_windows(keyframes, num_frames, n):
-    """For each frame, the (first, last) frame indices of its N keyframes, or None before the first."""
+    """For each frame, the (first, last) frame indices of its N keyframes, or None before the
+    first."""
     keyframes = np.asarray(keyframes)
     out = []
     for i in range(num_frames):
@@ -79,16 +37,19 @@ def submap_windows(keyframes, num_frames, n):
     return out
 
 
-def build_grids(rec, spec):
-    """Sparse grids of every frame of a Reconstruction: (offsets, index, value, empty)."""
-    index, value, empty = [], [], np.zeros(len(rec.timestamps), bool)
-    for i, window in enumerate(submap_windows(rec.keyframes, len(rec.timestamps), spec.keyframes)):
+def build_grids(rec, spec, first=0, end=None):
+    """Sparse grids of frames [first, end) (default: every frame) of a Reconstruction:
+    (offsets, index, value, empty)."""
+    end = len(rec.timestamps) if end is None else end
+    windows = submap_windows(rec.keyframes, end, spec.keyframes)
+    index, value, empty = [], [], np.zeros(end - first, bool)
+    for k, i in enumerate(range(first, end)):
         idx, val = np.zeros(0, np.int32), np.zeros(0, np.float32)
-        if window is not None and rec.valid[i]:
+        if windows[i] is not None and rec.valid[i]:
             idx, val = voxelize_sparse(
-                rec.points_between(*window), rec.poses[i], spec.kind, spec.box, spec.shape
+                rec.points_between(*windows[i]), rec.poses[i], spec.kind, spec.box, spec.shape
             )
-        empty[i] = len(idx) == 0
+        empty[k] = len(idx) == 0
         index.append(idx)
         value.append(val)
     offsets = np.concatenate([[0], np.cumsum([len(v) for v in index])]).astype(np.int64)
@@ -97,6 +58,20 @@ def build_grids(rec, spec):
 
 def grid_path(traversal_dir, spec):
     return Path(traversal_dir) / "grids" / f"{spec.name}.npz"
+
+
+def part_path(traversal_dir, spec, first, end):
+    """Where the grids of frames [first, end), voxelized as a segment of their own, wait to be
+    joined: grids/.parts/<spec>/<first>-<end>.npz."""
+    return grid_path(traversal_dir, spec).parent / PARTS / spec.name / f"{first:07d}-{end:07d}.npz"
+
+
+def remove_parts(traversal_dir, spec):
+    """The segments' part files of a spec, and grids/.parts once no spec has parts left."""
+    folder = part_path(traversal_dir, spec, 0, 0).parent
+    shutil.rmtree(folder, ignore_errors=True)
+    with contextlib.suppress(OSError):
+        folder.parent.rmdir()
 
 
 def save_grids(path, spec, timestamps, offsets, index, value, empty):
@@ -179,11 +154,12 @@ def load_grids(traversal_dir, spec):
 
 
 __all__ = [
-    "GridSpec",
     "GridSet",
     "load_grids",
     "build_grids",
     "save_grids",
     "grid_path",
+    "part_path",
+    "remove_parts",
     "submap_windows",
 ]

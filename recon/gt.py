@@ -6,10 +6,9 @@ transient objects (masks/transient) left out. The upper bound for sim-to-real st
 import numpy as np
 
 from core.errors import DataError
-from core.frames import rotation_angle_deg
+from core.frames import backproject, index_intrinsics, rotation_angle_deg
 
 from .cloud import Reconstruction
-from .pixels import backproject, index_intrinsics
 
 
 def select_keyframes(poses, distance, angle_deg):

@@ -1,5 +1,6 @@
 """Image helpers shared by the backends: grey levels, pyramids, gradient-based pixel selection
-(edges included, not only corners, as DSO selects them) and bilinear sampling."""
+(edges included, not only corners, as DSO selects them) and bilinear sampling. Pixel coordinates
+and back-projection are core.frames' (index_intrinsics, backproject)."""
 
 import cv2
 import numpy as np
@@ -14,19 +15,6 @@ def pyramid(image, levels):
     for _ in range(levels - 1):
         out.append(cv2.pyrDown(out[-1]))
     return out
-
-
-def index_intrinsics(K, level=0):
-    """Intrinsics for array-index pixel coordinates at a pyramid level. The traversal's K puts
-    pixel centres at +0.5 (COLMAP's convention); pyrDown's pixel j sits on pixel 2j of the level
-    below (its kernel is centred there), so index coordinates halve."""
-    s = 2.0**level
-    Kl = np.array(K, dtype=np.float64)
-    Kl[0, 0] /= s
-    Kl[1, 1] /= s
-    Kl[0, 2] = (K[0, 2] - 0.5) / s
-    Kl[1, 2] = (K[1, 2] - 0.5) / s
-    return Kl
 
 
 def gradient_magnitude(image):
@@ -69,7 +57,8 @@ def select_pixels(image, cell=6, block=32, threshold=7.0, border=8):
 
 def sample(image, xy):
     """Bilinear samples of a float image at (N, 2) pixel coordinates (x, y): (N,) of a
-    single-channel image, (N, C) of an (H, W, C) one; coordinates must lie in [0, w-1) x [0, h-1)."""
+    single-channel image, (N, C) of an (H, W, C) one; coordinates must lie in [0, w-1) x
+    [0, h-1)."""
     x, y = xy[:, 0], xy[:, 1]
     x0, y0 = np.floor(x).astype(np.intp), np.floor(y).astype(np.intp)
     fx, fy = x - x0, y - y0
@@ -83,10 +72,3 @@ def sample(image, xy):
     top = flat[i] * (1 - fx) + flat[i + 1] * fx
     bottom = flat[i + w] * (1 - fx) + flat[i + w + 1] * fx
     return top * (1 - fy) + bottom * fy
-
-
-def backproject(K, xy, depth):
-    """Camera-frame points (N, 3) of pixels (x, y) at depths z."""
-    x = (xy[:, 0] - K[0, 2]) / K[0, 0]
-    y = (xy[:, 1] - K[1, 2]) / K[1, 1]
-    return np.stack([x * depth, y * depth, depth], axis=1)

@@ -11,9 +11,7 @@
 
 import numpy as np
 
-from core.frames import invert_se3
-
-from .pixels import index_intrinsics
+from core.frames import index_intrinsics, invert_se3
 
 
 def point_accuracy(traversal, rec, near=20.0):
@@ -134,13 +132,14 @@ def summary_lines(report):
         lost = counts.get("tracking lost", 0) + counts.get("unusable", 0)
         if lost > 0.1 * report["frames"]:
             lines.append(
-                f"  warning: tracking was lost or impossible at {lost} of {report['frames']} frames; "
-                f"treat these points and poses with care (report.json lists the frames)"
+                f"  warning: tracking was lost or impossible at {lost} of {report['frames']} "
+                f"frames; treat these points and poses with care (report.json lists the frames)"
             )
     acc = report.get("accuracy")
     if acc and acc.get("median_error_m") is not None:
         line = (
-            f"  points vs GT depth: median {acc['median_error_m']:.3f} m, p90 {acc['p90_error_m']:.3f} m, "
+            f"  points vs GT depth: median {acc['median_error_m']:.3f} m, "
+            f"p90 {acc['p90_error_m']:.3f} m, "
             f"median {100 * acc['median_relative_error']:.2f} % of depth"
         )
         if "median_relative_error_within_20m" in acc:

@@ -1,12 +1,13 @@
 """`structvpr reconstruct TRAVERSAL --backend B`: point cloud and poses of one traversal, written
 to `<traversal>/recon/<backend>/` (recon.cloud), with a quality report against the simulator's
 ground truth when the traversal has one. A finished run is not repeated (unless `overwrite`);
-stereo-dso checkpoints as it goes and resumes where it stopped."""
+stereo-dso checkpoints as it goes and resumes where it stopped. The folder keeps a log of the runs
+that wrote it (log.txt)."""
 
 import collections
 import dataclasses
 import json
-import sys
+import logging
 import time
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 from core.config import COUNT_MAX, choice, ranged, validate
 from core.errors import ConfigError, DataError
 from core.files import atomic_path, read_npz, remove_temporaries
+from core.log import log_to
 from simworld.traversal import Traversal
 
 from .cloud import Reconstruction, load_report
@@ -22,7 +24,10 @@ from .colmap import ColmapConfig, run_colmap
 from .colmap_import import import_colmap
 from .dso_external import run_dso_external
 from .quality import point_accuracy, summary_lines, trajectory_errors
-from .stereo_dso import StereoDSO, StereoDSOConfig
+from .stereo_dso import StereoDSO
+from .stereo_dso_config import StereoDSOConfig
+
+logger = logging.getLogger(__name__)
 
 BACKENDS = ("stereo-dso", "colmap-known", "colmap-sfm", "dso-external", "colmap-import")
 MIN_FRAMES = 2
@@ -43,11 +48,6 @@ class ReconstructConfig:
     colmap: ColmapConfig = dataclasses.field(default_factory=ColmapConfig)
 
 
-def _log(config, message):
-    if not config.quiet:
-        print(message, file=sys.stderr, flush=True)
-
-
 def output_dir(traversal_dir, backend):
     return Path(traversal_dir) / "recon" / backend
 
@@ -65,7 +65,21 @@ def _settings(config):
 
 
 def main(config):
-    """Reconstructs one traversal; returns the report (also in report.json)."""
+    """Reconstructs one traversal; returns the report (also in report.json). The folder it
+    writes keeps a log of the runs (log.txt)."""
+    t, n = _open(config)
+    folder = output_dir(t.path, config.backend)
+    with log_to(folder):
+        return _reconstruct(t, n, config, folder)
+
+
+def _say(config):
+    """How a run reports its progress: at INFO, or DEBUG when the config asks for quiet."""
+    return logger.debug if config.quiet else logger.info
+
+
+def _open(config):
+    """(traversal, frames to reconstruct) of a config, checked."""
     validate(config, "reconstruct")  # a config built in code, as loading checks one
     if not config.traversal:
         raise ConfigError("no traversal given")
@@ -85,43 +99,25 @@ def main(config):
             t.path / "stereo.timestamps",
             f"{n} frame(s); a reconstruction needs at least {MIN_FRAMES}",
         )
-    folder = output_dir(t.path, config.backend)
+    return t, n
+
+
+def _reconstruct(t, n, config, folder):
+    say = _say(config)
     settings = _settings(config)
     if (folder / "report.json").exists() and not config.overwrite:
         report = load_report(folder)
         if report.get("settings") == json.loads(json.dumps(settings)):
-            _log(config, f"{folder}: already reconstructed (overwrite=True to redo)")
+            say(f"{folder}: already reconstructed (overwrite=True to redo)")
             if not (folder / "trajectory.png").exists():  # finished before the picture existed
                 _trajectory_png(t, Reconstruction.load(folder), report, folder)
             return report
-        _log(config, f"{folder}: settings changed; reconstructing again")
+        say(f"{folder}: settings changed; reconstructing again")
     folder.mkdir(parents=True, exist_ok=True)
     # report.json marks a finished run: gone until this one finishes
     (folder / "report.json").unlink(missing_ok=True)
     remove_temporaries(folder)  # files a killed run had not finished
-    start = time.perf_counter()
-    alignment = None
-    if config.backend == "stereo-dso":
-        rec, events, seconds = _run_stereo_dso(t, n, config, folder, settings)
-    elif config.backend == "dso-external":
-        rec, events = run_dso_external(t, n, config.dso_binary, folder, lambda m: _log(config, m))
-        seconds = time.perf_counter() - start
-    elif config.backend == "colmap-import":
-        rec, events, alignment = import_colmap(
-            t, n, config.model, config.colmap.max_alignment_residual, lambda m: _log(config, m)
-        )
-        seconds = time.perf_counter() - start
-    else:
-        rec, events = run_colmap(
-            t,
-            n,
-            config.backend,
-            config.colmap,
-            folder,
-            lambda m: _log(config, m),
-            fresh=config.overwrite,
-        )
-        seconds = time.perf_counter() - start
+    rec, events, seconds, alignment = _run_backend(t, n, config, folder, settings)
     report = make_report(t, rec, config.backend, events, seconds)
     report["settings"] = settings
     if alignment is not None:
@@ -130,9 +126,28 @@ def main(config):
     rec.save(folder, report)
     (folder / "progress.npz").unlink(missing_ok=True)
     for line in summary_lines(report):
-        _log(config, line)
-    _log(config, f"wrote {folder}/points.npz, poses.npz, report.json, trajectory.png")
+        say(line)
+    say(f"wrote {folder}/points.npz, poses.npz, report.json, trajectory.png")
     return report
+
+
+def _run_backend(t, n, config, folder, settings):
+    """(Reconstruction, events, seconds, the colmap-import alignment or None) of the backend."""
+    start = time.perf_counter()
+    alignment = None
+    if config.backend == "stereo-dso":
+        return (*_run_stereo_dso(t, n, config, folder, settings), None)
+    if config.backend == "dso-external":
+        rec, events = run_dso_external(t, n, config.dso_binary, folder)
+    elif config.backend == "colmap-import":
+        rec, events, alignment = import_colmap(
+            t, n, config.model, config.colmap.max_alignment_residual
+        )
+    else:
+        rec, events = run_colmap(
+            t, n, config.backend, config.colmap, folder, fresh=config.overwrite
+        )
+    return rec, events, time.perf_counter() - start, alignment
 
 
 def _trajectory_png(t, rec, report, folder):
@@ -166,6 +181,9 @@ def make_report(t, rec, backend, events, seconds):
 
 
 def _run_stereo_dso(t, n, config, folder, settings):
+    """(Reconstruction, events, seconds) of stereo-dso, resumed from its checkpoint where one
+    of these settings is there, and checkpointed every config.checkpoint_every frames."""
+    say = _say(config)
     vo = StereoDSO(t, config.stereo_dso)
     progress = folder / "progress.npz"
     first, spent = 0, 0.0
@@ -175,7 +193,7 @@ def _run_stereo_dso(t, n, config, folder, settings):
             if str(st["settings"]) == json.dumps(settings, sort_keys=True):
                 first = vo.restore(st)
                 spent = float(st["seconds"])
-                _log(config, f"{folder}: resuming at frame {first} of {n}")
+                say(f"{folder}: resuming at frame {first} of {n}")
         except (
             DataError,
             KeyError,
@@ -183,7 +201,7 @@ def _run_stereo_dso(t, n, config, folder, settings):
             TypeError,
             ValueError,
         ) as e:  # damaged: not ours to trust
-            _log(config, f"{progress}: unreadable checkpoint ({e}); starting over")
+            say(f"{progress}: unreadable checkpoint ({e}); starting over")
             vo, first, spent = StereoDSO(t, config.stereo_dso), 0, 0.0
     start = time.perf_counter()
     for i in range(first, n):
@@ -197,8 +215,7 @@ def _run_stereo_dso(t, n, config, folder, settings):
                     seconds=spent + time.perf_counter() - start,
                     **vo.state(done),
                 )
-            _log(
-                config,
+            say(
                 f"stereo-dso: frame {done}/{n}, {len(vo.kf_indices)} keyframes, "
                 f"{done / (spent + time.perf_counter() - start):.1f} frames/s",
             )

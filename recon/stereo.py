@@ -1,6 +1,7 @@
 """Depth at selected pixels of a rectified stereo pair: semi-global matching for the integer
 disparity, then a sub-pixel Gauss-Newton refinement of each pixel's disparity on a small patch,
-whose curvature gives each disparity's accuracy (image noise over the patch's x gradients)."""
+whose curvature gives each disparity's accuracy (image noise over the patch's x gradients); and
+how badly left and right patches agree at a disparity (1 - ZNCC), which finds mismatches."""
 
 import cv2
 import numpy as np
@@ -94,3 +95,16 @@ def depth_at(
     z[~((z >= min_depth) & (z <= max_depth))] = np.nan
     sigma = np.sqrt(sigma_floor**2 + noise**2 / np.maximum(energy, 1e-6))
     return z, sigma
+
+
+def stereo_dissimilarity(left, right, xy, disparity):
+    """1 - ZNCC of the 5x5 patches around pixels xy in the left image and xy - (disparity, 0) in
+    the right (0: identical up to gain and offset, 1: uncorrelated)."""
+    pts = xy[:, None, :] + PATCH[None]
+    q = pts.copy()
+    q[..., 0] = np.clip(q[..., 0] - disparity[:, None], 0, right.shape[1] - 2.001)
+    a = sample(left, pts.reshape(-1, 2)).reshape(len(xy), -1)
+    b = sample(right, q.reshape(-1, 2)).reshape(len(xy), -1)
+    a = a - a.mean(1, keepdims=True)
+    b = b - b.mean(1, keepdims=True)
+    return 1.0 - np.sum(a * b, 1) / np.sqrt(np.sum(a * a, 1) * np.sum(b * b, 1) + 1e-6)

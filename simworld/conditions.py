@@ -29,9 +29,8 @@ OXFORD_LAT, OXFORD_LON = 51.75, -1.26
 @dataclasses.dataclass
 class Structural:
     roadworks: int = _config.ranged(0, 0, 1000)  # roadworks sites (barriers, cones, a fenced pit)
-    moved_cars: float = _config.ranged(
-        0.0, 0.0, 1.0
-    )  # fraction of parking slots whose occupancy flips
+    # fraction of parking slots whose occupancy flips
+    moved_cars: float = _config.ranged(0.0, 0.0, 1.0)
     scaffolding: int = _config.ranged(0, 0, 1000)  # buildings wrapped in scaffolding
     replaced_buildings: int = _config.ranged(0, 0, 1000)  # buildings replaced by a different one
 
@@ -47,13 +46,12 @@ class Condition:
     snowfall: float = _config.ranged(0.0, 0.0, 1.0)  # falling flakes
     snow_cover: float = _config.ranged(0.0, 0.0, 1.0)  # snow on horizontal surfaces
     fog: float = _config.ranged(0.0, 0.0, 1.0)  # 0 none, 1 visibility of about 30 m
-    exposure: float = _config.ranged(
-        0.0, -10.0, 10.0
-    )  # EV shift of the camera (negative: under-exposed)
-    noise: float = _config.ranged(
-        0.01, 0.0, 1.0
-    )  # sensor noise standard deviation (0..1 intensity)
-    # shutter time in seconds (blur grows with speed; beyond a second the zoom blur turns the image over)
+    # EV shift of the camera (negative: under-exposed)
+    exposure: float = _config.ranged(0.0, -10.0, 10.0)
+    # sensor noise standard deviation (0..1 intensity)
+    noise: float = _config.ranged(0.01, 0.0, 1.0)
+    # shutter time in seconds (blur grows with speed; beyond a second the zoom blur turns the
+    # image over)
     motion_blur: float = _config.ranged(0.0, 0.0, 1.0)
     flare: bool = True  # glare and ghosts when the sun is in or near the view
     lamps: str = _config.choice("auto", "auto", "on", "off")  # auto: on when the sun is down
@@ -73,7 +71,8 @@ class Condition:
         return dt.datetime.strptime(f"{self.date} {self.time}", "%Y-%m-%d %H:%M:%S")
 
     def sun(self):
-        """(azimuth from north towards east, elevation), radians, at Oxford on the condition's date and time."""
+        """(azimuth from north towards east, elevation), radians, at Oxford on the condition's
+        date and time."""
         return sun_position(self.when(), OXFORD_LAT)
 
     @property
@@ -147,7 +146,8 @@ def _setting(token, where):
 
 
 def implied_tags(c):
-    """The tags of IMPLIED_TAGS that a condition's values call for (light, weather, camera, structure)."""
+    """The tags of IMPLIED_TAGS that a condition's values call for (light, weather, camera,
+    structure)."""
     el = math.degrees(c.sun()[1])
     if el < -4:
         light = "night"

@@ -12,11 +12,11 @@ along the route. Terminates when the car leaves the road.
 
 Observations: "left", "right" (H x W x 3 uint8); with `depth=True` "depth_left", "depth_right"
 (float32 metres, 0 = nothing); with `voxels=` a GT-structure grid "voxels" (float32, the
-`recon.grids.GridSpec` shape): the simulator's depth of the last `keyframes` steps, transient
-objects left out, voxelized by `recon.voxelize` in the box at the left camera. `voxels` takes a
-kind ("bo", "so", "ptc"), a dict of GridSpec keys or a GridSpec. info: "pose", "pose_right",
-"K", "time", "speed", "route_s", "lateral", "condition" (a spec that reproduces it), "world",
-"world_seed".
+`core.voxels.GridSpec` shape): the simulator's depth of the last `keyframes` steps, transient
+objects left out, voxelized by `core.voxels.voxelize` in the box at the left camera. `voxels`
+takes a kind ("bo", "so", "ptc"), a dict of GridSpec keys or a GridSpec. info: "pose",
+"pose_right", "K", "time", "speed", "route_s", "lateral", "condition" (a spec that reproduces
+it), "world", "world_seed".
 
 Domain randomisation: `condition` and `world` take one name or a list to draw from per episode;
 `randomize` (a name in scenes/randomize, a TOML path, a dict or a `simworld.randomize.
@@ -37,12 +37,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from core import frames
 from core.config import Range, range_of
 from core.errors import ConfigError
+from core.frames import backproject, index_intrinsics
+from core.voxels import GridSpec, voxelize
 
 from . import conditions as C
 from . import randomize as Rz
 from . import recipe as Rc
+from . import world as W
+from .camera import ZFAR
 from .generate import GenerateConfig
 
 OPTIONS = ("condition", "world", "randomize", "start")
@@ -55,8 +60,6 @@ START = Range(-1e7, 1e7)  # metres along the route (wrapping round the loop)
 def _world(path, seed):
     """A recipe's world (its seed replaced unless None), built once per process and shared by its
     environments (read-only): a build takes seconds, a randomised reset should not."""
-    from . import world as W
-
     recipe = Rc.load(path)
     return W.build(recipe if seed is None else dataclasses.replace(recipe, seed=seed))
 
@@ -69,10 +72,6 @@ def _names(value, what):
 
 
 def _grid_spec(voxels):
-    from recon.grids import (
-        GridSpec,
-    )  # the grids are recon's; only this optional observation needs them
-
     try:
         if isinstance(voxels, GridSpec):
             return voxels
@@ -98,8 +97,6 @@ class StreetDriveEnv(gym.Env):
         max_speed=12.0,
         render_mode=None,
     ):
-        from .render import ZFAR
-
         self.worlds = _names(world, "world")
         for w in self.worlds:
             Rc.load(w)  # a wrong recipe fails here, not at the first reset
@@ -131,7 +128,7 @@ class StreetDriveEnv(gym.Env):
             d = spaces.Box(0.0, ZFAR, (self.H, self.W), np.float32)  # metres, 0 = nothing
             obs.update(depth_left=d, depth_right=d)
         if self.grid is not None:
-            # GT depth on a pixel lattice (as recon.gt samples it), about 80 x 60 points whatever the resolution
+            # GT depth on a pixel lattice (as recon.gt samples it): about 80 x 60 points at any size
             stride = max(1, self.W // 80)
             self._lattice = np.mgrid[
                 stride // 2 : self.H : stride, stride // 2 : self.W : stride
@@ -152,6 +149,7 @@ class StreetDriveEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
+        # the renderer (EGL) and the physics (pybullet) load in the process that steps
         from .render import StereoRenderer
         from .vehicle import Vehicle
 
@@ -215,8 +213,6 @@ class StreetDriveEnv(gym.Env):
         return obs, float(self._vehicle.s - s0), bool(terminated), False, info
 
     def _observe(self, lat):
-        from core import frames
-
         V, v, w = self._vehicle.state()
         T = V @ frames.T_VEHICLE_CAMERA
         out = self._renderer.render(T, frame=self._frame, speed=v, yaw_rate=w)
@@ -241,9 +237,6 @@ class StreetDriveEnv(gym.Env):
     def _voxels(self, out, T):
         """The GT structure around the car: the left depth of the last `keyframes` steps on the
         pixel lattice, transient objects left out, in the world frame, voxelized at the camera."""
-        from recon.pixels import backproject, index_intrinsics
-        from recon.voxelize import voxelize
-
         v, u = self._lattice
         z = out["depth_left"][v, u].astype(np.float64)
         ok = (z > 0) & ~out["mask_left"][v, u]

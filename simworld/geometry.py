@@ -64,8 +64,9 @@ def _rgba(colour):
 
 
 def quad(ms, material, p0, p1, p2, p3, colour=(1, 1, 1), uv=None, outward=None):
-    """A planar quad p0-p1-p2-p3 (in order round its edge). `uv` gives the four corners' uv (default:
-    edge lengths in metres). `outward` fixes which side faces out (the winding follows it)."""
+    """A planar quad p0-p1-p2-p3 (in order round its edge). `uv` gives the four corners' uv
+    (default: edge lengths in metres). `outward` fixes which side faces out (the winding follows
+    it)."""
     P = np.array([p0, p1, p2, p3], np.float64)
     n = np.cross(P[1] - P[0], P[2] - P[0])
     n /= np.linalg.norm(n) + 1e-12

@@ -1,8 +1,8 @@
 """Domain randomisation: conditions (and worlds) drawn per episode or per traversal from a spec,
 `scenes/randomize/<name>.toml` (`default`, `wide`) or your own TOML file.
 
-    spec = load("wide")                      # a name, a TOML path, a dict or a Randomization
-    spec.draw_condition(rng)                 # "dusk+season=winter+date=2015-01-12+time=17:03:21+fog=0.312"
+    spec = load("wide")       # a name, a TOML path, a dict or a Randomization
+    spec.draw_condition(rng)  # "dusk+season=winter+date=2015-01-12+time=17:03:21+fog=0.312"
 
 A drawn condition is a condition spec (`simworld.conditions.get`): a preset from `conditions`
 with the drawn keys set inline, so the string alone reproduces it (`--conditions`,
@@ -52,9 +52,8 @@ def _span(key):
 
 @dataclasses.dataclass
 class Randomization:
-    conditions: list[str] = dataclasses.field(
-        default_factory=list
-    )  # presets to draw from (empty: the env's)
+    # presets to draw from (empty: the env's)
+    conditions: list[str] = dataclasses.field(default_factory=list)
     seasons: list[str] = _config.choice([], *C.SEASONS)  # draw a season and a date in it
     time: tuple[str, str] | None = None  # local solar time, uniform in [from, to] (HH:MM:SS)
     sky: list[str] = _config.choice([], *C.SKIES)
@@ -72,9 +71,8 @@ class Randomization:
     scaffolding: tuple[int, int] | None = _span("scaffolding")
     replaced_buildings: tuple[int, int] | None = _span("replaced_buildings")
     # the world (gymnasium environment only: a dataset holds one world)
-    worlds: list[str] = dataclasses.field(
-        default_factory=list
-    )  # recipes (paths or names) to draw from
+    # recipes (paths or names) to draw from
+    worlds: list[str] = dataclasses.field(default_factory=list)
     # the recipe's seed, uniform in [low, high] (a new seed: a build, seconds)
     world_seeds: tuple[int, int] | None = _config.ranged(None, 0, _config.SEED_MAX, ordered=True)
     source: str = ""  # where it came from, for messages (set by load)
@@ -98,7 +96,8 @@ class Randomization:
             Rc.load(w)
 
     def draw_condition(self, rng, fallback=()):
-        """A condition spec: a preset drawn from `conditions` (or `fallback`), the ranges drawn on top."""
+        """A condition spec: a preset drawn from `conditions` (or `fallback`), the ranges drawn
+        on top."""
         bases = self.conditions or list(fallback)
         if not bases:
             raise ConfigError(f"{self.source or 'randomization'}: no conditions to draw from")
@@ -150,7 +149,8 @@ def resolve(spec):
 
 
 def load(spec):
-    """A Randomization from a name in scenes/randomize, a TOML path, a dict of its keys, or itself."""
+    """A Randomization from a name in scenes/randomize, a TOML path, a dict of its keys, or
+    itself."""
     if isinstance(spec, Randomization):
         return spec
     if isinstance(spec, dict):

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from core import config as _config
 from core.config import ranged
+from core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
 WORLDS = REPO / "scenes" / "worlds"
@@ -15,14 +16,14 @@ WORLDS = REPO / "scenes" / "worlds"
 @dataclasses.dataclass
 class Roads:
     blocks: tuple[int, int] = ranged((2, 1), 1, 20)  # grid of blocks, north x east
-    block_size: tuple[float, float] = ranged(
-        (80.0, 60.0), 20.0, 1000.0
-    )  # between street centrelines
+    # between street centrelines
+    block_size: tuple[float, float] = ranged((80.0, 60.0), 20.0, 1000.0)
     lane_width: float = ranged(3.25, 1.0, 10.0)
     parking_width: float = ranged(2.2, 0.0, 10.0)
     sidewalk_width: float = ranged(3.0, 0.0, 20.0)
     curb_height: float = ranged(0.15, 0.0, 1.0)
-    # closed route through grid nodes [north index, east index]; consecutive nodes share a row or column
+    # closed route through grid nodes [north index, east index]; consecutive nodes share a row
+    # or column
     route: list[tuple[int, int]] = ranged([(0, 0), (2, 0), (2, 1), (0, 1)], 0, 20)
     turn_radius: float = ranged(9.0, 2.0, 500.0, open_lo=True)  # and under half a block (load)
     zebra_probability: float = ranged(0.4, 0.0, 1.0)
@@ -37,12 +38,10 @@ class Buildings:
     gap_probability: float = ranged(0.15, 0.0, 1.0)
     # distinct designs in the atlas: fewer means more aliasing (the atlas holds designs x tile_px^2)
     facade_designs: int = ranged(16, 1, 256)
-    repeat_probability: float = ranged(
-        0.2, 0.0, 1.0
-    )  # a building copies its neighbour's design (terraced rows)
-    tile_px: int = ranged(
-        256, 32, 1024
-    )  # atlas pixels per storey height (texture detail; smaller tiles fail)
+    # a building copies its neighbour's design (terraced rows)
+    repeat_probability: float = ranged(0.2, 0.0, 1.0)
+    # atlas pixels per storey height (texture detail; smaller tiles fail)
+    tile_px: int = ranged(256, 32, 1024)
 
 
 @dataclasses.dataclass
@@ -93,8 +92,6 @@ def resolve(world):
 
 def load(world, overrides=None):
     """WorldRecipe from a TOML file (or a name in scenes/worlds); validated."""
-    from core.errors import ConfigError
-
     path = resolve(world)
     r = _config.load(WorldRecipe, path, overrides)
     route = r.roads.route

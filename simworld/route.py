@@ -72,7 +72,8 @@ class Route:
         return xy, self.heading[i] + f * np.angle(np.exp(1j * (self.heading[j] - self.heading[i])))
 
     def project(self, xy, s_hint=None, window=20.0):
-        """Arc length and signed lateral offset (left positive) of point xy; searched near s_hint."""
+        """Arc length and signed lateral offset (left positive) of point xy; searched near
+        s_hint."""
         if s_hint is None:
             idx = np.arange(len(self.xy))
         else:  # points within `window` metres of arc length either side of the hint

@@ -14,7 +14,8 @@ import numpy as np
 
 from . import geometry as G
 from . import textures as T
-from .world import CAR_COLOURS, _building, car
+from .components import CAR_COLOURS, building, car
+from .facades import lit_windows
 
 # foliage colour by season: (young, old) tints, a clump's random u picks between them
 LEAF_COLOURS = {
@@ -65,7 +66,7 @@ def compose(world, condition, seed):
             seed=int(rng.integers(1 << 31)),
         )
         b["depth"] *= rng.uniform(0.7, 1.0)
-        _building(added, b, world.facade_rects[b["design"]], world.recipe.roads.curb_height)
+        building(added, b, world.facade_rects[b["design"]], world.recipe.roads.curb_height)
     for i in candidates[st.replaced_buildings : st.replaced_buildings + st.scaffolding]:
         _scaffold(added, world.buildings[i], world.recipe.roads.curb_height)
     kept_leaves = LEAVES_KEPT[condition.season]
@@ -179,7 +180,8 @@ def _scaffold(ms, b, h0):
 
 
 def textures(world, condition):
-    """Surface textures under this condition (copies of the world's where the weather changes them)."""
+    """Surface textures under this condition (copies of the world's where the weather changes
+    them)."""
     rng = np.random.default_rng([world.recipe.seed, zlib.crc32(condition.name.encode()), 11])
     tex = dict(world.textures)
     if condition.season == "autumn":
@@ -192,7 +194,7 @@ def textures(world, condition):
             np.uint8
         )
     if condition.lamps_on() and condition.sun()[1] < 0:  # after sunset some windows are lit
-        tex["facade"] = T.lit_windows(rng, tex["facade"], world.facade_windows, 0.3)
+        tex["facade"] = lit_windows(rng, tex["facade"], world.facade_windows, 0.3)
     if condition.snow_cover > 0:
         for m, k in (
             ("asphalt", 0.75),

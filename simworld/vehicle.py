@@ -12,11 +12,12 @@ import pybullet_data
 from core import frames
 from core.errors import StructVPRError
 
+from .camera import CAMERA_HEIGHT
+
 SCALE = 4.0  # racecar.urdf is 1:10; x4 gives a 1.3 m wheelbase
 WHEEL_RADIUS = 0.05 * SCALE
 WHEELBASE = 0.325 * SCALE
 WHEELS, STEERING = (2, 3, 5, 7), (4, 6)
-CAMERA_HEIGHT = 1.5  # metres above the road, roughly the Bumblebee on RobotCar's roof
 CHASSIS_MASS = 60.0
 MAX_TORQUE = 12.0  # N m per wheel: about 3 m/s^2 for the 62 kg car
 F = np.diag([1.0, -1.0, -1.0])  # pybullet (x north, y west, z up) <-> NED, and body flu <-> frd
@@ -46,7 +47,7 @@ class Vehicle:
             globalScaling=SCALE,
             physicsClientId=c,
         )
-        # a heavier chassis: the scaled 1:10 model is light and top-heavy enough to flip when braking
+        # a heavier chassis: the scaled 1:10 model is light and top-heavy enough to flip braking
         pybullet.changeDynamics(self.car, 1, mass=CHASSIS_MASS, physicsClientId=c)
         for j in range(pybullet.getNumJoints(self.car, physicsClientId=c)):  # free-rolling joints
             pybullet.setJointMotorControl2(
@@ -57,7 +58,8 @@ class Vehicle:
         self.waited = {}
 
     def state(self):
-        """(T_world_vehicle 4x4 NED / RobotCar vehicle frame at camera height, speed m/s, yaw rate rad/s)."""
+        """(T_world_vehicle 4x4 NED / RobotCar vehicle frame at camera height, speed m/s, yaw
+        rate rad/s)."""
         pos, q = pybullet.getBasePositionAndOrientation(self.car, physicsClientId=self.client)
         lin, ang = pybullet.getBaseVelocity(self.car, physicsClientId=self.client)
         Rpb = np.array(pybullet.getMatrixFromQuaternion(q)).reshape(3, 3)

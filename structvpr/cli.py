@@ -1,11 +1,10 @@
 """`structvpr <command>`: one thin layer over each stage's `main`.
 
-Each stage registers its own subcommands (`<stage>/cli.py: register(subparsers)`), so that
-the command line of a stage sits beside its code and this file only dispatches.
+Each module of structvpr/commands registers its own subcommands (`register(subparsers)`); this
+file puts them together, dispatches, and turns errors into one line and an exit status.
 """
 
 import argparse
-import importlib
 import os
 import sys
 from importlib.metadata import version
@@ -16,18 +15,11 @@ from importlib.metadata import version
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from core import log
-from core.errors import NotBuiltYet, StructVPRError, WriteError, one_line_warnings
+from core.errors import StructVPRError, WriteError, one_line_warnings
 
-# In pipeline order; each module has register(subparsers).
-STAGE_CLIS = [
-    "structvpr.info",
-    "simworld.cli",
-    "recon.cli",
-    "learning.cli",
-    "eval.cli",
-    "structvpr.demo",
-    "structvpr.benchmark",
-]
+from .commands import benchmark, demo, evaluate, generate, info, learning, recon
+
+COMMANDS = [info, generate, recon, learning, evaluate, demo, benchmark]  # in pipeline order
 
 
 def build_parser():
@@ -39,8 +31,8 @@ def build_parser():
     )
     parser.add_argument("--version", action="version", version=f"structvpr {version('structvpr')}")
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
-    for name in STAGE_CLIS:
-        importlib.import_module(name).register(sub)
+    for command in COMMANDS:
+        command.register(sub)
     return parser
 
 
@@ -51,9 +43,6 @@ def main(argv=None):
     try:
         with one_line_warnings():
             return args.func(args) or 0
-    except NotBuiltYet as e:
-        print(f"structvpr {args.command}: not built yet: {e}", file=sys.stderr)
-        return 3
     except WriteError as e:
         again = (
             "run it again with --resume to continue"

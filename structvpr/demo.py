@@ -1,21 +1,27 @@
 """`structvpr demo`: the whole pipeline on the embedded tiny world, small enough for a laptop.
 
 generate (simworld) -> reconstruct + voxelize every traversal (recon) -> train (learning) ->
-evaluate (eval). Each step is the stage's own `main`, so the demo resumes where it stopped:
-run it again after an interruption and finished work is kept.
+evaluate (eval), through structvpr.pipeline, so the demo resumes where it stopped: run it again
+after an interruption and finished work is kept. OUT/log.txt keeps the log of every run.
 """
 
 import dataclasses
-import sys
-import time
+import logging
 from pathlib import Path
 
 from core import config as _config
+from core import log
 from core.config import SEED_MAX, WORKERS_MAX, choice, range_of, ranged, within
-from learning.cli import add_trust_run
+from core.parallel import cores
+from core.voxels import KEYFRAMES_RANGE, KINDS, SHAPE_RANGE
+from eval.config import load_config as load_eval_config
+from learning.config import load_config as load_train_config
 from recon.reconstruct import BACKENDS
-from recon.voxelize import KEYFRAMES_RANGE, KINDS, SHAPE_RANGE
 from simworld.generate import GenerateConfig
+
+from . import pipeline
+
+logger = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -29,7 +35,8 @@ class DemoConfig:
     )
     # metres between frames (stereo VO wants small steps)
     spacing: float = within(1.0, range_of(GenerateConfig, "spacing"))
-    # metres driven, of the 440 m loop (the whole lap: 80 % more rendering, reconstruction and evaluation)
+    # metres driven, of the 440 m loop (the whole lap: 80 % more rendering, reconstruction and
+    # evaluation)
     distance: float = within(240.0, range_of(GenerateConfig, "distance"))
     resolution: tuple[int, int] = within((320, 240), range_of(GenerateConfig, "resolution"))
     # processes for generate / reconstruct / voxelize (0: one per core)
@@ -54,38 +61,10 @@ class DemoConfig:
     eval_preset: str = "cpu-small"
 
 
-def register(sub):
-    p = sub.add_parser(
-        "demo",
-        help="run the whole pipeline on the embedded tiny world",
-        description="generate -> reconstruct -> voxelize -> train -> evaluate on "
-        "scenes/worlds/tiny.toml, with settings small enough for 2 CPU "
-        "cores (under 10 minutes, AVX2 or AMX). Run it again to resume.",
-    )
-    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    p.add_argument(
-        "--config",
-        help="TOML file with DemoConfig keys (world, conditions, spacing, "
-        "distance, resolution, workers, backend, grid, train, ...)",
-    )
-    add_trust_run(p)
-    p.set_defaults(func=main_cli)
-
-
-def main(config=None, log=None, trust_run=False):
+def main(config=None, trust_run=False):
     """Runs the demo; returns the path of the report. trust_run=True also reads a run of an
     older structvpr in the folder (learning.checkpoint)."""
-    from core.parallel import cores, run_jobs
-    from eval import evaluate_main
-    from eval.protocol import load_config as load_eval_config
-    from learning import train_main
-    from learning.config import load_config as load_train_config
-    from recon import ReconstructConfig, VoxelizeConfig, reconstruct_main, voxelize_all
-    from simworld import generate
-    from simworld.traversal import open_dataset
-
     cfg = config if isinstance(config, DemoConfig) else _config.load(DemoConfig, config)
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(cfg.out)
     data, run, report = out / "data", out / "run", out / "report"
     # loaded first: a bad key of theirs fails now, not after generating and reconstructing
@@ -93,68 +72,36 @@ def main(config=None, log=None, trust_run=False):
     eval_cfg = load_eval_config(
         cfg.eval_preset, {"runs": [str(run)], "data": str(data), "out": str(report)}
     )
-    times = {}
-
-    def step(name, fn):
-        log(f"demo: --- {name} ---")
-        t0 = time.perf_counter()
-        result = fn()
-        times[name] = time.perf_counter() - t0
-        return result
-
-    step(
-        "generate",
-        lambda: generate.main(
-            generate.GenerateConfig(
-                world=cfg.world,
-                conditions=list(cfg.conditions),
-                out=str(data),
-                spacing=cfg.spacing,
-                distance=cfg.distance,
-                resolution=tuple(cfg.resolution),
-                seed=cfg.seed,
-                workers=cfg.workers or cores(),
-            )
-        ),
-    )
-    traversals = open_dataset(data)
-
-    def reconstruct_and_voxelize():  # every traversal at once, one per worker process
-        names = [t.name for t in traversals]
-        run_jobs(
-            reconstruct_main,
-            [ReconstructConfig(traversal=str(t.path), backend=cfg.backend) for t in traversals],
-            workers=cfg.workers,
-            labels=names,
-        )
-        voxelize_all(
-            [
-                VoxelizeConfig(
-                    traversal=str(t.path),
-                    kind=cfg.grid,
-                    source=cfg.backend,
-                    shape=tuple(cfg.grid_shape),
-                    keyframes=cfg.keyframes,
-                )
-                for t in traversals
-            ],
-            workers=cfg.workers,
-            labels=names,
-        )
-
-    step("reconstruct + voxelize", reconstruct_and_voxelize)
-
-    if not (run / "model.pt").exists():  # resume=True continues a cut run, or starts one
-        step(
-            "train",
-            lambda: train_main(train_cfg, data, run, resume=True, log=log, trust_run=trust_run),
-        )
-
-    step("evaluate", lambda: evaluate_main(eval_cfg, log=log, trust_run=trust_run))
-    log("demo: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
-    log(f"demo: dataset {data}, model {run}, report {report / 'report.md'}")
+    steps = pipeline.Steps("demo")
+    with log.log_to(out):
+        traversals = steps.run("generate", pipeline.generate, _generate_config(cfg, data))
+        steps.run("reconstruct + voxelize", _reconstruct_and_voxelize, cfg, traversals)
+        if not pipeline.trained(run):  # resume=True continues a cut run, or starts one
+            steps.run("train", pipeline.train, train_cfg, data, run, trust_run)
+        steps.run("evaluate", pipeline.evaluate, eval_cfg, trust_run)
+        logger.info(steps.summary())
+        logger.info(f"demo: dataset {data}, model {run}, report {report / 'report.md'}")
     return report / "report.md"
 
 
-def main_cli(args):
-    main(_config.load(DemoConfig, args.config, {"out": args.out}), trust_run=args.trust_run)
+def _generate_config(cfg, data):
+    return GenerateConfig(
+        world=cfg.world,
+        conditions=list(cfg.conditions),
+        out=str(data),
+        spacing=cfg.spacing,
+        distance=cfg.distance,
+        resolution=tuple(cfg.resolution),
+        seed=cfg.seed,
+        workers=cfg.workers or cores(),
+    )
+
+
+def _reconstruct_and_voxelize(cfg, traversals):
+    """Every traversal at once, one per worker process."""
+    names = [t.name for t in traversals]
+    pipeline.reconstruct(traversals, names, cfg.backend, cfg.workers)
+    grid = dict(
+        kind=cfg.grid, source=cfg.backend, shape=tuple(cfg.grid_shape), keyframes=cfg.keyframes
+    )
+    pipeline.voxelize(traversals, names, [grid], cfg.workers)

@@ -4,13 +4,10 @@ into OUT (resuming what is there); with STOP_AT, rank 0 dies when it logs iterat
 import sys
 
 from test_learning_distributed import config, data  # this script's folder is on sys.path
+from test_learning_train import logged
 
 from learning.train import train_samples
 
-
-def log(msg):
-    if len(sys.argv) > 2 and f"it {sys.argv[2]}/" in msg:
-        raise SystemExit(f"stopped at: {msg}")
-
-
-train_samples(config(), *data(), sys.argv[1], resume=True, log=log)
+stop = f"it {sys.argv[2]}/" if len(sys.argv) > 2 else None
+with logged(stop, error=lambda msg: SystemExit(f"stopped at: {msg}")):
+    train_samples(config(), *data(), sys.argv[1], resume=True)

@@ -118,7 +118,8 @@ def small_benchmark(tmp_path_factory):
     """Path of a finished `structvpr benchmark` of SMALL_BENCHMARK (its recipe: `<dir>.toml`), run
     in `<dir>` with relative paths (--out .), so that the same command run from a copy of the
     folder writes the same bytes: data/ (two traversals, 2015-06-16-12-30-00 summer-sun and
-    2014-12-10-22-30-00 night, each with recon/stereo-dso/ and grids/bo_b40x40x20_s16x16x8_n10_stereo-dso.npz),
+    2014-12-10-22-30-00 night, each with recon/stereo-dso/ and
+    grids/bo_b40x40x20_s16x16x8_n10_stereo-dso.npz),
     runs/appearance-s0/ (with descriptors/), eval/seed-0/, report/. Read-only."""
 
     def build(out):
@@ -127,7 +128,7 @@ def small_benchmark(tmp_path_factory):
         out.mkdir()
         out.with_suffix(".toml").write_text(SMALL_BENCHMARK)
         with contextlib.chdir(out):
-            benchmark.main(str(out.with_suffix(".toml")), ".", log=lambda *a: None)
+            benchmark.main(str(out.with_suffix(".toml")), ".")
 
     key = _code_hash(
         {"recipe": SMALL_BENCHMARK}, ("simworld", "recon", "learning", "eval", "structvpr")

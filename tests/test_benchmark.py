@@ -15,10 +15,17 @@ from core.config import dumps_toml
 from core.errors import ConfigError, DataError
 from core.files import write_npz
 from structvpr import benchmark
+from structvpr.benchmark import jobs as bench_jobs
+from structvpr.benchmark import recipe as bench_recipe
 from structvpr.cli import main as cli
 
 
-def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, capfd):
+def _log_since(out, start):
+    """DIR/log.txt from character `start` on: what the benchmark logged since."""
+    return (out / "log.txt").read_text()[start:]
+
+
+def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path):
     out = tmp_path / "bench"
     # killed (SIGKILL) in the middle of training: at the second run's first checkpoint
     proc = subprocess.Popen(
@@ -33,12 +40,12 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
             "--workers",
             "1",
         ],
-        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,  # the command line logs progress to stdout
         text=True,
     )
     seen = 0
     last = out / "runs" / "structure-so-s0" / "structure" / "last.pt"
-    for line in proc.stderr:
+    for line in proc.stdout:
         seen += "] it 4/" in line
         # the longest runs first: concat-s0 and concat-s1 (appearance, structure, composite
         # each), then structure-so-s0
@@ -50,14 +57,13 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
             break
     proc.wait()
     assert seen == 7 and not (out / "report").exists()
-    lines = []
-    capfd.readouterr()
-    report = benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
-    assert "[structure] resumed at iteration" in capfd.readouterr().err  # the killed run
+    start = len(_log_since(out, 0))  # the log of the killed run, kept
+    report = benchmark.main("tiny", out, overrides={"workers": 1})
+    assert "[structure] resumed at iteration" in _log_since(out, start)  # the killed run
     recipe = benchmark.load_recipe("tiny")
     for run in recipe.runs:
         for seed in recipe.seeds:
-            assert (benchmark.run_dir(out, run, seed) / "model.pt").is_file()
+            assert (bench_recipe.run_dir(out, run, seed) / "model.pt").is_file()
     # runs on the concat run's branches trained only their compound stage
     assert not (out / "runs" / "weighted-s0" / "appearance").exists()
     assert (out / "runs" / "concat-gt-s1" / "structure" / "best.pt").is_file()
@@ -97,10 +103,11 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
     assert (out / "report" / "dimension.png").is_file()
     # run again from the command line: nothing to do, the same tables, exit status 0
     before = {k: v for k, v in results.items() if k != "seconds"}
+    start = len(_log_since(out, 0))
     assert cli(["benchmark", "tiny", "--out", str(out), "--workers", "1"]) == 0
     again = json.loads((out / "report" / "results.json").read_text())
     assert {k: v for k, v in again.items() if k != "seconds"} == before
-    assert "training on" not in capfd.readouterr().err
+    assert "training on" not in _log_since(out, start)
     # the soft-occupancy grids change (as after a change to the reconstruction): the runs that
     # read them train again, the others are kept, and every seed is evaluated again
     kept = {p.parent.name: p.read_bytes() for p in (out / "runs").glob("*/model.pt")}
@@ -109,23 +116,23 @@ def test_tiny_benchmark_resumes_after_a_kill_and_reports_the_findings(tmp_path, 
         arrays = dict(f)
     arrays["value"] = arrays["value"] * 0.5
     write_npz(grid, **arrays)
-    lines.clear()
-    benchmark.main("tiny", out, log=lines.append, overrides={"workers": 1})
-    err = capfd.readouterr().err
+    start = len(_log_since(out, 0))
+    benchmark.main("tiny", out, overrides={"workers": 1})
+    log = _log_since(out, start)
     now = {p.parent.name: p.read_bytes() for p in (out / "runs").glob("*/model.pt")}
     changed = sorted(k for k in kept if now[k] != kept[k])
     assert changed == ["structure-so-s0", "structure-so-s1"], changed
-    assert err.count("training it again from the start") == 2
+    assert log.count("training it again from the start") == 2
     assert (
         sum(
-            m.startswith("benchmark tiny: [") and "] evaluate seed" in m and "done before" not in m
-            for m in lines
+            "benchmark tiny: [" in m and "] evaluate seed" in m and "done before" not in m
+            for m in log.splitlines()
         )
         == 2
     )
     # another recipe into the same folder is refused
     with pytest.raises(DataError, match="another recipe"):
-        benchmark.main("tiny", out, log=lines.append, overrides={"seeds": [3]})
+        benchmark.main("tiny", out, overrides={"seeds": [3]})
 
 
 def test_recipe_errors_name_the_problem(tmp_path):
@@ -146,8 +153,10 @@ def test_recipe_errors_name_the_problem(tmp_path):
 
 def test_a_recipe_extends_another_table_by_table(tmp_path):
     (tmp_path / "base.toml").write_text(
-        'name = "base"\nseeds = [0, 1]\n[train]\nval_every = 40\nappearance = {iterations = 280, lr = 3e-4}\n'
-        '[data]\ndistance = 600.0\n[[runs]]\nname = "concat"\n[[runs]]\nname = "mlp"\nfusion = "mlp"\n'
+        'name = "base"\nseeds = [0, 1]\n[train]\nval_every = 40\n'
+        "appearance = {iterations = 280, lr = 3e-4}\n"
+        '[data]\ndistance = 600.0\n[[runs]]\nname = "concat"\n'
+        '[[runs]]\nname = "mlp"\nfusion = "mlp"\n'
     )
     study = tmp_path / "study.toml"
     study.write_text(
@@ -175,8 +184,8 @@ def test_a_recipe_extends_another_table_by_table(tmp_path):
 def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     r = benchmark.load_recipe("cpu-budget")
     base, long = (
-        benchmark.train_config(r, r.runs[0], 2, tmp_path),
-        benchmark.train_config(r, r.runs[2], 2, tmp_path),
+        bench_recipe.train_config(r, r.runs[0], 2, tmp_path),
+        bench_recipe.train_config(r, r.runs[2], 2, tmp_path),
     )
     assert (base.composite.iterations, long.composite.iterations) == (40, 320)
     assert long.composite.lr == base.composite.lr == 1.5e-4  # the recipe's [train], kept
@@ -187,7 +196,7 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
     assert long.seed == 2 and long.data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"
     cpu = benchmark.load_recipe("cpu")
     assert (
-        benchmark.train_config(cpu, cpu.runs[0], 2, tmp_path) == base
+        bench_recipe.train_config(cpu, cpu.runs[0], 2, tmp_path) == base
     )  # it shares cpu's concat runs
     for study in ("cpu-budget", "cpu-images", "cpu-grids"):  # the studies extend cpu: on its data
         s = benchmark.load_recipe(study)
@@ -195,22 +204,26 @@ def test_a_run_overrides_the_preset_key_by_key(tmp_path):
             study
         )
     images = benchmark.load_recipe("cpu-images")
-    assert benchmark.train_config(images, images.runs[0], 0, tmp_path).data.image_size == (96, 72)
+    assert bench_recipe.train_config(images, images.runs[0], 0, tmp_path).data.image_size == (
+        96,
+        72,
+    )
 
 
 def test_a_run_on_its_own_grid_shape_reads_its_own_grids_and_trains_its_structure_stage(tmp_path):
-    from structvpr.benchmark_report import method_key, own_shapes
+    from structvpr.benchmark.scores import method_key
+    from structvpr.benchmark.tables import own_shapes
 
     r = benchmark.load_recipe("cpu-grids")
     assert own_shapes(r) == " (concat-24: 24x24x12, concat-32: 32x32x16, concat-gt-32: 32x32x16)"
     assert own_shapes(benchmark.load_recipe("cpu")) == ""
     runs = {x.name: x for x in r.runs}
-    cfg = {n: benchmark.train_config(r, x, 0, tmp_path) for n, x in runs.items()}
+    cfg = {n: bench_recipe.train_config(r, x, 0, tmp_path) for n, x in runs.items()}
     assert cfg["concat"].data.grid == "bo_b40x40x20_s16x16x8_n10_stereo-dso"  # the recipe's [grids]
     assert cfg["concat-32"].data.grid == "bo_b40x40x20_s32x32x16_n10_stereo-dso"
     assert cfg["concat-gt-32"].data.grid == "bo_b40x40x20_s32x32x16_n10_gt"
     # every grid a run reads is voxelized, each once
-    assert [s.name for s in benchmark.grid_specs(r)] == [
+    assert [s.name for s in bench_recipe.grid_specs(r)] == [
         "bo_b40x40x20_s16x16x8_n10_stereo-dso",
         "bo_b40x40x20_s24x24x12_n10_stereo-dso",
         "bo_b40x40x20_s32x32x16_n10_stereo-dso",
@@ -218,13 +231,13 @@ def test_a_run_on_its_own_grid_shape_reads_its_own_grids_and_trains_its_structur
         "bo_b40x40x20_s32x32x16_n10_gt",
     ]
     # another shape is another grid: the structure stage trains again, only appearance is reused
-    own = {n: benchmark._own_iterations(r, runs[n], cfg[n]) for n in runs}
+    own = {n: bench_jobs.own_iterations(r, runs[n], cfg[n]) for n in runs}
     assert (
         own["concat-32"]
         == cfg["concat-32"].structure.iterations + cfg["concat-32"].composite.iterations
     )
     same = dataclasses.replace(runs["concat-32"], name="concat-again", grid_shape=(16, 16, 8))
-    assert benchmark._own_iterations(r, same, cfg["concat"]) == cfg["concat"].composite.iterations
+    assert bench_jobs.own_iterations(r, same, cfg["concat"]) == cfg["concat"].composite.iterations
     # and its structure stage gets a row of its own, not the recipe shape's structure-bo
     stage = {
         "kind": "ours",
@@ -236,13 +249,15 @@ def test_a_run_on_its_own_grid_shape_reads_its_own_grids_and_trains_its_structur
 
 
 def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
-    from eval.protocol import load_config as load_eval_config
+    from eval.config import load_config as load_eval_config
 
-    for path in sorted(benchmark.RECIPES.glob("*.toml")):
+    for path in sorted(bench_recipe.RECIPES.glob("*.toml")):
+        if bench_recipe.recipe_kind(path) != "benchmark":  # sim2real's: tests/test_sim2real.py
+            continue
         r = benchmark.load_recipe(path.stem)
         assert r.name == path.stem
         for run in r.runs:  # a mistyped or misplaced key raises here
-            cfg = benchmark.train_config(r, run, r.seeds[0], tmp_path)
+            cfg = bench_recipe.train_config(r, run, r.seeds[0], tmp_path)
             assert cfg.data.grid.startswith(f"{'bo' if run.grid == 'gt' else run.grid}_b")
         ecfg = load_eval_config(
             r.eval_preset or None,
@@ -259,7 +274,7 @@ def test_every_shipped_recipe_resolves_to_valid_configs(tmp_path):
 
 def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
-    text = (benchmark.RECIPES / "tiny.toml").read_text()
+    text = (bench_recipe.RECIPES / "tiny.toml").read_text()
     text = (
         text.replace("seeds = [0, 1]", "seeds = [0]")
         .replace("distance = 70.0", "distance = 50.0")
@@ -277,14 +292,9 @@ def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
         'seqslam_lengths = [5]\ndims = [8]\ntrain_frames = 10\nprecision = "fp32"\n'
     )
     (tmp_path / "small.toml").write_text(text)
-    local = benchmark.main(
-        tmp_path / "small.toml", tmp_path / "local", log=lambda *a: None, overrides={"workers": 1}
-    )
+    local = benchmark.main(tmp_path / "small.toml", tmp_path / "local", overrides={"workers": 1})
     on_ray = benchmark.main(
-        tmp_path / "small.toml",
-        tmp_path / "ray",
-        log=lambda *a: None,
-        overrides={"workers": 2, "ray": "auto"},
+        tmp_path / "small.toml", tmp_path / "ray", overrides={"workers": 2, "ray": "auto"}
     )
     for name in ("report.md", "results.json"):
         a = (local.parent / name).read_text().replace(str(tmp_path / "local"), "DIR")
@@ -300,15 +310,15 @@ def test_benchmark_on_a_local_ray_cluster_gives_the_local_results(tmp_path):
 
 
 def test_runs_train_after_the_runs_whose_branches_they_reuse():
-    R = benchmark.RunRecipe
+    R = bench_recipe.RunRecipe
     runs = [R("a"), R("b", branches_from="a"), R("c", branches_from="b"), R("d")]
-    assert [[x.name for x in w] for w in benchmark.waves(runs)] == [["a", "d"], ["b"], ["c"]]
+    assert [[x.name for x in w] for w in bench_jobs.waves(runs)] == [["a", "d"], ["b"], ["c"]]
     cpu = benchmark.load_recipe("cpu")
-    assert [len(w) for w in benchmark.waves(cpu.runs)] == [3, 7]
+    assert [len(w) for w in bench_jobs.waves(cpu.runs)] == [3, 7]
 
 
 def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_dataset, tmp_path):
-    from structvpr.benchmark_report import write
+    from structvpr.benchmark.report import write
 
     recipe = benchmark.BenchmarkRecipe(seeds=[0, 1, 2])
     pair = {"query": "a", "database": "b", "status": "ok"}
@@ -330,7 +340,7 @@ def test_a_recipe_without_the_dimension_study_reports_no_dimension_section(tiny_
         (tmp_path / "eval" / f"seed-{seed}").mkdir(parents=True)
         (tmp_path / "eval" / f"seed-{seed}" / "metrics.json").write_text(json.dumps(m))
     (tmp_path / "data").symlink_to(tiny_dataset, target_is_directory=True)  # read only
-    report = write(recipe, tmp_path, log=lambda *a: None)
+    report = write(recipe, tmp_path)
     text = Path(report).read_text()
     assert "| concat | 80.0 ± 14.1 | 0.600 ± 0.141 | 2 |" in text
     assert "Runs that scored no pair (left out of their rows): concat (seed 2)." in text
@@ -370,7 +380,7 @@ def _row(kind, r1, ap=None, seeds=(0, 1, 2), world="", jitter=0.01):
 
 
 def _verdict(rows, start, dims=None, recon=None, backend="stereo-dso"):
-    from structvpr.benchmark_report import findings
+    from structvpr.benchmark.findings import findings
 
     found = findings(rows, dims or {}, recon or {}, list(rows), backend)
     return next((v, f) for c, v, f in found if c.startswith(start))
@@ -422,7 +432,7 @@ def test_concat_against_a_baseline_and_the_named_non_inferiority_margin():
         rows, "concat is at least as good as the best single-image baseline (NetVLAD)"
     )
     assert verdict == "holds" and figures.startswith("concat − NetVLAD -1.0 points [-1.2, -0.8]")
-    from structvpr.benchmark_report import findings
+    from structvpr.benchmark.findings import findings
 
     claim = next(
         c for c, _, _ in findings(rows, {}, {}, list(rows)) if c.startswith("concat is at least")
@@ -536,18 +546,17 @@ def test_a_recipe_of_several_worlds_runs_each_in_its_folder_and_the_report_pools
         'drive_seeds = [0, 11]\n[[runs]]\nname = "concat"\n'
     )
     r = benchmark.load_recipe(recipe)
-    ws = benchmark.worlds(r, tmp_path / "out")
+    ws = bench_recipe.worlds(r, tmp_path / "out")
     assert [(w.label, w.root.name, w.world_seed, w.drive_seed) for w in ws] == [
         ("world 7", "world-7", 7, 0),
         ("world 9", "world-9", 9, 11),
     ]
     assert (
-        world_recipes.load(benchmark.world_recipe(r, ws[1])).seed == 9
+        world_recipes.load(bench_jobs.world_recipe(r.data.world, ws[1])).seed == 9
     )  # the tiny world, reseeded
     assert (
-        benchmark.world_recipe(
-            benchmark.load_recipe("tiny"),
-            benchmark.worlds(benchmark.load_recipe("tiny"), tmp_path)[0],
+        bench_jobs.world_recipe(
+            "tiny", bench_recipe.worlds(benchmark.load_recipe("tiny"), tmp_path)[0]
         )
         == "tiny"
     )  # one world: as named

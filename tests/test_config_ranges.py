@@ -18,8 +18,8 @@ from eval.baselines.densevlad import DenseVLADConfig
 from eval.baselines.mpf import MPFConfig
 from eval.baselines.netvlad import NetVLADConfig
 from eval.baselines.seqslam import SeqSLAMConfig
+from eval.config import EvalConfig
 from eval.export_set import ExportSetConfig
-from eval.protocol import EvalConfig
 from learning.config import SplitConfig, TrainConfig
 from recon.export import ExportConfig
 from recon.reconstruct import ReconstructConfig
@@ -28,7 +28,7 @@ from simworld.conditions import Condition
 from simworld.generate import GenerateConfig
 from simworld.randomize import Randomization
 from simworld.recipe import WorldRecipe
-from structvpr.benchmark import BenchmarkRecipe
+from structvpr.benchmark import BenchmarkRecipe, Sim2RealRecipe
 from structvpr.cli import main as cli
 from structvpr.demo import DemoConfig
 
@@ -51,6 +51,7 @@ CONFIGS = [
     ExportConfig,
     ExportSetConfig,
     BenchmarkRecipe,
+    Sim2RealRecipe,
     DemoConfig,
 ]
 # dataclasses that are records built by code, never loaded: no ranges
@@ -62,6 +63,8 @@ RECORDS = {
     "Job",
     "Reconstruction",
     "Keyframe",
+    "SavedKeyframe",
+    "Checkpoint",
     "GridSpec",
     "Capability",
     "Choice",
@@ -70,6 +73,8 @@ RECORDS = {
     "ImageSet",
     "Comparison",
     "Range",
+    "_Inputs",
+    "_Planned",
 }
 INTS = [0, -1, 10**12, math.nan, math.inf]  # NaN and inf are floats: the wrong type here
 FLOATS = [0.0, -1.0, math.nan, math.inf, 1e12]
@@ -97,7 +102,7 @@ def _leaf(kind):
 
 
 def _probe(kind, default, v):
-    """A value of `kind` shaped like `default` (one element where it is empty) with every number v."""
+    """A value of `kind` shaped like `default` (one element where it is empty), every number v."""
     kind = _bare(kind)
     if kind in (int, float):
         return v
@@ -108,7 +113,8 @@ def _probe(kind, default, v):
 
 
 def _table(kind):
-    """(the dataclass, whether an [[array]] of it) a field of type `kind` holds, or (None, False)."""
+    """(the dataclass, whether an [[array]] of it) a field of type `kind` holds; else (None,
+    False)."""
     inner = (
         typing.get_args(kind)[0]
         if typing.get_origin(kind) is list and typing.get_args(kind)
@@ -120,7 +126,7 @@ def _table(kind):
 
 
 def _fields(cls, path=()):
-    """(path of keys, field, type) of every field of `cls`, nested tables and [[arrays]] included."""
+    """(path of keys, field, type) of every field of `cls`, nested tables and [[arrays]] too."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         table, array = _table(hints[f.name])
@@ -283,7 +289,7 @@ def test_train_refuses_nonsense_settings_before_training(
 
 
 def test_a_baseline_setting_out_of_range_stops_evaluate_at_load(tmp_path):
-    from eval.protocol import load_config
+    from eval.config import load_config
 
     for table, key, value in (
         ("densevlad", "vocabulary", 0),

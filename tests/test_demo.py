@@ -49,8 +49,10 @@ def test_demo_runs_every_stage_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     # a second run finds everything done and only evaluates again
     assert cli(["demo", "--out", str(out), "--config", str(tmp_path / "demo.toml")]) == 0
-    err = capsys.readouterr().err
-    assert "--- train ---" not in err and "--- evaluate ---" in err
+    said = capsys.readouterr().out  # the command line logs progress to stdout
+    assert "--- train ---" not in said and "--- evaluate ---" in said
+    # and to OUT/log.txt, appended to by every run
+    assert (out / "log.txt").read_text().count("demo: --- evaluate ---") == 2
 
 
 def test_the_demo_changes_the_training_preset_key_by_key():

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from core.errors import ConfigError, DataError
+from core.errors import ConfigError, DataError, EvalError
 from eval import baselines
 from eval.baselines.mpf import observations, patch_normalize_minmax, select_methods, viterbi
 from eval.baselines.netvlad import NetVLAD, NetVLADLayer
-from eval.metrics import EvalError
-from eval.pca import PCA
+from learning.pca import PCA
 from simworld.traversal import open_dataset
 
 

@@ -13,7 +13,8 @@ from sklearn.neighbors import NearestNeighbors
 
 from core.errors import ConfigError
 from core.frames import invert_se3, quaternion_to_so3
-from eval.export_set import ExportSetConfig, downsample, main, normalise, remove_ground
+from eval.export_pointclouds import downsample, normalise, remove_ground
+from eval.export_set import ExportSetConfig, main
 from eval.vprbench import open_image_set
 from learning.config import SplitConfig
 from learning.split import dataset_parts
@@ -153,7 +154,7 @@ def test_pointnetvlad_submaps_csvs_and_sets(tiny_dataset, tmp_path):
             rows[0] == ["timestamp", "northing", "easting"] and len(rows) - 1 == len(entries) >= 5
         )
         frames = [int(np.flatnonzero(t.timestamps == int(r[0]))[0]) for r in rows[1:]]
-        for (ts, north, east), i, (k, e) in zip(rows[1:], frames, entries.items()):
+        for (ts, north, east), i, e in zip(rows[1:], frames, entries.values()):
             assert (float(north), float(east)) == tuple(t.origin[:2] + t.poses[i, :2, 3])
             assert e["query"] == f"{t.name}/pointcloud_5m/{ts}.bin"
             cloud = np.fromfile(folder / e["query"], dtype=np.float64)

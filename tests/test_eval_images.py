@@ -1,7 +1,8 @@
-"""Evaluation on image sets in the VPR-Bench layout (eval.vprbench, eval.images, eval.study): a
-small set written from the rendered tiny dataset (queries autumn-sun, references summer-sun,
-ground truth from the poses), bad inputs, the metrics against a hand computation, tiny trained
-runs, the baselines, when the sequence methods run, and the sim-to-real study."""
+"""Evaluation on image sets in the VPR-Bench layout (eval.vprbench, eval.images,
+eval.sim_to_real): a small set written from the rendered tiny dataset (queries autumn-sun,
+references summer-sun, ground truth from the poses), bad inputs, the metrics against a hand
+computation, tiny trained runs, the baselines, when the sequence methods run, and the
+sim-to-real study."""
 
 import json
 
@@ -12,17 +13,12 @@ import torch
 
 from core.errors import ConfigError, DataError
 from core.frames import position_distances
-from eval.images import (
-    ORDER_RATIO,
-    Images,
-    evaluate_images,
-    order_ratio,
-    sequence_decision,
-    set_metrics,
-)
+from eval.config import EvalConfig
+from eval.image_methods import Images
+from eval.image_sequences import ORDER_RATIO, order_ratio, sequence_decision
+from eval.images import evaluate_images, set_metrics
 from eval.metrics import best_match_ap, best_match_pr, recall_at_n
-from eval.protocol import EvalConfig
-from eval.study import parse_runs, random_init_model, summarise
+from eval.sim_to_real import parse_runs, random_init_model, summarise
 from eval.vprbench import known_set, open_image_set, write_image_set
 from learning import load_model, train_main
 from learning.config import DataConfig, SplitConfig, StageConfig, TrainConfig
@@ -30,7 +26,6 @@ from learning.mining import MiningConfig
 from simworld.traversal import open_dataset
 from structvpr.cli import main as cli
 
-QUIET = dict(log=lambda *a: None)
 BASELINES = {
     "netvlad": dict(image_size=(60, 80), num_clusters=16, pca_dim=16, iterations=0),
     "densevlad": dict(vocabulary=32, pca_dim=16, step=6),
@@ -78,7 +73,7 @@ def _train(data, run, seed, traversals, iterations=6):
         data=DataConfig(image_size=(32, 24), traversals=traversals),
         split=SplitConfig(train=(0.0, 0.7), val=(0.7, 0.85), test=(0.85, 1.0), gap_m=1.0),
     )
-    train_main(cfg, data, run, **QUIET)
+    train_main(cfg, data, run)
     return run
 
 
@@ -166,7 +161,8 @@ def test_metrics_hand_computed():
     assert m["recall@1"] == pytest.approx(2 / 3) and m["recall@5"] == 1.0
     assert recall_at_n(d, pos, [2]) == {2: 1.0}
     # Best matches by distance: 0.1 true, 0.2 false, 0.3 true, 0.35 false; two are true.
-    # Thresholds loosest first -> (P, R): 0.35 (2/4, 1), 0.3 (2/3, 1), 0.2 (1/2, 1/2), 0.1 (1, 1/2), then (1, 0)
+    # Thresholds loosest first -> (P, R): 0.35 (2/4, 1), 0.3 (2/3, 1), 0.2 (1/2, 1/2),
+    # 0.1 (1, 1/2), then (1, 0)
     p, r, t = best_match_pr(d, pos)
     np.testing.assert_allclose(p, [0.5, 2 / 3, 0.5, 1, 1])
     np.testing.assert_allclose(r, [1, 1, 0.5, 0.5, 0])
@@ -279,7 +275,7 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
         "figure_queries": 3,
     }
     config["densevlad"] = {**BASELINES["densevlad"]}
-    m = evaluate_images(config, **QUIET)
+    m = evaluate_images(config)
     names = list(m["methods"])
     assert names[:5] == [
         "sim [sim-s0]",
@@ -319,7 +315,7 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
         out / "figures" / "retrieval.png"
     ).is_file()
     # the same seeds, the same numbers (our rows, without timings)
-    again = evaluate_images({**config, "out": str(tmp_path / "again"), "baselines": []}, **QUIET)
+    again = evaluate_images({**config, "out": str(tmp_path / "again"), "baselines": []})
     for name in names[:5]:
         assert {
             k: v for k, v in again["methods"][name].items() if k.startswith(("recall", "ap"))
@@ -329,8 +325,8 @@ def test_evaluate_images_runs_baselines_and_study(image_set, runs, tmp_path):
 def test_cli_baselines_only_and_a_baseline_that_cannot_run(image_set, tmp_path, capsys):
     cfg = tmp_path / "eval.toml"
     cfg.write_text(
-        "[densevlad]\nkmeans_descriptors = 100\npca_dim = 8\n"  # fewer training descriptors than words
-        "[seqslam]\nds = 6\n"
+        # fewer training descriptors than words
+        "[densevlad]\nkmeans_descriptors = 100\npca_dim = 8\n[seqslam]\nds = 6\n"
     )
     out = tmp_path / "rep"
     assert (
@@ -401,7 +397,7 @@ def test_cli_baselines_only_and_a_baseline_that_cannot_run(image_set, tmp_path, 
 def test_study_on_traversals(tiny_dataset, runs, tmp_path):
     """The same study through the traversal protocol (the path real RobotCar traversals take
     with --models): random-init run folders beside the report, roles in the averages table."""
-    from eval.protocol import evaluate_main
+    from eval.evaluate import evaluate_main
 
     sim, other = runs
     out = tmp_path / "rep"
@@ -416,7 +412,6 @@ def test_study_on_traversals(tiny_dataset, runs, tmp_path):
             "timing_repeats": 1,
             "dims": [8],
         },
-        **QUIET,
     )
     assert set(m["methods"]) == {
         "sim [sim-s0]",
@@ -440,7 +435,6 @@ def test_study_on_traversals(tiny_dataset, runs, tmp_path):
                 "runs": [f"sim={sim[0]}", str(other)],
                 "baselines": [],
             },
-            **QUIET,
         )
 
 
@@ -476,16 +470,16 @@ def test_fit_on_another_set_or_on_traversals(image_set, tiny_dataset, tmp_path):
         "fit_images": 21,
     }
     base["netvlad"] = {**BASELINES["netvlad"], "iterations": 1, "batch_size": 2, "num_negatives": 2}
-    m = evaluate_images({**base, "out": str(tmp_path / "a"), "fit": str(image_set)}, **QUIET)
+    m = evaluate_images({**base, "out": str(tmp_path / "a"), "fit": str(image_set)})
     assert m["methods"]["DenseVLAD"]["meta"]["fitted_on"] == f"21 reference images of {image_set}"
-    m = evaluate_images({**base, "out": str(tmp_path / "b"), "fit": str(tiny_dataset)}, **QUIET)
+    m = evaluate_images({**base, "out": str(tmp_path / "b"), "fit": str(tiny_dataset)})
     assert m["methods"]["NetVLAD"]["meta"]["fitted_on"].startswith("21 frames of 3 traversal(s)")
     assert m["methods"]["NetVLAD"]["status"] == "ok" and m["methods"]["DenseVLAD"]["recall@5"] > 0.5
     assert "fitted on 21 frames of 3 traversal(s)" in (tmp_path / "b" / "report.md").read_text()
 
 
 def test_appearance_branch_of_composite_and_structure_runs():
-    from eval.images import appearance_model
+    from eval.image_methods import appearance_model
     from learning import build_model
 
     kwargs = dict(modality="composite", fusion="linear", dim_f=32, c_f=16, depth_s=6)
@@ -597,7 +591,7 @@ def test_sequence_methods_follow_the_decision(tmp_path):
         "precision": "fp32",
         "figure_queries": 0,
     }
-    m = evaluate_images(config, **QUIET)
+    m = evaluate_images(config)
     assert m["sequence"]["rule"] == "content test" and not m["sequence"]["used"]
     for name in ("SeqSLAM (ds 4)", "Multi-Process Fusion"):
         assert m["methods"][name]["status"].startswith(
@@ -605,7 +599,7 @@ def test_sequence_methods_follow_the_decision(tmp_path):
         ), name
     assert "run only on them): no (content test: " in (tmp_path / "a" / "report.md").read_text()
     _identity_set(root, False, sequence=True)
-    m = evaluate_images({**config, "out": str(tmp_path / "b")}, **QUIET)
+    m = evaluate_images({**config, "out": str(tmp_path / "b")})
     saved = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert saved["sequence"]["why"] == "sequence.json: query yes, ref yes"
     assert all(
@@ -633,7 +627,6 @@ def test_densevlad_resizes_small_images_up(tmp_path):
             "densevlad": dict(vocabulary=16, pca_dim=8, step=6),
             "figure_queries": 0,
         },
-        **QUIET,
     )
     d = m["methods"]["DenseVLAD"]
     assert d["status"] == "ok" and d["meta"]["resized_up"] == 1 and d["recall@5"] > 0.5

@@ -13,10 +13,12 @@ import pytest
 from core.config import dumps_toml
 from core.errors import DataError
 from core.frames import T_VEHICLE_CAMERA, build_se3
+from eval.evaluate import evaluate_main
 from eval.metrics import ground_truth, pairwise_distances
-from eval.protocol import evaluate_main, pair_metrics, part_frames, read_split, spaced, unique_pairs
+from eval.runs import part_frames, read_split, spaced, unique_pairs
+from eval.scoring import pair_metrics
 from learning.config import DataConfig, TrainConfig
-from simworld.traversal import Traversal, open_dataset
+from simworld.traversal import TraversalWriter, open_dataset
 
 W, H = 64, 48
 
@@ -29,7 +31,7 @@ def _strip(seed, length_px):
 
 def _write(path, east_offset, gain, seed, strip, n=60, spacing=1.0, t0=1_400_000_000_000_000):
     rng = np.random.default_rng(seed)
-    w = Traversal.create(
+    w = TraversalWriter(
         path,
         K=np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]]),
         image_size=(W, H),
@@ -88,7 +90,7 @@ def _make_run(run, travs, modality="appearance", drop=0, noise=0.0, **train):
 
 
 def test_preset():
-    from eval.protocol import load_config
+    from eval.config import load_config
 
     c = load_config("cpu-small", {"data": "d"})
     assert c.netvlad["iterations"] == 10 and c.data == "d"
@@ -122,7 +124,6 @@ def test_evaluate_end_to_end(dataset, tmp_path):
             "dims": [4, 8],
             "timing_repeats": 1,
         },
-        log=lambda *a: None,
     )
     assert len(m["pairs"]) == 3
     names = list(m["methods"])
@@ -143,6 +144,8 @@ def test_evaluate_end_to_end(dataset, tmp_path):
     ).is_file()
     assert len(list((out / "figures" / "pr").glob("*.png"))) == 3
     assert json.loads((out / "metrics.json").read_text())["traversals"] == m["traversals"]
+    log = (out / "log.txt").read_text()  # what produced the report
+    assert "3 test traversals, 3 pairs" in log and "wrote " in log
 
 
 def test_no_overlap_gives_explicit_row(dataset, tmp_path):
@@ -161,7 +164,6 @@ def test_no_overlap_gives_explicit_row(dataset, tmp_path):
             "baselines": [],
             "timing_repeats": 1,
         },
-        log=lambda *a: None,
     )
     rows = m["methods"]["appearance"]["pairs"]
     far_rows = [r for r in rows if "2015-04-01-10-00-00" in (r["query"], r["database"])]
@@ -185,7 +187,6 @@ def test_report_shows_the_first_pairs_distances_with_their_ground_truth(dataset,
             "baselines": [],
             "timing_repeats": 1,
         },
-        log=lambda *a: None,
     )
     assert "![distances](figures/distances.png)" in (out / "report.md").read_text()
     img = cv2.imread(str(out / "figures" / "distances.png"))
@@ -201,7 +202,6 @@ def test_missing_descriptors_is_a_clear_error(dataset, tmp_path):
     with pytest.raises(DataError, match="no descriptor for 5 of 60 frames"):
         evaluate_main(
             {"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": []},
-            log=lambda *a: None,
         )
 
 
@@ -216,7 +216,6 @@ def test_mismatched_dimensions_name_the_file(dataset, tmp_path):
     with pytest.raises(DataError, match=f"{travs[1].name}.npz.*7 dimensions"):
         evaluate_main(
             {"runs": [str(run)], "data": str(root), "out": str(tmp_path / "r"), "baselines": []},
-            log=lambda *a: None,
         )
 
 
@@ -294,9 +293,7 @@ def test_descriptors_short_of_the_frames_used_are_computed_again(dataset, tmp_pa
     cfg = TrainConfig(
         modality="appearance", staged=False, precision="fp32", appearance=StageConfig(2, 6, 1e-3)
     )
-    train_samples(
-        cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "trained", log=lambda *a: None
-    )
+    train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "trained")
     shutil.copy(tmp_path / "trained" / "model.pt", run / "model.pt")
     m = evaluate_main(
         {
@@ -306,7 +303,6 @@ def test_descriptors_short_of_the_frames_used_are_computed_again(dataset, tmp_pa
             "baselines": [],
             "precision": "fp32",
         },
-        log=lambda *a: None,
     )
     assert m["methods"]["appearance"]["mean"]["pairs"] == 3
     desc = {}
@@ -370,7 +366,6 @@ def test_grid_and_timing_tables_match_the_metrics(dataset, tmp_path):
         toy_samples(traversals=2, length_m=40),
         None,
         tmp_path / "trained",
-        log=lambda *a: None,
         extra={"grid_shape": (16, 16, 8)},
     )
     shutil.copy(
@@ -388,7 +383,6 @@ def test_grid_and_timing_tables_match_the_metrics(dataset, tmp_path):
             "precision": "fp32",
             "timing_repeats": 1,
         },
-        log=lambda *a: None,
     )
     m = json.loads((out / "metrics.json").read_text())
     text = (out / "report.md").read_text()

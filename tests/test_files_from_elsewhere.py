@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 from test_learning_files import config, write_dataset
+from test_learning_train import Interrupt, logged
 
 from core.config import dumps_toml
 from core.errors import DataError
@@ -96,7 +97,8 @@ def test_ground_truths_as_vprbench_writes_them_are_read(tmp_path):
     ]
     save_ground_truth(root, rows)
     assert np.array_equal(open_image_set(root).positives, want)
-    # numpy 1 wrote protocol 3 naming numpy.core.multiarray; protocol 2 pickles bytes as _codecs.encode
+    # numpy 1 wrote protocol 3 naming numpy.core.multiarray; protocol 2 pickles bytes as
+    # _codecs.encode
     gt = np.load(root / GROUND_TRUTH, allow_pickle=True)
     for protocol in (2, 3):
         with open(root / GROUND_TRUTH, "wb") as f:
@@ -142,7 +144,7 @@ def run(data, tmp_path_factory):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as in the tests (conftest), which resume runs to the same bytes
     try:
-        train_main(small(), data, out, log=lambda *a: None)
+        train_main(small(), data, out)
     finally:
         torch.set_num_threads(threads)
     return out
@@ -202,15 +204,6 @@ def test_an_old_format_checkpoint_is_read_only_with_trust(tmp_path):
         checkpoint.load(path)  # the opt-in ended with the block
 
 
-class Interrupt(Exception):
-    pass
-
-
-def stop_at_6(msg):
-    if "it 6/" in msg:
-        raise Interrupt()
-
-
 def test_killed_runs_resume_to_the_same_bytes_an_old_one_with_trust_run(
     run, data, tmp_path, capsys
 ):
@@ -221,8 +214,8 @@ def test_killed_runs_resume_to_the_same_bytes_an_old_one_with_trust_run(
     resume = ["train", "--data", str(data), "--config", str(tmp_path / "cfg.toml"), "--resume"]
     for name, old in (("new", False), ("old", True)):
         cut = tmp_path / name
-        with pytest.raises(Interrupt):
-            train_main(small(), data, cut, log=stop_at_6)
+        with pytest.raises(Interrupt), logged(stop="it 6/"):
+            train_main(small(), data, cut)
         last = cut / "appearance" / "last.pt"
         ck = checkpoint.load(last)
         assert ck["state"]["it"] == 4 and len(ck["miner"]["pool"])

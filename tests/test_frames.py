@@ -123,7 +123,7 @@ def test_heading_distance_and_yaw_frame():
 
 def test_utm():
     assert frames.latlon_to_utm(0.0, -3.0, "30N") == pytest.approx((0.0, 500000.0), abs=1e-6)
-    # On the central meridian, northing = k0 * meridian arc; the WGS84 arc to 45 deg is 4984944.38 m.
+    # On the central meridian, northing = k0 * meridian arc; the WGS84 arc to 45 deg: 4984944.38 m.
     n, e = frames.latlon_to_utm(45.0, -3.0, "30T")
     assert n == pytest.approx(0.9996 * 4984944.38, abs=0.05) and e == pytest.approx(500000.0)
     for lat, lon in [(51.7520, -1.2577), (-33.9, 18.4 - 36)]:

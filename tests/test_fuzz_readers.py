@@ -1,8 +1,8 @@
-"""Fuzz of the readers (issue 30, part 4): for each kind of file a stage reads, truncated, bit-flipped
-and type-changed copies go through the command that reads it. Each must stop with exit status 2
-and a one-line message naming the file, no traceback and nothing written; or, where the damage
-leaves a file that is still valid (a flipped bit in weights, pixels or a number, a CSV cut at the
-end of a row), run to a complete output. Which copies may be accepted:
+"""Fuzz of the readers (issue 30, part 4): for each kind of file a stage reads, truncated,
+bit-flipped and type-changed copies go through the command that reads it. Each must stop with exit
+status 2 and a one-line message naming the file, no traceback and nothing written; or, where the
+damage leaves a file that is still valid (a flipped bit in weights, pixels or a number, a CSV cut at
+the end of a row), run to a complete output. Which copies may be accepted:
 
   - bit flips, in any kind: a flip can land where no format has a check (JPEG data, tensor data,
     a digit of a number, a zip member's date);
@@ -139,7 +139,7 @@ def replace_field(data, row, column, value):
     return ("\n".join(lines) + "\n").encode()
 
 
-# -- what a command that accepted a file must have written -------------------------------------------
+# -- what a command that accepted a file must have written ----------------------------------------
 
 
 def printed(*keys):
@@ -173,7 +173,7 @@ def report(folder):
     )
 
 
-# -- the kinds: the file, the command that reads it, what it writes, its type changes ----------------
+# -- the kinds: the file, the command that reads it, what it writes, its type changes -------------
 
 INFO = ["info", SUMMER, "--check-images"]
 VOXELIZE = ["voxelize", NIGHT, "--shape", "16", "16", "8", "--overwrite", "--no-preview", "--quiet"]
@@ -510,8 +510,13 @@ def _npy(a):
 
 
 def _state(root):
-    """{file: (size, modification time)} of everything under root: what a command wrote."""
-    return {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()}
+    """{file: (size, modification time)} of everything under root: what a command wrote, but
+    the logs (log.txt, core.log.log_to), which record a refused run too."""
+    return {
+        p: (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in root.rglob("*")
+        if p.is_file() and p.name != "log.txt"
+    }
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -553,5 +558,6 @@ def test_damaged_file_is_refused_naming_it(kind, work, monkeypatch, capsys):
     finally:
         path.write_bytes(original)
     print(
-        f"fuzz {kind}: {len(cases)} cases, {len(accepted)} accepted as valid ({'; '.join(accepted) or '-'})"
+        f"fuzz {kind}: {len(cases)} cases, {len(accepted)} accepted as valid "
+        f"({'; '.join(accepted) or '-'})"
     )

@@ -86,7 +86,7 @@ def _assert_same_training(a, b):
 def test_two_processes_train_as_one_and_resume(tmp_path):
     torch.set_num_threads(1)
     one = tmp_path / "one"
-    train_samples(config(), *data(), one, log=lambda *a: None)
+    train_samples(config(), *data(), one)
     a = _last(one)
     torch.manual_seed(config().seed)
     init = build_model("structure", depth_s=6).state_dict()

@@ -1,4 +1,5 @@
-"""Training from traversals on disk (RobotCar layout + recon grid files) and `structvpr describe`."""
+"""Training from traversals on disk (RobotCar layout + recon grid files) and `structvpr
+describe`."""
 
 import dataclasses
 import json
@@ -11,13 +12,14 @@ import torch
 
 from core.config import dumps_toml
 from core.errors import DataError
+from core.voxels import GridSpec
 from learning import describe, load_model, read_descriptors, train_main
 from learning.config import DataConfig, StageConfig, TrainConfig
 from learning.data import TraversalSamples
 from learning.mining import MiningConfig
 from learning.toy import toy_samples
-from recon.grids import GridSpec, grid_path, save_grids
-from simworld.traversal import Traversal
+from recon.grids import grid_path, save_grids
+from simworld.traversal import Traversal, TraversalWriter
 from structvpr.cli import main as cli
 
 SPEC = GridSpec(kind="bo", box=(40.0, 40.0, 20.0), shape=(16, 16, 8), keyframes=10, source="toy")
@@ -30,7 +32,7 @@ def write_dataset(root, traversals=3, length_m=200, drop_grid_of=None):
     K = np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
     for g in range(traversals):
         sel = np.flatnonzero(s.groups == g)
-        w = Traversal.create(
+        w = TraversalWriter(
             root / f"2020-0{g + 1}-01-12-00-00",
             K=K,
             image_size=(32, 24),
@@ -113,23 +115,17 @@ def test_train_from_disk_then_describe(tmp_path):
     with torch.no_grad():
         ref = model(*s.load(np.arange(len(t)))).numpy()
     assert np.allclose(desc, ref, atol=1e-5)
-    _, sp = describe(
-        run, trav, sparse=True, precision="fp32", out=run / "sparse.npz", log=lambda *a: None
-    )
+    _, sp = describe(run, trav, sparse=True, precision="fp32", out=run / "sparse.npz")
     assert np.allclose(sp, desc, atol=1e-5)
     some = [0, len(t) // 2, len(t) - 1]  # a few: bf16 is emulated, and slow, on CPUs without it
-    _, fast = describe(
-        run, trav, frames=some, precision="bf16", out=run / "fast.npz", log=lambda *a: None
-    )
+    _, fast = describe(run, trav, frames=some, precision="bf16", out=run / "fast.npz")
     rel = np.abs(fast - desc[some]).sum(1) / np.abs(desc[some]).sum(1)
     assert rel.max() < 0.05  # bfloat16 inference stays close to fp32
-    ts3, d3 = describe(
-        run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz", log=lambda *a: None
-    )
+    ts3, d3 = describe(run, trav, frames=[7, 2, 5], precision="fp32", out=run / "some.npz")
     assert np.array_equal(ts3, t.timestamps[[2, 5, 7]]) and np.allclose(
         d3, desc[[2, 5, 7]], atol=1e-5
     )
-    ts2, d2 = describe(run, trav, stage="structure", log=lambda *a: None)
+    ts2, d2 = describe(run, trav, stage="structure")
     assert (
         d2.shape == (len(t), 128) and (run / "descriptors" / f"{trav.name}.structure.npz").is_file()
     )
@@ -140,7 +136,7 @@ def test_missing_grid_and_wrong_shape_are_errors(tmp_path):
     with pytest.raises(
         DataError, match=r"grids/bo_b40x40x20_s16x16x8_n10_toy.npz: 1 frame\(s\) .* no grid"
     ):
-        train_main(config(), data, tmp_path / "run", log=lambda *a: None)
+        train_main(config(), data, tmp_path / "run")
     t = Traversal.open(sorted(data.iterdir())[0])
     with pytest.raises(DataError, match="the model was trained on"):
         TraversalSamples([t], [np.arange(len(t))], config().data, grid_shape=(32, 32, 16))
@@ -157,7 +153,8 @@ def test_images_read_again_come_from_memory_until_the_file_changes(tmp_path):
     st = kept.stat()
     kept.write_bytes(b"x" * st.st_size)
     os.utime(kept, ns=(st.st_atime_ns, st.st_mtime_ns))
-    # frame 3's file is rewritten: later samples (in this process) see the new image, not the kept one
+    # frame 3's file is rewritten: later samples (in this process) see the new image, not the
+    # kept one
     path = t.image_path(3)
     before = path.stat().st_mtime_ns
     cv2.imwrite(str(path), np.zeros((24, 32, 3), np.uint8))
@@ -174,7 +171,7 @@ def test_missing_image_is_an_error_naming_it(tmp_path):
     with pytest.raises(
         DataError, match=rf"stereo/left: 1 image.* missing, first {t.image_path(0).name}"
     ):
-        train_main(config(), data, tmp_path / "run", log=lambda *a: None)
+        train_main(config(), data, tmp_path / "run")
 
 
 def test_simulated_traversals_train_and_describe(tiny_dataset, tmp_path):
@@ -202,9 +199,9 @@ def test_simulated_traversals_train_and_describe(tiny_dataset, tmp_path):
     cfg = config()
     cfg.data = DataConfig(image_size=(32, 24), grid="bo_b40x40x20_s16x16x8")
     cfg.split = SplitConfig(train=(0.0, 0.6), val=(0.6, 0.8), test=(0.8, 1.0), gap_m=2.0)
-    train_main(cfg, data, tmp_path / "run", log=lambda *a: None)
+    train_main(cfg, data, tmp_path / "run")
     t = sorted(p for p in data.iterdir() if p.is_dir())[0]
-    ts, desc = describe(tmp_path / "run", t, log=lambda *a: None)
+    ts, desc = describe(tmp_path / "run", t)
     assert len(ts) == len(Traversal.open(t)) and np.isfinite(desc).all() and desc.shape[1] == 256
 
 
@@ -212,8 +209,8 @@ def test_resume_refuses_a_changed_split(tmp_path):
     data = write_dataset(tmp_path / "data", traversals=2, length_m=200)
     cfg = config()
     cfg.composite.iterations = cfg.appearance.iterations = cfg.structure.iterations = 2
-    train_main(cfg, data, tmp_path / "run", log=lambda *a: None)
-    train_main(cfg, data, tmp_path / "run", resume=True, log=lambda *a: None)  # same split: fine
+    train_main(cfg, data, tmp_path / "run")
+    train_main(cfg, data, tmp_path / "run", resume=True)  # same split: fine
     (data / "split.toml").write_text("train = [0.0, 0.5]\nval = [0.5, 0.75]\ntest = [0.75, 1.0]\n")
     with pytest.raises(DataError, match="splits differently"):
-        train_main(cfg, data, tmp_path / "run", resume=True, log=lambda *a: None)
+        train_main(cfg, data, tmp_path / "run", resume=True)

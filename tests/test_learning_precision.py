@@ -10,6 +10,7 @@ import time
 
 import pytest
 import torch
+from test_learning_train import logged
 
 from learning import checkpoint
 from learning import precision as P
@@ -88,15 +89,13 @@ def _config(**kw):
 def test_the_run_records_its_precision_and_a_resume_keeps_it(tmp_path, monkeypatch):
     monkeypatch.setattr(P, "_capabilities", {"cpu": EMULATED})
     train = toy_samples(traversals=2, length_m=30, seed=0)
-    lines = []
-    train_samples(_config(), train, None, tmp_path / "a", log=lines.append)
+    with logged() as lines:
+        train_samples(_config(), train, None, tmp_path / "a")
     rec = load_config(tmp_path / "a" / "config.toml").resolved_precision["structure"]
     assert rec == {"requested": "auto", "precision": "fp32", "reason": EMULATED.why}
     assert any("precision fp32" in line for line in lines)
     # the older key wins over precision, and is recorded as what was asked for
-    train_samples(
-        _config(bf16=False, precision="bf16"), train, None, tmp_path / "b", log=lines.append
-    )
+    train_samples(_config(bf16=False, precision="bf16"), train, None, tmp_path / "b")
     assert (
         load_config(tmp_path / "b" / "config.toml").resolved_precision["structure"]["precision"]
         == "fp32"
@@ -110,7 +109,6 @@ def test_the_run_records_its_precision_and_a_resume_keeps_it(tmp_path, monkeypat
         None,
         tmp_path / "a",
         resume=True,
-        log=lines.append,
     )
     assert (
         load_config(tmp_path / "a" / "config.toml").resolved_precision["structure"]["precision"]
@@ -138,7 +136,8 @@ EMULATED_BF16_STEPS = textwrap.dedent("""
         (out.float() * torch.linspace(0, 1, out.numel()).view_as(out)).sum().backward()
         grads.append(torch.cat([p.grad.flatten() for p in net.parameters()]))
     assert all(torch.isfinite(g).all() for g in grads), "non-finite gradients"
-    assert all(torch.equal(grads[0], g) for g in grads[1:]), "gradients differ between identical steps"
+    same = all(torch.equal(grads[0], g) for g in grads[1:])
+    assert same, "gradients differ between identical steps"
     print("ok")
 """)
 

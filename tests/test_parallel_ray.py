@@ -16,6 +16,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
+from core.log import LOG_FILE  # noqa: E402
 from core.parallel import RAY_OBJECT_STORE  # noqa: E402
 from simworld.traversal import JOURNAL  # noqa: E402
 from structvpr.cli import main as cli  # noqa: E402
@@ -59,8 +60,11 @@ def reference(tmp_path_factory):
 
 
 def _tree(root):
+    """{path: bytes} of the files below root, but for logs (they have the times of the runs)."""
     return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p.name != LOG_FILE
     }
 
 
@@ -109,6 +113,7 @@ def test_an_interrupted_segment_and_an_interrupted_join_resume_to_the_same_files
     tmp_path, monkeypatch
 ):
     from simworld import generate as G
+    from simworld import render_jobs
     from simworld.traversal import TraversalWriter, read_journal
 
     small = dict(
@@ -132,7 +137,7 @@ def test_an_interrupted_segment_and_an_interrupted_join_resume_to_the_same_files
 
     G._write_world(tmp_path / "split", G.Rc.load("tiny"))
     with pytest.raises(KeyboardInterrupt):  # a segment killed after 3 of its frames
-        G.render_segment(G.Rc.resolve("tiny"), cfg, job, 6, 12, progress=interrupt)
+        render_jobs.render_segment(G.Rc.resolve("tiny"), cfg, job, 6, 12, progress=interrupt)
     adopt, calls = TraversalWriter.adopt, []
 
     def adopt_then_interrupt(self, *args):
@@ -146,10 +151,10 @@ def test_an_interrupted_segment_and_an_interrupted_join_resume_to_the_same_files
         G.main(cfg)
     monkeypatch.undo()
     path = tmp_path / "split" / job.name
-    assert len(read_journal(path)) == 8 and len(list((path / G.SEGMENTS).iterdir())) == 4
+    assert len(read_journal(path)) == 8 and len(list((path / render_jobs.SEGMENTS).iterdir())) == 4
     summary = G.main(cfg)
     assert summary["traversals"][0]["resumed_at"] == 20  # nothing rendered again
-    assert not (path / G.SEGMENTS).exists()
+    assert not (path / render_jobs.SEGMENTS).exists()
     _assert_same(tmp_path / "whole", tmp_path / "split")
 
 
@@ -169,13 +174,13 @@ def test_voxelize_in_segments_gives_the_same_grids(cluster, reference, tmp_path,
         "--keyframes",
         "4",
         "--no-preview",
-        "--quiet",
     ]
     assert cli(["voxelize", str(whole), "--workers", "1", "--segment-frames", "0", *grid]) == 0
+    capsys.readouterr()
     assert (
         cli(["voxelize", str(split), "--ray", "auto", "--segment-frames", "8", *grid]) == 0
     )  # 4 a traversal
-    assert capsys.readouterr().err.count("[24:30]] done") == 2
+    assert capsys.readouterr().out.count("[24:30]] done") == 2  # the job lines: progress
     for t in sorted(p.name for p in whole.iterdir() if p.is_dir()):
         a, b = _tree(whole / t / "grids"), _tree(split / t / "grids")
         assert a.keys() == b.keys() and len(a) == 1  # the grid file, no parts left
@@ -233,14 +238,14 @@ def test_a_worker_killed_mid_traversal_is_retried_and_nothing_is_lost(
         killer.join()
     assert killed, "no worker was caught mid-traversal"
     assert not list(out.rglob(".*.tmp*"))  # nor the temporary files of a killed writer
-    assert "(resumed at frame" in capsys.readouterr().err  # the retry went on from the journal
+    assert "(resumed at frame" in capsys.readouterr().out  # the retry went on from the journal
     _assert_same(reference, out)  # every frame once: none lost, none duplicated
 
 
 def test_a_worker_killed_mid_segment_is_retried_and_nothing_is_lost(
     cluster, reference, tmp_path, capsys
 ):
-    from simworld.generate import SEGMENTS
+    from simworld.render_jobs import SEGMENTS
 
     out = tmp_path / "data"
     killed = {}
@@ -267,7 +272,7 @@ def test_a_worker_killed_mid_segment_is_retried_and_nothing_is_lost(
     assert killed, "no worker was caught mid-segment"
     assert not list(out.rglob(".*.tmp*")) and not list(out.rglob(SEGMENTS))
     assert (
-        "(resumed at frame" in capsys.readouterr().err
+        "(resumed at frame" in capsys.readouterr().out
     )  # the retried segment went on from its journal
     _assert_same(reference, out)
 
@@ -287,7 +292,8 @@ def test_a_failing_job_reports_its_own_error(cluster, reference, tmp_path, capsy
 
 
 def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
-    from eval.protocol import EvalConfig, run_sources
+    from eval.config import EvalConfig
+    from eval.sources import run_sources
     from learning.config import StageConfig, TrainConfig
     from learning.toy import toy_samples
     from learning.train import train_samples
@@ -296,23 +302,14 @@ def test_evaluate_describes_on_ray_as_locally(cluster, reference, tmp_path):
     cfg = TrainConfig(
         modality="appearance", staged=False, precision="fp32", appearance=StageConfig(2, 6, 1e-3)
     )
-    train_samples(
-        cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "local", log=lambda *a: None
-    )
+    train_samples(cfg, toy_samples(traversals=2, length_m=40), None, tmp_path / "local")
     shutil.copytree(tmp_path / "local", tmp_path / "ray")
     travs = open_dataset(reference)
     test = {t.name: np.arange(len(t) // 2, len(t)) for t in travs}
     train = {t.name: np.arange(len(t) // 2) for t in travs}
-    a = run_sources(
-        [tmp_path / "local"], travs, EvalConfig(precision="fp32"), test, train, log=lambda *a: None
-    )
+    a = run_sources([tmp_path / "local"], travs, EvalConfig(precision="fp32"), test, train)
     b = run_sources(
-        [tmp_path / "ray"],
-        travs,
-        EvalConfig(precision="fp32", ray="auto"),
-        test,
-        train,
-        log=lambda *a: None,
+        [tmp_path / "ray"], travs, EvalConfig(precision="fp32", ray="auto"), test, train
     )
     assert a[0].descriptors.keys() == b[0].descriptors.keys() == {t.name for t in travs}
     for name in a[0].descriptors:
@@ -334,7 +331,9 @@ BASELINES = dict(
 
 
 def test_baselines_describe_in_workers_and_on_ray_as_in_the_driver(cluster, reference):
-    from eval.protocol import EvalConfig, _images, baseline_sources
+    from eval.baseline_sources import baseline_sources
+    from eval.config import EvalConfig
+    from eval.sources import frame_images
     from simworld.traversal import open_dataset
 
     travs = open_dataset(reference)
@@ -344,7 +343,7 @@ def test_baselines_describe_in_workers_and_on_ray_as_in_the_driver(cluster, refe
         cfg = EvalConfig(
             baselines=["netvlad", "densevlad", "mpf"], precision="fp32", **BASELINES, **kw
         )
-        return {s.name: s for s in baseline_sources(cfg, travs, train, test, log=lambda *a: None)}
+        return {s.name: s for s in baseline_sources(cfg, travs, train, test)}
 
     driver = (
         sources()
@@ -366,7 +365,7 @@ def test_baselines_describe_in_workers_and_on_ray_as_in_the_driver(cluster, refe
                 atol=1e-6,
             )
             mpf = driver["Multi-Process Fusion"]
-            want = mpf.meta["baseline"].features(_images(t, mpf.frames[t.name]))
+            want = mpf.meta["baseline"].features(frame_images(t, mpf.frames[t.name]))
             got = other["Multi-Process Fusion"].meta["features"][t.name]
             assert want.keys() == got.keys()
             for k in want:

@@ -15,24 +15,23 @@ import pytest
 from scipy.ndimage import binary_dilation
 
 from core.errors import ConfigError, DataError
-from core.frames import exp_se3, invert_se3, rotation_angle_deg
+from core.frames import backproject, exp_se3, index_intrinsics, invert_se3, rotation_angle_deg
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
 from recon.depth_refine import inverse_depth_prior
-from recon.pixels import backproject, index_intrinsics, pyramid, sample, select_pixels
-from recon.reconstruct import output_dir
-from recon.stereo_dso import (
-    StereoDSO,
-    StereoDSOConfig,
-    Tracker,
-    _references,
-    _to_level,
+from recon.dso_images import (
     horizontal_median,
     horizontal_opening,
     streak_fraction,
     tracking_gain,
     tracking_pyramid,
 )
+from recon.keyframe import references, to_level, window_points
+from recon.pixels import pyramid, sample, select_pixels
+from recon.reconstruct import output_dir
+from recon.stereo_dso import StereoDSO
+from recon.stereo_dso_config import StereoDSOConfig
+from recon.tracker import Tracker
 from recon.window_ba import adjust_window
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
@@ -94,11 +93,13 @@ def test_stereo_dso_meets_its_accuracy_bounds(summer):
     assert off_rotation(rec.poses) < 1e-12
 
 
-def test_finished_reconstruction_is_kept(summer, capsys):
+def test_finished_reconstruction_is_kept(summer):
     path, report = summer
     again = reconstruct_main(ReconstructConfig(traversal=str(path)))
     assert again == report
-    assert "already reconstructed" in capsys.readouterr().err
+    # the folder's log of its runs says so
+    last = (output_dir(path, "stereo-dso") / "log.txt").read_text().splitlines()[-1]
+    assert "recon.reconstruct INFO" in last and "already reconstructed" in last
 
 
 def test_voxelize_reconstruction_and_ground_truth(summer):
@@ -373,7 +374,7 @@ def test_depth_priors_are_weighed_in_the_tracking_images_grey_levels(tiny_datase
     assert any(kf.refined for kf in vo.keyframes)
     for kf in vo.keyframes:
         assert np.array_equal(kf.gain, tracking_gain(kf.image, kf.xy, cfg))
-    prior = vo._window_points()[0][3]
+    prior = window_points(vo.keyframes, vo.K[0, 0] * vo.baseline, vo.cfg)[0][3]
     raw = inverse_depth_prior(
         np.concatenate([kf.sigma for kf in vo.keyframes]),
         vo.K[0, 0] * vo.baseline,
@@ -398,7 +399,7 @@ def test_pyramid_levels_share_index_coordinates():
     for level, img in enumerate(pyr):
         assert (
             np.abs(
-                sample(img, _to_level(xy, level)) - ramp[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+                sample(img, to_level(xy, level)) - ramp[xy[:, 1].astype(int), xy[:, 0].astype(int)]
             ).max()
             < 1e-3
         )
@@ -406,7 +407,7 @@ def test_pyramid_levels_share_index_coordinates():
         uv = np.stack(
             [Kl[0, 0] * X[:, 0] / X[:, 2] + Kl[0, 2], Kl[1, 1] * X[:, 1] / X[:, 2] + Kl[1, 2]], 1
         )
-        assert np.abs(uv - _to_level(xy, level)).max() < 1e-9
+        assert np.abs(uv - to_level(xy, level)).max() < 1e-9
 
 
 def _forward_errors(t, cfg, sigma_px, noise_px, seed=0):
@@ -433,7 +434,7 @@ def _forward_errors(t, cfg, sigma_px, noise_px, seed=0):
             1.0 / z,
             np.full(len(z), inverse_depth_prior(sigma_px, fb, cfg.photometric_sigma)),
         )
-        refs = _references(tracking_pyramid(left, cfg), xy)
+        refs = references(tracking_pyramid(left, cfg), xy)
         T, _, _ = Tracker(K, cfg).align(
             tracking_pyramid(vo._grey(k + 1), cfg), points, refs, [invert_se3(t.poses[k + 1])]
         )

@@ -16,14 +16,15 @@ from scipy.spatial import cKDTree
 
 from core.errors import DataError
 from core.frames import euler_to_so3, invert_se3
+from core.voxels import voxelize_sparse
 from recon import ReconstructConfig, VoxelizeConfig, load_grids, reconstruct_main, voxelize_main
 from recon.cloud import Reconstruction
-from recon.export import ExportConfig, project
+from recon.export import ExportConfig
 from recon.export import main as export_main
+from recon.export_formats import project
 from recon.grids import submap_windows
 from recon.gt import gt_reconstruction
 from recon.reconstruct import output_dir
-from recon.voxelize import voxelize_sparse
 from simworld.traversal import Traversal
 from structvpr.cli import main as cli
 
@@ -203,7 +204,8 @@ def test_export_errors(summer, tmp_path, capsys):
     assert cli(["export", str(path), "--source", "colmap-sfm", "--quiet"]) == 2
     assert "structvpr reconstruct" in capsys.readouterr().err
     assert cli(["export", str(path), "--what", "model", "--out", str(tmp_path / "m")]) == 0
-    assert capsys.readouterr().out.strip() == str(tmp_path / "m")
+    out = capsys.readouterr().out.splitlines()  # progress, then the paths written
+    assert out[-1] == str(tmp_path / "m") and out[0].startswith("export model: wrote")
 
 
 # --- colmap-import ----------------------------------------------------------------------------

@@ -5,9 +5,9 @@ import pytest
 
 from core.errors import DataError
 from core.frames import T_VEHICLE_CAMERA, build_se3
+from core.voxels import GridSpec, voxelize
 from recon.cloud import Reconstruction
-from recon.grids import GridSpec, build_grids, grid_path, load_grids, save_grids, submap_windows
-from recon.voxelize import voxelize
+from recon.grids import build_grids, grid_path, load_grids, save_grids, submap_windows
 
 
 def camera(x=0.0, yaw=0.0):

@@ -1,4 +1,4 @@
-"""recon.voxelize against hand-computed grids: box frame, each grid kind, yaw and gravity alignment."""
+"""core.voxels against hand-computed grids: box frame, each grid kind, yaw and gravity alignment."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.frames import T_VEHICLE_CAMERA, build_se3
-from recon.voxelize import voxelize, voxelize_sparse
+from core.voxels import voxelize, voxelize_sparse
 
 BOX = (40.0, 40.0, 20.0)
 SHAPE = (96, 96, 48)

@@ -14,7 +14,7 @@ from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
 import simworld  # noqa: F401  (registers simworld/StreetDrive-v0)
 from core.errors import ConfigError, StructVPRError
-from simworld import render
+from simworld import gl
 from simworld.env import StreetDriveEnv
 
 # gymnasium's checks (check_env, and the passive checker gym.make wraps every environment in)
@@ -60,7 +60,7 @@ def test_street_drive_env():
 
 def test_many_environments_in_any_order():
     gc.collect()  # renderers of earlier tests left to the collector go now, not during the counts
-    before = render.gl_contexts()
+    before = gl.gl_contexts()
     a, b, c = make(), make(), make()
     a.reset(seed=0)
     b.reset(seed=1)
@@ -70,10 +70,10 @@ def test_many_environments_in_any_order():
     a.close()
     c.step(ACTIONS[0])
     b.close()
-    assert render.gl_contexts() == before + 1  # c's alone
+    assert gl.gl_contexts() == before + 1  # c's alone
     c.close()
     c.close()
-    assert render.gl_contexts() == before  # the last one closed released its context
+    assert gl.gl_contexts() == before  # the last one closed released its context
     with pytest.raises(gym.error.ResetNeeded):
         c.unwrapped.step(ACTIONS[0])
     d = make(render_mode="rgb_array")  # a fresh one after everything was closed

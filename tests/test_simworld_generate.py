@@ -8,15 +8,21 @@ from pathlib import Path
 import pytest
 
 from core.errors import ConfigError, DataError
+from core.log import LOG_FILE
 from simworld import generate as G
+from simworld import render_jobs
+from simworld.plan import plan
 from simworld.traversal import open_dataset
 
 SMALL = dict(world="tiny", frames=4, distance=12.0, resolution=(96, 72), quiet=True)
 
 
 def files(root):
+    """{path: bytes} of a dataset's files, but for its log (it has the times of the runs)."""
     return {
-        p.relative_to(root): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()
+        p.relative_to(root): p.read_bytes()
+        for p in sorted(Path(root).rglob("*"))
+        if p.is_file() and p.name != LOG_FILE
     }
 
 
@@ -36,7 +42,7 @@ def test_same_seeds_give_identical_bytes_and_resume_matches(tmp_path):
     pngs = [k for k in a if k.suffix == ".png" and "stereo" in k.parts]
     assert len(pngs) == 16
     # a kill half-way through a traversal, then the same command again
-    job = G.plan(G.GenerateConfig(conditions=["winter-snow+rebuilt"], **SMALL))[0]
+    job = plan(G.GenerateConfig(conditions=["winter-snow+rebuilt"], **SMALL))[0]
     cfg_c = G.GenerateConfig(
         conditions=["summer-sun", "winter-snow+rebuilt"], out=str(tmp_path / "c"), **SMALL
     )
@@ -47,17 +53,21 @@ def test_same_seeds_give_identical_bytes_and_resume_matches(tmp_path):
 
     G._write_world(tmp_path / "c", G.Rc.load("tiny"))
     with pytest.raises(KeyboardInterrupt):
-        G.render_traversal(G.Rc.resolve("tiny"), cfg_c, job, progress=kill)
+        render_jobs.render_traversal(G.Rc.resolve("tiny"), cfg_c, job, progress=kill)
     assert (tmp_path / "c" / job.name / ".journal.csv").exists()
     summary = G.main(cfg_c)
     assert [r["resumed_at"] for r in summary["traversals"]] == [0, 2]
     assert files(tmp_path / "c") == a
-    # a different drive seed: other lane offset, speed, noise
-    G.main(G.GenerateConfig(conditions=["summer-sun"], out=str(tmp_path / "d"), seed=1, **SMALL))
+    # a different drive seed: other lane offset, speed, noise; not quiet: the log says what ran
+    loud = dict(SMALL, quiet=False)
+    G.main(G.GenerateConfig(conditions=["summer-sun"], out=str(tmp_path / "d"), seed=1, **loud))
     d = open_dataset(tmp_path / "d")[0]
     assert (
         d.sim_meta["traversal_seed"] != open_dataset(tmp_path / "a")[1].sim_meta["traversal_seed"]
     )
+    text = (tmp_path / "d" / LOG_FILE).read_text()
+    assert "simworld.generate INFO generate: wrote 1 traversals, 4 stereo frames" in text
+    assert "simworld.render_jobs INFO" in text and "4/4 frames" in text  # progress
 
 
 def test_dataset_contents(tmp_path):

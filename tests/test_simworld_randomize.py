@@ -17,6 +17,7 @@ from core.errors import ConfigError
 from simworld import conditions as C
 from simworld import generate as G
 from simworld import randomize as Rz
+from simworld.plan import plan
 from simworld.traversal import open_dataset
 
 make = functools.partial(gym.make, "simworld/StreetDrive-v0", world="tiny", resolution=(64, 48))
@@ -163,12 +164,10 @@ def test_generate_randomize_draws_conditions(tmp_path):
     cfg = G.GenerateConfig(
         conditions=["night"], randomize=2, randomization="wide", out=str(tmp_path / "a"), **small
     )
-    jobs = G.plan(cfg)
+    jobs = plan(cfg)
     assert [j.condition for j in jobs][0] == "night" and len(jobs) == 3
-    assert [j.condition for j in G.plan(cfg)] == [
-        j.condition for j in jobs
-    ]  # same seed, same draws
-    assert [j.condition for j in G.plan(G.GenerateConfig(**dict(vars(cfg), seed=1)))] != [
+    assert [j.condition for j in plan(cfg)] == [j.condition for j in jobs]  # same seed, same draws
+    assert [j.condition for j in plan(G.GenerateConfig(**dict(vars(cfg), seed=1)))] != [
         j.condition for j in jobs
     ]
     G.main(cfg)
@@ -176,7 +175,7 @@ def test_generate_randomize_draws_conditions(tmp_path):
     assert names == {j.condition for j in jobs}
     assert G.main(cfg)["traversals"][2]["resumed_at"] == -1  # a second run finds them complete
     with pytest.raises(ConfigError, match="one world"):
-        G.plan(
+        plan(
             G.GenerateConfig(
                 conditions=[], randomize=1, randomization=str(_spec(tmp_path, 'worlds = ["tiny"]'))
             )

@@ -7,9 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
-from core import frames, recipe
+from core import frames
 from simworld import conditions as C
+from simworld import recipe
 from simworld import world as W
+from simworld.camera import T_left_right, intrinsics
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -103,7 +105,7 @@ def test_conditions_change_images_in_the_expected_direction(tiny):
     road_mean = lambda n: np.mean([o["left"][road].astype(float).mean() for o in out[n]])
     assert road_mean("winter-snow") > road_mean("summer-sun") + 40
     assert road_mean("rain") < road_mean("summer-overcast") - 10  # wet asphalt is darker
-    # foliage: where winter's bare trees differ from the permanent world, and autumn still has leaves
+    # foliage: where winter's bare trees differ from the permanent world, and autumn has leaves
     redness = []
     for n in ("summer-sun", "autumn-sun"):
         r = []
@@ -133,8 +135,6 @@ def test_permanent_world_is_the_same_under_every_condition(tiny):
 
 
 def test_right_depth_agrees_with_left_through_the_baseline(tiny):
-    from simworld.render import T_left_right, intrinsics
-
     o = render(tiny, "summer-overcast", [pose_at(tiny, 40.0)])[0]
     K = intrinsics(*SIZE)
     dl, dr = o["depth_left"], o["depth_right"]

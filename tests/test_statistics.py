@@ -1,4 +1,5 @@
-"""eval.statistics: paired bootstrap comparisons over worlds, seeds and units, and their verdicts."""
+"""eval.statistics: paired bootstrap comparisons over worlds, seeds and units, and their
+verdicts."""
 
 import numpy as np
 import pytest

@@ -10,7 +10,13 @@ import pytest
 
 from core import frames
 from core.errors import DataError
-from simworld.traversal import Traversal, demosaic_gbrg, mosaic_gbrg, open_dataset
+from simworld.traversal import (
+    Traversal,
+    TraversalWriter,
+    demosaic_gbrg,
+    mosaic_gbrg,
+    open_dataset,
+)
 
 K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
 T0 = 1_418_131_262_000_000  # 2014-12-09 13:21:02 UTC
@@ -34,7 +40,7 @@ def drive_poses(n):
 
 def write(path, n=5, seed=0, **kw):
     rng = np.random.default_rng(seed)
-    w = Traversal.create(
+    w = TraversalWriter(
         path,
         K=K,
         image_size=(160, 120),
@@ -139,8 +145,8 @@ def test_resume_after_interruption_gives_the_same_traversal(tmp_path):
     with pytest.raises(DataError, match="incomplete traversal"):
         Traversal.open(path)
     with pytest.raises(DataError, match="already exists"):
-        Traversal.create(path, K=K, image_size=(160, 120), origin=ORIGIN, sim_meta={"seed": 0})
-    w = Traversal.create(
+        TraversalWriter(path, K=K, image_size=(160, 120), origin=ORIGIN, sim_meta={"seed": 0})
+    w = TraversalWriter(
         path,
         K=K,
         image_size=(160, 120),
@@ -171,11 +177,11 @@ def test_resume_after_interruption_gives_the_same_traversal(tmp_path):
     ]:
         assert (t.path / rel).read_bytes() == (whole.path / rel).read_bytes(), rel
     with pytest.raises(DataError, match="different left camera"):
-        Traversal.create(path, K=K * 2, image_size=(160, 120), origin=ORIGIN, resume=True)
+        TraversalWriter(path, K=K * 2, image_size=(160, 120), origin=ORIGIN, resume=True)
 
 
 def test_writer_refuses_bad_frames(tmp_path):
-    w = Traversal.create(tmp_path / "t", K=K, image_size=(160, 120), origin=ORIGIN)
+    w = TraversalWriter(tmp_path / "t", K=K, image_size=(160, 120), origin=ORIGIN)
     img = np.zeros((120, 160, 3), np.uint8)
     bad = np.eye(4)
     bad[0, 3] = np.nan
@@ -306,7 +312,7 @@ def test_real_robotcar_outside_ins_range(real):
     np.testing.assert_allclose(t.poses[1], expected_camera_pose(T0 + 100_000), atol=1e-9)
 
 
-# --- bad input: each a DataError naming the file and (where there is one) the line ------------------
+# --- bad input: each a DataError naming the file and (where there is one) the line ----------------
 
 
 def corrupt(t, what):

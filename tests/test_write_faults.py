@@ -1,9 +1,9 @@
-"""Faults while writing (issue 30, part 3): each command run with a file-size limit (RLIMIT_FSIZE, as
-`ulimit -f` sets it) stops at the write that crosses it with a one-line error naming the file and
-exit status 1, leaves no half-written file at any final name, and the same command run again
-without the limit resumes to the bytes of a clean run: generate, reconstruct, voxelize, train,
-evaluate and benchmark, against the files of `small_benchmark` (a clean run of every stage). And
-a full disk (ENOSPC on a small tmpfs, where this machine lets the tests mount one)."""
+"""Faults while writing (issue 30, part 3): each command run with a file-size limit (RLIMIT_FSIZE,
+as `ulimit -f` sets it) stops at the write that crosses it with a one-line error naming the file and
+exit status 1, leaves no half-written file at any final name, and the same command run again without
+the limit resumes to the bytes of a clean run: generate, reconstruct, voxelize, train, evaluate and
+benchmark, against the files of `small_benchmark` (a clean run of every stage). And a full disk
+(ENOSPC on a small tmpfs, where this machine lets the tests mount one)."""
 
 import dataclasses
 import hashlib
@@ -23,6 +23,8 @@ import pytest
 
 from core.config import dumps_toml
 from structvpr import benchmark
+from structvpr.benchmark import jobs as bench_jobs
+from structvpr.benchmark import recipe as bench_recipe
 from structvpr.cli import main as cli
 
 SUMMER, NIGHT = "data/2015-06-16-12-30-00", "data/2014-12-10-22-30-00"
@@ -38,8 +40,9 @@ TIMING_KEYS = {
 VOLATILE = (
     re.compile(r"(^|/)tb/"),  # TensorBoard events: wall times; host and pid in the names
     re.compile(r"(^|/)last\.pt$"),  # a stage's resume state: its train_s and mining_s timers
-    re.compile(r"^times\.json$"),
-)  # the benchmark's step times
+    re.compile(r"^times\.json$"),  # the benchmark's step times
+    re.compile(r"(^|/)log\.txt$"),  # a folder's log (core.log.log_to): times of day
+)
 
 
 def limited(argv, cwd, limit):
@@ -132,7 +135,8 @@ def copy(bench, dest, ignore=()):
 
 
 def test_generate(small_benchmark, tmp_path, monkeypatch):
-    # summer-sun is there from an earlier run; night is rendered, then the contact sheet does not fit
+    # summer-sun is there from an earlier run; night is rendered, then the contact sheet does
+    # not fit
     copy(
         small_benchmark / "data",
         tmp_path / "data",
@@ -213,7 +217,7 @@ def test_voxelize_writes_the_picture_it_was_stopped_before(small_benchmark, tmp_
 def test_train_resumes(small_benchmark, tmp_path, monkeypatch):
     work = copy(small_benchmark, tmp_path / "bench", ["runs", "eval", "report"])
     recipe = benchmark.load_recipe(small_benchmark.with_suffix(".toml"))
-    cfg = benchmark.train_config(recipe, recipe.runs[0], 0, Path("."))
+    cfg = bench_recipe.train_config(recipe, recipe.runs[0], 0, Path("."))
     (work / "train.toml").write_text(
         dumps_toml(dataclasses.asdict(cfg))
     )  # the benchmark's run, by hand
@@ -237,7 +241,7 @@ def test_evaluate_resumes(small_benchmark, tmp_path, monkeypatch):
     work = copy(small_benchmark, tmp_path / "bench", ["descriptors", "eval", "report"])
     monkeypatch.chdir(work)
     recipe = benchmark.load_recipe(small_benchmark.with_suffix(".toml"))
-    ecfg, _ = benchmark.eval_config(recipe, benchmark.worlds(recipe, Path("."))[0], 0, 1)
+    ecfg, _ = bench_jobs.eval_config(recipe, bench_recipe.worlds(recipe, Path("."))[0], 0, 1)
     (work / "eval.toml").write_text(dumps_toml(dataclasses.asdict(ecfg)))
     argv = [
         "evaluate",

@@ -1,7 +1,7 @@
 """The paper's baselines behind one public face, so that users can run them on their own images:
 
     b = eval.baselines.get("seqslam", ds=40)
-    b.fit(train_images)                 # no-op where nothing is learned; a list of sequences allowed
+    b.fit(train_images)        # no-op where nothing is learned; a list of sequences allowed
     D = b.distances(query_images, database_images)   # (queries x database), smaller is closer
 
 Images are sequences of HxWx3 uint8 RGB arrays in drive order (the sequence methods use it).
@@ -9,9 +9,11 @@ Images are sequences of HxWx3 uint8 RGB arrays in drive order (the sequence meth
 
 import importlib
 
+from core.config import from_dict
 from core.errors import ConfigError
 
-# name -> (module, class, its config class); imported lazily so that e.g. SeqSLAM does not load torch.
+# name -> (module, class, its config class); imported lazily so that e.g. SeqSLAM does not load
+# torch.
 _REGISTRY = {
     "netvlad": ("netvlad", "NetVLAD", "NetVLADConfig"),
     "densevlad": ("densevlad", "DenseVLAD", "DenseVLADConfig"),
@@ -35,7 +37,5 @@ def get(name, **params):
 def check_params(name, params, source):
     """ConfigError naming `source` unless `params` are valid settings of baseline `name` (keys,
     types and ranges, as building it would check): a bad setting stops evaluate at load."""
-    from core.config import from_dict
-
     module, _, config = _REGISTRY[name]
     from_dict(getattr(importlib.import_module(f"{__name__}.{module}"), config), params, source)

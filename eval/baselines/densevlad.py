@@ -22,10 +22,10 @@ import faiss
 import numpy as np
 
 from core.config import COUNT_MAX, SEED_MAX, from_dict, ranged
-from core.errors import ConfigError
+from core.errors import ConfigError, EvalError
+from learning.pca import PCA
 
-from ..metrics import EvalError, pairwise_distances
-from ..pca import PCA
+from ..metrics import pairwise_distances
 from .images import check_images, gray, sequences
 
 

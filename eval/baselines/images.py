@@ -4,7 +4,7 @@ images in drive order; `fit` takes one such sequence or a list of them (one per 
 import cv2
 import numpy as np
 
-from ..metrics import EvalError
+from core.errors import EvalError
 
 
 def check_images(images, name="images"):

@@ -24,10 +24,9 @@ import numpy as np
 import torch
 
 from core.config import SEED_MAX, choice, from_dict, ranged
-from core.errors import ConfigError
+from core.errors import ConfigError, EvalError
 from learning.precision import PRECISIONS
 
-from ..metrics import EvalError
 from .images import check_images, gray
 from .netvlad import load_checkpoint
 from .vgg import forward, set_precision, to_tensor, vgg16_features

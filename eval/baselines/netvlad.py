@@ -23,11 +23,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from core.config import COUNT_MAX, SEED_MAX, choice, from_dict, ranged
-from core.errors import DataError
+from core.errors import DataError, EvalError
+from learning.pairs import PairIndex  # the same ground-truth pairs as our descriptors
+from learning.pca import PCA
 from learning.precision import PRECISIONS
 
-from ..metrics import EvalError, pairwise_distances
-from ..pca import PCA
+from ..metrics import pairwise_distances
 from .images import check_images, sequences
 from .vgg import conv5_parameters, forward, set_precision, to_tensor, vgg16_features
 
@@ -218,8 +219,6 @@ class NetVLAD:
         self.net.pool.init_params(km.centroids, desc)
 
     def _train(self, seqs, rng):
-        from learning.pairs import PairIndex  # the same ground-truth pairs as our descriptors
-
         c = self.config
         images = [im for ims, _ in seqs for im in ims]
         poses = np.concatenate([P for _, P in seqs])

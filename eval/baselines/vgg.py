@@ -9,6 +9,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from learning import precision as P
+
 # Channels per conv, "M" a 2x2 max-pool (configuration D).
 _CFG = [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -52,8 +54,6 @@ def to_tensor(images, size):
 def set_precision(requested, net, size, batch, name):
     """learning.precision's Choice for running `net` on (batch, 3, h, w) images of `size` (h, w)
     (auto times both precisions on this network where bf16 is native); `net` is laid out for it."""
-    from learning import precision as P
-
     x = torch.rand(batch, 3, *size, generator=torch.Generator().manual_seed(0))
 
     def timed(p):
