@@ -10,7 +10,7 @@ from functools import cached_property
 
 import numpy as np
 
-from core.errors import ConfigError, DataError
+from core.errors import DataError
 from core.parallel import run_jobs
 
 from . import baselines as baseline_registry
@@ -36,17 +36,9 @@ class _FittingSet:
 def baseline_sources(config, traversals, train_frames, test_frames):
     """Fit the configured baselines on the training frames and describe the test frames (for
     the sequence baselines: keep the 0.5 m-spaced test images; they score per pair)."""
-    unknown = [n for n in config.baselines if n not in baseline_registry.names()]
-    if unknown:
-        raise ConfigError(
-            f"unknown baseline(s) {', '.join(unknown)}; "
-            f"known: {', '.join(baseline_registry.names())}"
-        )
+    configured = baseline_registry.configured(config)
     out, fitting = [], _FittingSet(traversals, train_frames)
-    for name in config.baselines:
-        params = dict(getattr(config, name, {}) or {})
-        if name in ("netvlad", "mpf"):
-            params.setdefault("precision", config.precision)
+    for name, params in configured:
         if name in LABELS:
             out.append(_descriptor_source(config, name, params, fitting, traversals, test_frames))
         else:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from core.errors import ConfigError, DataError, EvalError
+from core.errors import DataError, EvalError
 from learning import build_model
 from learning.config import load_config as load_train_config
 from learning.data import prepare_image
@@ -242,17 +242,9 @@ def _traversal_fitting(path, config, n):
 def baseline_rows(config, images, sequence):
     """Rows of the configured baselines with their distances (or the reason they did not run);
     `sequence`: sequence_decision's dict (the sequence methods run only where it says yes)."""
-    unknown = [n for n in config.baselines if n not in baseline_registry.names()]
-    if unknown:
-        raise ConfigError(
-            f"unknown baseline(s) {', '.join(unknown)}; "
-            f"known: {', '.join(baseline_registry.names())}"
-        )
+    configured = baseline_registry.configured(config)
     rows, fitting = [], _Fitting(config, images)
-    for name in config.baselines:
-        params = dict(getattr(config, name, {}) or {})
-        if name in ("netvlad", "mpf"):
-            params.setdefault("precision", config.precision)
+    for name, params in configured:
         b = baseline_registry.get(name, **params)
         kind = "baseline" if name in ("netvlad", "densevlad") else "sequence"
         label = LABELS.get(name) or f"SeqSLAM (ds {params.get('ds', 10)})"

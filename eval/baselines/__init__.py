@@ -34,6 +34,23 @@ def get(name, **params):
     return getattr(importlib.import_module(f"{__name__}.{module}"), cls)(**params)
 
 
+def configured(config):
+    """[(name, params)] of an EvalConfig's `baselines`, each with its settings table and the
+    evaluation's precision where it takes one; ConfigError naming any unknown baseline."""
+    unknown = [n for n in config.baselines if n not in _REGISTRY]
+    if unknown:
+        raise ConfigError(
+            f"unknown baseline(s) {', '.join(unknown)}; known: {', '.join(_REGISTRY)}"
+        )
+    out = []
+    for name in config.baselines:
+        params = dict(getattr(config, name, {}) or {})
+        if name in ("netvlad", "mpf"):
+            params.setdefault("precision", config.precision)
+        out.append((name, params))
+    return out
+
+
 def check_params(name, params, source):
     """ConfigError naming `source` unless `params` are valid settings of baseline `name` (keys,
     types and ranges, as building it would check): a bad setting stops evaluate at load."""
