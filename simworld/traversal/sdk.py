@@ -36,22 +36,7 @@ INS_COLUMNS = [
     "yaw",
 ]
 VO_COLUMNS = ["source_timestamp", "destination_timestamp", "x", "y", "z", "roll", "pitch", "yaw"]
-RTK_COLUMNS = [
-    "timestamp",
-    "latitude",
-    "longitude",
-    "altitude",
-    "northing",
-    "easting",
-    "down",
-    "utm_zone",
-    "velocity_north",
-    "velocity_east",
-    "velocity_down",
-    "roll",
-    "pitch",
-    "yaw",
-]
+RTK_COLUMNS = [c for c in INS_COLUMNS if c != "ins_status"]  # rtk.csv: the same, unflagged
 
 
 def num(v):
