@@ -139,22 +139,23 @@ def set_metrics(distances, positives, ns=(1, 5, 10)):
         out["ap"] = best_match_ap(distances, positives)
     except NoTrueMatches:
         out["ap"] = 0.0
+    out["best_match_correct"] = int(_best_matches(distances, positives)[1].sum())
+    return out
+
+
+def _best_matches(distances, positives):
+    """(each query's best-match distance, whether that match is true: finite and a positive)."""
     d = np.asarray(distances)
     best = d.argmin(1)
-    out["best_match_correct"] = int(
-        (positives[np.arange(len(d)), best] & np.isfinite(d.min(1))).sum()
-    )
-    return out
+    rows = np.arange(len(d))
+    return d[rows, best], positives[rows, best] & np.isfinite(d[rows, best])
 
 
 def query_units(distances, positives):
     """The study's units of one method on an image set: each query's Recall@1 (queries with a
     true match) and its best match's distance and correctness (for the set-level AP)."""
-    d = np.asarray(distances)
-    best = d.argmin(1)
-    correct = positives[np.arange(len(d)), best] & np.isfinite(d.min(1))
-    has = positives.any(1)
+    best, correct = _best_matches(distances, positives)
     return {
-        "r1": {int(i): float(correct[i]) for i in np.flatnonzero(has)},
-        "best": (d[np.arange(len(d)), best], correct),
+        "r1": {int(i): float(correct[i]) for i in np.flatnonzero(positives.any(1))},
+        "best": (best, correct),
     }
